@@ -1,0 +1,180 @@
+"""The chain's parameters and the paper's derived nominal quantities (MODEL.md, eqs. 6-7).
+
+All values are SI. The spring law of a layer is the paper's cubic fit
+
+    F_L(u) = b3 u^3 + b2 u^2 + b1 u        (tension positive, u = stretch [m])
+
+or, for the linear control material, F(u) = k_lin u.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+#: The materials a scene can model.
+MATERIALS = ("bistable", "linear")
+
+#: The paper's rounded strains of its Fig. 1d (used only by ``eps_variant="paper"``).
+PAPER_EPS0 = -0.13
+PAPER_EPS2 = -0.46
+
+
+@dataclass(frozen=True)
+class ChainParameters:
+    """Parameters of the discrete element chain (one typed structure; SI units).
+
+    Attributes:
+        b1_N_per_m: linear coefficient of F_L [N/m].
+        b2_N_per_m2: quadratic coefficient of F_L [N/m^2].
+        b3_N_per_m3: cubic coefficient of F_L [N/m^3].
+        k_lin_N_per_m: stiffness of the linear control material [N/m]; default 1.77 b1.
+        m_kg: layer mass [kg] (MODEL.md: 0.011 kg, from the paper's normalised damping).
+        K_c_N_per_m1p5: Hertz contact constant [N/m^1.5] (|C1| of the paper).
+        a_m: cell length [m] (only scales strains; MODEL.md: 10 mm).
+        eta_Ns_per_m: intersite damping [N s/m] (0 undamped, 0.164 damped).
+        n_layers: number of layers N.
+        eps_variant: "exact" (roots of the fitted polynomial) or "paper" (eps0 = -0.13,
+            eps2 = -0.46) for the derived nominal quantities V0, PE, M0.
+    """
+
+    b1_N_per_m: float = 2.257e4
+    b2_N_per_m2: float = 1.187e7
+    b3_N_per_m3: float = 1.524e9
+    k_lin_N_per_m: float = field(default=float("nan"))
+    m_kg: float = 0.011
+    K_c_N_per_m1p5: float = 8.51e8
+    a_m: float = 0.010
+    eta_Ns_per_m: float = 0.0
+    n_layers: int = 100
+    eps_variant: str = "exact"
+
+    def __post_init__(self):
+        if math.isnan(self.k_lin_N_per_m):
+            object.__setattr__(self, "k_lin_N_per_m", 1.77 * self.b1_N_per_m)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad value and the valid range."""
+        positive = {
+            "b1_N_per_m": self.b1_N_per_m,
+            "b3_N_per_m3": self.b3_N_per_m3,
+            "k_lin_N_per_m": self.k_lin_N_per_m,
+            "m_kg": self.m_kg,
+            "K_c_N_per_m1p5": self.K_c_N_per_m1p5,
+            "a_m": self.a_m,
+        }
+        for name, value in positive.items():
+            _check_finite(name, value)
+            if value <= 0:
+                raise ValueError(f"{name} = {value!r} is invalid: must be a finite number > 0")
+        _check_finite("b2_N_per_m2", self.b2_N_per_m2)
+        _check_finite("eta_Ns_per_m", self.eta_Ns_per_m)
+        if self.eta_Ns_per_m < 0:
+            raise ValueError(f"eta_Ns_per_m = {self.eta_Ns_per_m!r} is invalid: must be >= 0")
+        if int(self.n_layers) != self.n_layers or self.n_layers < 2:
+            raise ValueError(f"n_layers = {self.n_layers!r} is invalid: must be an integer >= 2")
+        if self.eps_variant not in ("exact", "paper"):
+            raise ValueError(f"eps_variant = {self.eps_variant!r} is invalid: use 'exact' or 'paper'")
+
+    def with_(self, **changes) -> "ChainParameters":
+        """A copy with some fields changed (validated)."""
+        return replace(self, **changes)
+
+    # -- the spring law -------------------------------------------------------------
+    def spring_force(self, u, material: str = "bistable"):
+        """F_L(u) [N] for the bistable fit, or k_lin u for the linear control."""
+        if material == "linear":
+            return self.k_lin_N_per_m * u
+        return ((self.b3_N_per_m3 * u + self.b2_N_per_m2) * u + self.b1_N_per_m) * u
+
+    def spring_energy(self, u, material: str = "bistable"):
+        """Integral of F from 0 to u [J]."""
+        if material == "linear":
+            return 0.5 * self.k_lin_N_per_m * u * u
+        return ((self.b3_N_per_m3 / 4 * u + self.b2_N_per_m2 / 3) * u + self.b1_N_per_m / 2) * u * u
+
+    # -- derived quantities (MODEL.md) ---------------------------------------------
+    @property
+    def u0_m(self) -> float:
+        """Stretch where the stiffness K = dF_L/du vanishes first (onset of negative stiffness) [m]."""
+        if self.eps_variant == "paper":
+            return PAPER_EPS0 * self.a_m
+        roots = np.roots([3 * self.b3_N_per_m3, 2 * self.b2_N_per_m2, self.b1_N_per_m])
+        return float(max(r.real for r in roots if abs(r.imag) < 1e-12 * abs(r)))
+
+    @property
+    def u2_m(self) -> float:
+        """Second stable point: the compressive zero of F_L beyond the snap [m]."""
+        if self.eps_variant == "paper":
+            return PAPER_EPS2 * self.a_m
+        roots = np.roots([self.b3_N_per_m3, self.b2_N_per_m2, self.b1_N_per_m])
+        real = [r.real for r in roots if abs(r.imag) < 1e-12 * abs(r)]
+        return float(min(real))
+
+    @property
+    def eps0(self) -> float:
+        return self.u0_m / self.a_m
+
+    @property
+    def eps2(self) -> float:
+        return self.u2_m / self.a_m
+
+    @property
+    def c0_m_per_s(self) -> float:
+        """Long-wavelength linear sound speed c0 = a sqrt(b1/m) [m/s]."""
+        return self.a_m * math.sqrt(self.b1_N_per_m / self.m_kg)
+
+    @property
+    def V0_m_per_s(self) -> float:
+        """Nominal impact velocity V0 = 2 c0 |eps0| (eq. 6) [m/s]."""
+        return 2.0 * self.c0_m_per_s * abs(self.eps0)
+
+    @property
+    def PE_J(self) -> float:
+        """Energy locked by snapping half the chain, (N/2) int_0^{u2} F_L du (eq. 7) [J]."""
+        return 0.5 * self.n_layers * float(self.spring_energy(self.u2_m))
+
+    @property
+    def M0_kg(self) -> float:
+        """Nominal impactor mass M0 = 2 PE / V0^2 [kg]."""
+        return 2.0 * self.PE_J / self.V0_m_per_s ** 2
+
+    @property
+    def tau_l_s(self) -> float:
+        """Linear transit time tau_l = N a / c0 = N sqrt(m/b1) [s]."""
+        return self.n_layers * math.sqrt(self.m_kg / self.b1_N_per_m)
+
+    @property
+    def T_s_s(self) -> float:
+        """The paper's simulated duration T_s = 1.2 tau_l [s]."""
+        return 1.2 * self.tau_l_s
+
+    @property
+    def time_unit_s(self) -> float:
+        """The paper's dimensionless time is tau = t / time_unit_s = t sqrt(b1/m)."""
+        return math.sqrt(self.m_kg / self.b1_N_per_m)
+
+    def derived(self) -> dict:
+        """All derived quantities, for reports."""
+        return {
+            "u0_m": self.u0_m, "u2_m": self.u2_m, "eps0": self.eps0, "eps2": self.eps2,
+            "c0_m_per_s": self.c0_m_per_s, "V0_m_per_s": self.V0_m_per_s, "PE_J": self.PE_J,
+            "M0_kg": self.M0_kg, "tau_l_s": self.tau_l_s, "T_s_s": self.T_s_s,
+            "eps_variant": self.eps_variant,
+        }
+
+
+def _check_finite(name: str, value) -> None:
+    try:
+        ok = math.isfinite(float(value))
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r} is invalid: must be a finite number") from None
+    if not ok:
+        raise ValueError(f"{name} = {value!r} is invalid: must be a finite number")
+
+
+#: The paper's undamped and damped chains (N = 100).
+UNDAMPED = ChainParameters()
+DAMPED = ChainParameters(eta_Ns_per_m=0.164)

@@ -1,0 +1,246 @@
+"""One impact of the chain, advanced in time by the compiled DOP853 (the numerics behind the FMU).
+
+``ChainSimulation`` owns the integrator's arrays; it can be advanced to any time, queried at
+any time inside the last step (dense output), and its complete state can be copied out and
+restored exactly (what an FMU's get/set state needs).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import dop853 as _dp
+from .equations import energy_terms, parameter_vector, rhs, state_size
+from .parameters import MATERIALS, ChainParameters
+
+#: Default relative tolerance of the integrator (see README, "Tolerance policy").
+DEFAULT_RTOL = 1e-12
+#: Guard against runaway step counts: a run taking more accepted+rejected steps fails.
+DEFAULT_MAX_STEPS = 20_000_000
+
+_STATUS_TEXT = {
+    _dp.STEP_TOO_SMALL: "the step size fell below 10 ulp of t (the solution may be singular)",
+    _dp.TOO_MANY_STEPS: "the step count exceeded max_steps",
+    _dp.NOT_FINITE: "the state became non-finite (NaN or inf)",
+}
+
+
+class IntegrationError(RuntimeError):
+    """The integrator could not complete a step (the message says why)."""
+
+
+def validate_impact(mass_kg, velocity_m_per_s) -> None:
+    """Raise ValueError naming a bad impactor mass or velocity and the valid range."""
+    for name, value, ok, rng in (
+        ("impactor mass M [kg]", mass_kg, lambda v: v > 0, "a finite number > 0"),
+        ("impact velocity V [m/s]", velocity_m_per_s, lambda v: v >= 0, "a finite number >= 0"),
+    ):
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} = {value!r} is invalid: must be {rng}") from None
+        if not (math.isfinite(v) and ok(v)):
+            raise ValueError(f"{name} = {value!r} is invalid: must be {rng}")
+
+
+def validate_rtol(rtol) -> None:
+    try:
+        r = float(rtol)
+    except (TypeError, ValueError):
+        raise ValueError(f"tolerance rtol = {rtol!r} is invalid: must be in (0, 1)") from None
+    if not (math.isfinite(r) and 0.0 < r < 1.0):
+        raise ValueError(f"tolerance rtol = {rtol!r} is invalid: must be in (0, 1)")
+    if r < 1e-15:
+        raise ValueError(f"tolerance rtol = {rtol!r} is invalid: below 1e-15 double precision "
+                         "cannot follow; use a value in [1e-15, 1)")
+
+
+class ChainSimulation:
+    """The chain hit by the impactor, integrated by DOP853 from t = 0 to ``t_stop``.
+
+    Args:
+        params: the chain (N, spring law, damping, contact).
+        material: "bistable" or "linear" (control).
+        impactor_mass_kg, impact_velocity_m_per_s: M and V (the impactor moves at -V).
+        rtol: relative tolerance; absolute tolerances are rtol times a scale per component
+            (|u2| for positions, max(V, 1e-3 V0) for velocities, max(KE_I, 1e-6 J) for D).
+        t_stop_s: end of the run (default T_s = 1.2 tau_l); steps never pass it.
+        track: which bodies' KE maxima are tracked: "all" (layers and impactor), "mid"
+            (layer N/2 only) or "none".
+    """
+
+    def __init__(self, params: ChainParameters, material: str, impactor_mass_kg: float,
+                 impact_velocity_m_per_s: float, rtol: float = DEFAULT_RTOL,
+                 t_stop_s: float | None = None, track: str = "all",
+                 max_steps: int = DEFAULT_MAX_STEPS):
+        if material not in MATERIALS:
+            raise ValueError(f"material = {material!r} is invalid: use one of {MATERIALS}")
+        validate_impact(impactor_mass_kg, impact_velocity_m_per_s)
+        validate_rtol(rtol)
+        if t_stop_s is None:
+            t_stop_s = params.T_s_s
+        if not (math.isfinite(t_stop_s) and t_stop_s > 0):
+            raise ValueError(f"t_stop_s = {t_stop_s!r} is invalid: must be a finite number > 0")
+        if track not in ("all", "mid", "none"):
+            raise ValueError(f"track = {track!r} is invalid: use 'all', 'mid' or 'none'")
+        self.params = params
+        self.material = material
+        self.mass = float(impactor_mass_kg)
+        self.velocity = float(impact_velocity_m_per_s)
+        self.rtol = float(rtol)
+        self.t_stop = float(t_stop_s)
+        self.track = track
+        self.max_steps = int(max_steps)
+        n = self.n = params.n_layers
+        self.mid = n // 2  # layer N/2, 1-based; body index mid-1
+        self._p = parameter_vector(params, self.mass, material)
+        ns = state_size(n)
+        v_scale = max(self.velocity, 1e-3 * params.V0_m_per_s)
+        ke_i = 0.5 * self.mass * self.velocity ** 2
+        self._atol = np.empty(ns)
+        self._atol[: n + 1] = self.rtol * abs(params.u2_m)
+        self._atol[n + 1: 2 * n + 2] = self.rtol * v_scale
+        self._atol[2 * n + 2] = self.rtol * max(ke_i, 1e-6)
+        if track == "all":
+            self._lo, self._hi = 0, n + 1
+        elif track == "mid":
+            self._lo, self._hi = self.mid - 1, self.mid
+        else:
+            self._lo, self._hi = 0, 0
+        self.reset()
+
+    # -- lifecycle -------------------------------------------------------------------
+    def reset(self, x0: np.ndarray | None = None) -> None:
+        """Back to the instant of impact (t = 0), or to the given initial state x0 (tests)."""
+        n = self.n
+        ns = state_size(n)
+        if x0 is None:
+            self.x = np.zeros(ns)
+            self.x[2 * n + 1] = -self.velocity
+        else:
+            self.x = np.array(x0, dtype=float, copy=True)
+            if self.x.shape != (ns,):
+                raise ValueError(f"x0 has shape {self.x.shape}: expected ({ns},)")
+        self.x_old = self.x.copy()
+        self.f = np.empty(ns)
+        rhs(self.x, self._p, n, self.f)
+        self.K = np.zeros((_dp.N_STAGES_EXTENDED, ns))
+        self.F = np.zeros((_dp.INTERPOLATOR_POWER, ns))
+        self.sv = np.zeros(_dp.N_SV)
+        self.sv[_dp.SV_T_STOP] = self.t_stop
+        self.sv[_dp.SV_RTOL] = self.rtol
+        self.sv[_dp.SV_MAX_STEPS] = self.max_steps
+        self.sv[_dp.SV_E0] = sum(energy_terms(self.x, self._p, n))
+        self.sv[_dp.SV_H_NEXT] = _dp.initial_step(self.x, self.f, self._atol, self.rtol,
+                                                  self._p, n, self.t_stop)
+        self.sv[_dp.SV_NFEV] = 2
+        masses = np.full(n + 1, self.params.m_kg)
+        masses[n] = self.mass
+        self.ke_max = np.zeros(n + 1)
+        self.ke_max[self._lo:self._hi] = (0.5 * masses * self.x[n + 1:2 * n + 2] ** 2)[self._lo:self._hi]
+        self.t_at_max = np.zeros(n + 1)
+        self.ke_max_prev = self.ke_max.copy()
+        self.t_at_max_prev = self.t_at_max.copy()
+        self._masses = masses
+        self._t_out = np.empty(0)
+        self._y_out = np.empty((0, ns))
+        self._out_pos = np.zeros(1, dtype=np.int64)
+
+    def request_outputs(self, times) -> None:
+        """Record the full state at these times (ascending, within [t, t_stop]) as steps pass."""
+        times = np.ascontiguousarray(times, dtype=float)
+        if times.size and (np.any(np.diff(times) < 0) or times[0] < 0 or times[-1] > self.t_stop):
+            raise ValueError("output times must be ascending and within [0, t_stop]")
+        self._t_out = times
+        self._y_out = np.full((times.size, self.x.size), np.nan)
+        self._out_pos[0] = 0
+        while self._out_pos[0] < times.size and times[self._out_pos[0]] <= self.t:
+            self._y_out[self._out_pos[0]] = self.state_at(times[self._out_pos[0]])
+            self._out_pos[0] += 1
+
+    @property
+    def t(self) -> float:
+        """The integrator's time (the end of its last step) [s]."""
+        return float(self.sv[_dp.SV_T])
+
+    def advance_to(self, t_target: float) -> int:
+        """Integrate until t >= t_target (or t_stop). Raises IntegrationError on failure."""
+        status = _dp.advance(
+            float(t_target), self.x, self.x_old, self.f, self.K, self.F, self._atol, self._p,
+            self.n, self.sv, _dp.A, _dp.B, _dp.E3, _dp.E5, _dp.D,
+            self.ke_max, self.t_at_max, self.ke_max_prev, self.t_at_max_prev,
+            self._lo, self._hi, self._t_out, self._y_out, self._out_pos)
+        if status < 0:
+            raise IntegrationError(
+                f"integration failed at t = {self.t:.9g} s ({self.material}, M = {self.mass:g} kg, "
+                f"V = {self.velocity:g} m/s, rtol = {self.rtol:g}): {_STATUS_TEXT[status]}")
+        return status
+
+    def run(self) -> "ChainSimulation":
+        """Integrate to t_stop."""
+        self.advance_to(self.t_stop)
+        return self
+
+    # -- queries -----------------------------------------------------------------------
+    def state_at(self, t_query: float) -> np.ndarray:
+        """State vector at t_query, which must lie in the last step [t_old, t]."""
+        out = np.empty_like(self.x)
+        if t_query < self.sv[_dp.SV_T_OLD] - 1e-15 * max(1.0, abs(t_query)):
+            raise ValueError(f"t = {t_query} precedes the last step [{self.sv[_dp.SV_T_OLD]}, {self.t}]")
+        _dp.interpolate(float(t_query), self.x, self.x_old, self.f, self.K, self.F, self._p,
+                        self.n, self.sv, _dp.A, _dp.D, out)
+        return out
+
+    def ke_max_until(self, t_query: float, body: int) -> tuple[float, float]:
+        """(max KE, time of it) of a tracked body (0-based) over [0, t_query]; t_query in the last step."""
+        if not (self._lo <= body < self._hi):
+            raise ValueError(f"body {body} is not tracked (tracked: {self._lo}..{self._hi - 1})")
+        if t_query >= self.t or self.sv[_dp.SV_NACC] == 0:
+            return float(self.ke_max[body]), float(self.t_at_max[body])
+        best, t_best = float(self.ke_max_prev[body]), float(self.t_at_max_prev[body])
+        self.state_at(t_query)  # makes sure the interpolant of the last step exists
+        h = self.sv[_dp.SV_H_LAST]
+        theta_hi = (t_query - self.sv[_dp.SV_T_OLD]) / h
+        vpk, th = _dp.interval_peak(self.F, self.x_old, self.n + 1 + body, theta_hi)
+        ke = 0.5 * self._masses[body] * vpk * vpk
+        if ke > best:
+            best, t_best = ke, self.sv[_dp.SV_T_OLD] + th * h
+        return best, t_best
+
+    def energies(self, x: np.ndarray | None = None) -> dict:
+        """Energy terms [J] of state x (default: the current one) and the balance error."""
+        x = self.x if x is None else x
+        ek, es, ec, ed = energy_terms(x, self._p, self.n)
+        e0 = self.sv[_dp.SV_E0]
+        return {"kinetic": ek, "spring": es, "contact": ec, "dissipated": ed,
+                "initial": e0, "balance_error": abs(ek + es + ec + ed - e0) / (e0 if e0 > 0 else 1.0)}
+
+    @property
+    def energy_error_max(self) -> float:
+        """Largest relative departure of the energy balance over the completed steps."""
+        return float(self.sv[_dp.SV_EERR_MAX])
+
+    @property
+    def stats(self) -> dict:
+        return {"nfev": int(self.sv[_dp.SV_NFEV]), "n_accepted": int(self.sv[_dp.SV_NACC]),
+                "n_rejected": int(self.sv[_dp.SV_NREJ]),
+                "contact_changes": int(self.sv[_dp.SV_NCROSS])}
+
+    @property
+    def outputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times, states) recorded for request_outputs()."""
+        return self._t_out, self._y_out
+
+    # -- complete state, for FMU get/set state -------------------------------------------
+    _STATE_ARRAYS = ("x", "x_old", "f", "K", "F", "sv", "ke_max", "t_at_max", "ke_max_prev",
+                     "t_at_max_prev", "_t_out", "_y_out", "_out_pos")
+
+    def get_state(self) -> dict:
+        """Deep copy of everything that evolves in time."""
+        return {name: getattr(self, name).copy() for name in self._STATE_ARRAYS}
+
+    def set_state(self, state: dict) -> None:
+        """Restore a get_state() copy (it stays reusable)."""
+        for name in self._STATE_ARRAYS:
+            setattr(self, name, np.array(state[name], dtype=getattr(self, name).dtype, copy=True))

@@ -1,0 +1,4 @@
+"""python -m harness COMMAND ...: the project's commands (see README)."""
+from .cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,51 @@
+"""Derived nominal quantities against MODEL.md's values, and parameter validation."""
+import math
+
+import pytest
+
+from bistable_absorber import ChainParameters, UNDAMPED
+
+
+def rel(a, b):
+    return abs(a - b) / abs(b)
+
+
+@pytest.mark.parametrize("name, expected", [
+    ("u0_m", -1.2531515e-3), ("u2_m", -4.4912697e-3), ("V0_m_per_s", 3.5900709),
+    ("PE_J", 1.2101750), ("M0_kg", 0.18778985),
+])
+def test_derived_nominal_values_match_model_md_to_7_digits(name, expected):
+    assert rel(getattr(UNDAMPED, name), expected) < 5e-8
+
+
+def test_rounded_eps_variant_matches_model_md():
+    p = UNDAMPED.with_(eps_variant="paper")
+    assert rel(p.V0_m_per_s, 3.7243) < 5e-5
+    assert rel(p.M0_kg, 0.17487) < 5e-5
+
+
+def test_u0_is_where_stiffness_vanishes_and_u2_where_force_vanishes():
+    p = UNDAMPED
+    k = 3 * p.b3_N_per_m3 * p.u0_m ** 2 + 2 * p.b2_N_per_m2 * p.u0_m + p.b1_N_per_m
+    assert abs(k) < 1e-9 * p.b1_N_per_m
+    assert abs(p.spring_force(p.u2_m)) < 1e-9 * p.b1_N_per_m * abs(p.u2_m)
+    # u2 is a stable point (positive stiffness) and beyond the snap
+    assert p.u2_m < p.u0_m < 0
+
+
+def test_times_and_speeds():
+    p = UNDAMPED
+    assert rel(p.c0_m_per_s, 0.010 * math.sqrt(2.257e4 / 0.011)) < 1e-15
+    assert rel(p.tau_l_s, 100 * math.sqrt(0.011 / 2.257e4)) < 1e-15
+    assert rel(p.T_s_s, 0.0838) < 1e-3  # MODEL.md quotes 0.0838 s
+    assert rel(p.k_lin_N_per_m, 1.77 * 2.257e4) < 1e-15
+    assert rel(p.M0_kg / p.m_kg, 17.07) < 1e-3
+
+
+@pytest.mark.parametrize("field, value", [
+    ("m_kg", 0.0), ("m_kg", float("nan")), ("eta_Ns_per_m", -0.1), ("n_layers", 1),
+    ("K_c_N_per_m1p5", float("inf")), ("eps_variant", "rounded"),
+])
+def test_bad_parameters_are_rejected_with_the_value_named(field, value):
+    with pytest.raises(ValueError, match=field):
+        ChainParameters(**{field: value})
