@@ -1,0 +1,421 @@
+"""BistableAbsorber: the paper's bistable chain as an FMI 2.0 Co-Simulation slave (pythonfmu).
+
+This class only declares variables and maps the FMI lifecycle onto
+``bistable_absorber.simulation.ChainSimulation``; the numerics live in the core package,
+which the FMU bundles in its resources.
+
+When inputs are read: M and V are read once, at fmi2ExitInitializationMode (the instant of
+impact). A later fmi2SetReal that changes either is rejected: the value in use is kept, and
+a warning is logged naming the value that was refused. Parameters (fixed) likewise may only
+change before initialisation ends. fmi2Reset brings back a fresh instance.
+
+Communication steps: the integrator chooses its own steps and never clips them at
+communication points; values at a communication point come from the 7th-order dense output
+and the running maximum is tracked inside the step loop, so results do not depend on the
+communication step size.
+"""
+import hashlib
+import io
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+_HERE = Path(__file__).resolve().parent
+
+
+def _load_core():
+    """Import the bundled core from a stable per-user copy keyed by its content hash.
+
+    numba caches compiled code next to the source file; an FMU is unpacked into a new
+    temporary folder by most importers, which would force a recompilation (seconds) in every
+    new process. A copy at a fixed path keeps the cache valid across processes. The module is
+    loaded under its own name so that it never mixes with an installed ``bistable_absorber``.
+    """
+    import importlib.util
+    src = _HERE / "bistable_absorber"
+    digest = hashlib.sha256()
+    for f in sorted(src.glob("*.py")):
+        digest.update(f.name.encode() + f.read_bytes())
+    tag = digest.hexdigest()[:16]
+    name = f"bistable_absorber_fmu_{tag}"
+    if name in sys.modules:
+        return sys.modules[name]
+    base = Path(os.environ.get("BISTABLE_ABSORBER_CACHE")
+                or Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "bistable_absorber")
+    pkg = base / tag / "bistable_absorber"
+    try:
+        if not (pkg / "__init__.py").exists():
+            base.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(dir=base))
+            shutil.copytree(src, tmp / "bistable_absorber",
+                            ignore=shutil.ignore_patterns("__pycache__"))
+            try:
+                (base / tag).mkdir(exist_ok=True)
+                os.replace(tmp / "bistable_absorber", pkg)  # atomic: parallel processes are safe
+            except OSError:
+                pass  # another process won the race; its copy is identical
+            shutil.rmtree(tmp, ignore_errors=True)
+    except OSError:
+        pkg = src  # read-only home: run from the bundle (numba then compiles in memory)
+    spec = importlib.util.spec_from_file_location(name, pkg / "__init__.py",
+                                                  submodule_search_locations=[str(pkg)])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+_core = _load_core()
+_params_mod = sys.modules[_core.__name__ + ".parameters"]
+_sim_mod = sys.modules[_core.__name__ + ".simulation"]
+ChainParameters = _params_mod.ChainParameters
+ChainSimulation = _sim_mod.ChainSimulation
+IntegrationError = _sim_mod.IntegrationError
+DEFAULT_RTOL = _sim_mod.DEFAULT_RTOL
+
+MATERIAL_CODES = {0: "bistable", 1: "linear"}
+
+#: Units of the FMU's variables (FMI UnitDefinitions: name -> SI base-unit exponents).
+UNIT_DEFINITIONS = {
+    "kg": {"kg": 1}, "m": {"m": 1}, "s": {"s": 1}, "m/s": {"m": 1, "s": -1},
+    "N": {"kg": 1, "m": 1, "s": -2}, "J": {"kg": 1, "m": 2, "s": -2},
+    "N/m": {"kg": 1, "s": -2}, "N/m2": {"kg": 1, "m": -1, "s": -2},
+    # kg m^-1/2 s^-2 has a fractional exponent, which BaseUnit (integers) cannot express
+    "N/m3": {"kg": 1, "m": -2, "s": -2}, "N/m1.5": {},
+    "N.s/m": {"kg": 1, "s": -1}, "1": {},
+}
+
+
+def _load_scene(resources):
+    """The build-time scene (scene.json in the resources): N and which outputs exist."""
+    scene = {"n_layers": 100, "ke_per_layer": True, "strain_per_layer": False,
+             "ke_max_per_layer": False}
+    if resources:
+        path = Path(resources) / "scene.json"
+        if path.exists():
+            scene.update(json.loads(path.read_text()))
+    return scene
+
+
+class BistableAbsorber(Fmi2Slave):
+    author = "bistable-absorber project"
+    description = ("Bistable-metamaterial impact absorber: a chain of N masses joined by cubic "
+                   "bistable springs with intersite damping, a wall, and a rigid impactor behind "
+                   "a Hertz contact (Fancher et al.; MODEL.md)")
+    version = "0.1.0"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.scene = _load_scene(self.resources)
+        n = self.n_layers = int(self.scene["n_layers"])
+        defaults = ChainParameters(n_layers=n)
+        self._defaults = defaults
+        self.units = {}
+        self.default_experiment = DefaultExperiment(
+            start_time=0.0, stop_time=defaults.T_s_s, step_size=defaults.T_s_s / 1000,
+            tolerance=DEFAULT_RTOL)
+        # parameters and inputs
+        self.material = 0
+        self.eta = defaults.eta_Ns_per_m
+        self.b1, self.b2, self.b3 = defaults.b1_N_per_m, defaults.b2_N_per_m2, defaults.b3_N_per_m3
+        self.k_lin = defaults.k_lin_N_per_m
+        self.m = defaults.m_kg
+        self.K_c = defaults.K_c_N_per_m1p5
+        self.a = defaults.a_m
+        self.tolerance = DEFAULT_RTOL
+        self.M = defaults.M0_kg
+        self.V = defaults.V0_m_per_s
+        self._tolerance_set = False
+        self._setup = {"start": 0.0, "stop": None, "tolerance": None}
+        self._sim = None
+        self._t_start = 0.0
+        self._out = None
+        self._register_all()
+
+    # -- variables ------------------------------------------------------------------
+    def _real(self, name, unit, description, causality, variability=None, getter=None,
+              setter=None, initial=None):
+        self.units[name] = unit
+        self.register_variable(Real(name, causality=causality, variability=variability,
+                                    description=description, getter=getter, setter=setter,
+                                    initial=initial))
+
+    def _register_all(self):
+        P, CP, IN, OUT = (Fmi2Causality.parameter, Fmi2Causality.calculatedParameter,
+                          Fmi2Causality.input, Fmi2Causality.output)
+        fixed, cont = Fmi2Variability.fixed, Fmi2Variability.continuous
+        n = self.n_layers
+        self.register_variable(Integer(
+            "material", causality=P, variability=fixed,
+            description="0 = bistable (the paper's cubic fit F_L), 1 = linear control (k_lin u)",
+            setter=lambda v: self._set_param("material", int(v))))
+        for name, unit, desc in (
+            ("eta", "N.s/m", "intersite damping (paper: 0 undamped, 0.164 damped)"),
+            ("b1", "N/m", "linear coefficient of F_L(u) = b3 u^3 + b2 u^2 + b1 u"),
+            ("b2", "N/m2", "quadratic coefficient of F_L"),
+            ("b3", "N/m3", "cubic coefficient of F_L"),
+            ("k_lin", "N/m", "stiffness of the linear control material (default 1.77 b1)"),
+            ("m", "kg", "layer mass"),
+            ("K_c", "N/m1.5", "Hertz contact constant: force K_c [d]_+^{3/2}"),
+            ("a", "m", "cell length (scales the strain outputs only)"),
+            ("tolerance", "1", "relative tolerance of the integrator, in (0, 1); "
+                               "fmi2SetupExperiment's tolerance is used unless this is set"),
+        ):
+            self._real(name, unit, desc, P, fixed, setter=lambda v, k=name: self._set_param(k, float(v)))
+        self._real("M", "kg", "impactor mass (read at initialisation)", IN, cont,
+                   setter=lambda v: self._set_input("M", v))
+        self._real("V", "m/s", "impact speed toward the wall (read at initialisation)", IN, cont,
+                   setter=lambda v: self._set_input("V", v))
+        d = self._defaults
+        self.register_variable(Integer("N", causality=CP, variability=fixed,
+                                       description="number of layers (chosen at build time)",
+                                       getter=lambda: n))
+        for name, unit, desc, fn in (
+            ("M0", "kg", "nominal impactor mass 2 PE / V0^2", lambda: self._chain().M0_kg),
+            ("V0", "m/s", "nominal impact velocity 2 c0 |eps0|", lambda: self._chain().V0_m_per_s),
+            ("tau_l", "s", "linear transit time N sqrt(m/b1)", lambda: self._chain().tau_l_s),
+            ("T_s", "s", "the paper's duration 1.2 tau_l", lambda: self._chain().T_s_s),
+        ):
+            self._real(name, unit, desc, CP, fixed, getter=fn, initial=Fmi2Initial.calculated)
+        outputs = [
+            ("KE_mid", "J", f"kinetic energy of layer N/2 = {n // 2}", lambda: self._o("ke")[n // 2 - 1]),
+            ("KE_mid_max", "J", "running continuous-time maximum of KE_mid", lambda: self._o("ke_mid_max")),
+            ("t_KE_mid_max", "s", "time of KE_mid_max", lambda: self._o("t_ke_mid_max")),
+            ("KE_impactor", "J", "kinetic energy of the impactor", lambda: self._o("ke")[n]),
+            ("y_impactor", "m", "impactor displacement (positive away from the wall)", lambda: self._o("x")[n]),
+            ("v_impactor", "m/s", "impactor velocity (negative toward the wall)", lambda: self._o("x")[2 * n + 1]),
+            ("contact_force", "N", "Hertz contact force K_c [d]_+^{3/2}", lambda: self._o("fc")),
+            ("contact_overlap", "m", "overlap d = y_N - y_impactor (contact if > 0)", lambda: self._o("d")),
+            ("E_kinetic", "J", "kinetic energy of layers and impactor", lambda: self._o("ek")),
+            ("E_spring", "J", "energy stored in the layer springs", lambda: self._o("es")),
+            ("E_contact", "J", "energy stored in the contact, 2/5 K_c d^{5/2}", lambda: self._o("ec")),
+            ("E_dissipated", "J", "energy dissipated by the dashpots", lambda: self._o("ed")),
+            ("energy_error", "1", "largest relative departure of the energy balance over the "
+                                  "integrator's completed steps", lambda: self._o("eerr")),
+        ]
+        for name, unit, desc, fn in outputs:
+            self._real(name, unit, desc, OUT, cont, getter=fn)
+        if self.scene["ke_per_layer"]:
+            for i in range(n):
+                self._real(f"KE[{i + 1}]", "J", f"kinetic energy of layer {i + 1} (1 = at the wall)",
+                           OUT, cont, getter=lambda i=i: self._o("ke")[i])
+        if self.scene["ke_max_per_layer"]:
+            for i in range(n):
+                self._real(f"KE_max[{i + 1}]", "J", f"running maximum of KE[{i + 1}]",
+                           OUT, cont, getter=lambda i=i: self._o("ke_max")[i])
+        if self.scene["strain_per_layer"]:
+            for i in range(n):
+                self._real(f"strain[{i + 1}]", "1", f"strain u_{i + 1} / a of spring {i + 1}",
+                           OUT, cont, getter=lambda i=i: self._o("strain")[i])
+        self.register_variable(Integer("solver_steps", causality=OUT,
+                                       variability=Fmi2Variability.discrete,
+                                       description="accepted integrator steps so far",
+                                       getter=lambda: int(self._sim.stats["n_accepted"]) if self._sim else 0))
+
+    # -- setters ------------------------------------------------------------------------
+    def _set_param(self, name, value):
+        if self._sim is not None:
+            if value != getattr(self, name):
+                raise ValueError(f"parameter {name} cannot change after initialisation "
+                                 f"(in use: {getattr(self, name)!r}, refused: {value!r}); "
+                                 "use fmi2Reset to start over")
+            return
+        if name == "material" and value not in MATERIAL_CODES:
+            raise ValueError(f"material = {value!r} is invalid: use 0 (bistable) or 1 (linear)")
+        if name != "material":
+            if not math.isfinite(value):
+                raise ValueError(f"parameter {name} = {value!r} is invalid: must be a finite number")
+            if name == "tolerance":
+                _sim_mod.validate_rtol(value)
+                self._tolerance_set = True
+            elif name == "eta" and value < 0:
+                raise ValueError(f"eta = {value!r} is invalid: must be >= 0")
+            elif name not in ("b2", "eta") and value <= 0:
+                raise ValueError(f"parameter {name} = {value!r} is invalid: must be > 0")
+        setattr(self, name, value)
+
+    def _set_input(self, name, value):
+        value = float(value)
+        if self._sim is None:
+            if name == "M":
+                _sim_mod.validate_impact(value, 0.0)
+            else:
+                _sim_mod.validate_impact(1.0, value)
+            setattr(self, name, value)
+        elif value != getattr(self, name):
+            self.log(f"input {name} = {value!r} refused: {name} is read once, at the instant of "
+                     f"impact (initialisation); the run keeps {name} = {getattr(self, name)!r}. "
+                     "Use fmi2Reset to start a new impact.", Fmi2Status.warning)
+
+    # -- lifecycle ----------------------------------------------------------------------
+    def _chain(self):
+        return ChainParameters(b1_N_per_m=self.b1, b2_N_per_m2=self.b2, b3_N_per_m3=self.b3,
+                               k_lin_N_per_m=self.k_lin, m_kg=self.m, K_c_N_per_m1p5=self.K_c,
+                               a_m=self.a, eta_Ns_per_m=self.eta, n_layers=self.n_layers)
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        for name, value in (("startTime", start_time), ("stopTime", stop_time)):
+            if value is not None and not math.isfinite(value):
+                raise ValueError(f"fmi2SetupExperiment: {name} = {value!r} is invalid: must be finite")
+        if stop_time is not None and stop_time <= start_time:
+            raise ValueError(f"fmi2SetupExperiment: stopTime = {stop_time!r} must be > startTime = {start_time!r}")
+        if tolerance is not None:
+            _sim_mod.validate_rtol(tolerance)
+        self._setup = {"start": float(start_time), "stop": stop_time, "tolerance": tolerance}
+
+    def exit_initialization_mode(self):
+        # A ValueError here names the bad value; pythonfmu logs it and returns an error status.
+        rtol = self.tolerance
+        if not self._tolerance_set and self._setup["tolerance"] is not None:
+            rtol = float(self._setup["tolerance"])
+        stop = self._setup["stop"]
+        t_stop = math.inf if stop is None else float(stop) - self._setup["start"]
+        self._t_start = self._setup["start"]
+        self._make_sim(rtol, t_stop)
+        self._update_outputs(0.0)
+
+    def _make_sim(self, rtol, t_stop):
+        self._sim = ChainSimulation(self._chain(), MATERIAL_CODES[self.material], self.M, self.V,
+                                    rtol=rtol, t_stop_s=t_stop,
+                                    track="all" if self.scene["ke_max_per_layer"] else "mid")
+
+    def do_step(self, current_time, step_size):
+        sim = self._sim
+        if sim is None:
+            self.log("fmi2DoStep called before initialisation", Fmi2Status.error)
+            return False
+        t_target = current_time + step_size - self._t_start
+        if not (math.isfinite(t_target) and step_size >= 0):
+            self.log(f"fmi2DoStep: communication step {step_size!r} at t = {current_time!r} is invalid",
+                     Fmi2Status.error)
+            return False
+        if t_target > sim.t_stop * (1 + 1e-12) + 1e-300:
+            self.log(f"fmi2DoStep: t = {current_time + step_size!r} is past stopTime "
+                     f"({sim.t_stop + self._t_start!r})", Fmi2Status.error)
+            return False
+        try:
+            sim.advance_to(min(t_target, sim.t_stop))
+        except IntegrationError as exc:
+            self.log(str(exc), Fmi2Status.discard)
+            return False
+        self._update_outputs(min(t_target, sim.t_stop))
+        return True
+
+    def _update_outputs(self, t):
+        sim = self._sim
+        n = self.n_layers
+        x = sim.state_at(t)
+        masses = sim._masses
+        ke = 0.5 * masses * x[n + 1:2 * n + 2] ** 2
+        e = sim.energies(x)
+        d = x[n - 1] - x[n]
+        ke_mid_max, t_mid_max = sim.ke_max_until(t, sim.mid - 1)
+        out = {"x": x, "ke": ke, "ke_mid_max": ke_mid_max, "t_ke_mid_max": t_mid_max + self._t_start,
+               "d": d, "fc": self.K_c * d ** 1.5 if d > 0 else 0.0,
+               "ek": e["kinetic"], "es": e["spring"], "ec": e["contact"], "ed": e["dissipated"],
+               "eerr": sim.energy_error_max}
+        if self.scene["strain_per_layer"]:
+            out["strain"] = np.diff(x[:n], prepend=0.0) / self.a
+        if self.scene["ke_max_per_layer"]:
+            out["ke_max"] = np.array([sim.ke_max_until(t, b)[0] for b in range(n)])
+        self._out = out
+        self._t_now = t
+
+    def _o(self, key):
+        if self._out is None:  # before initialisation: the instant of impact
+            n = self.n_layers
+            x = np.zeros(2 * n + 3)
+            x[2 * n + 1] = -self.V
+            ke = np.zeros(n + 1)
+            ke[n] = 0.5 * self.M * self.V ** 2
+            early = {"x": x, "ke": ke, "ke_mid_max": 0.0, "t_ke_mid_max": 0.0, "d": 0.0, "fc": 0.0,
+                     "ek": ke[n], "es": 0.0, "ec": 0.0, "ed": 0.0, "eerr": 0.0,
+                     "strain": np.zeros(n), "ke_max": ke[:n]}
+            return early[key]
+        return self._out[key]
+
+    # -- model description: what pythonfmu leaves out -----------------------------------
+    def to_xml(self, model_options=dict()):
+        """pythonfmu's modelDescription plus units, UnitDefinitions and InitialUnknowns."""
+        from xml.etree.ElementTree import Element, SubElement
+        root = super().to_xml(model_options)
+        units = SubElement(root, "UnitDefinitions")
+        for name, exps in UNIT_DEFINITIONS.items():
+            unit = SubElement(units, "Unit", {"name": name})
+            if exps:
+                SubElement(unit, "BaseUnit", {k: str(v) for k, v in exps.items()})
+        # FMI 2.0 fixes the order of the children of fmiModelDescription
+        root.remove(units)
+        root.insert(list(root).index(root.find("CoSimulation")) + 1, units)
+        initial_unknowns = []
+        for index, sv in enumerate(root.find("ModelVariables"), start=1):
+            real = sv.find("Real")
+            if real is not None and sv.get("name") in self.units:
+                real.set("unit", self.units[sv.get("name")])
+            causality, initial = sv.get("causality"), sv.get("initial")
+            if causality == "calculatedParameter" or (
+                    causality == "output" and initial in (None, "approx", "calculated")):
+                initial_unknowns.append(index)
+        structure = root.find("ModelStructure")
+        outputs = structure.find("Outputs")
+        if outputs is not None:  # outputs depend on the state only, not directly on inputs
+            for unknown in outputs:
+                unknown.set("dependencies", "")
+        node = SubElement(structure, "InitialUnknowns")
+        for index in initial_unknowns:
+            SubElement(node, "Unknown", {"index": str(index)})
+        return root
+
+    # -- complete state (rollback by a master) ---------------------------------------------
+    _PARAMS = ("material", "eta", "b1", "b2", "b3", "k_lin", "m", "K_c", "a", "tolerance", "M", "V")
+
+    def _get_fmu_state(self):
+        sim = self._sim
+        return {"params": {k: getattr(self, k) for k in self._PARAMS},
+                "tolerance_set": self._tolerance_set, "setup": dict(self._setup),
+                "t_start": self._t_start,
+                "rtol": None if sim is None else sim.rtol,
+                "t_stop": None if sim is None else sim.t_stop,
+                "t_now": None if sim is None else self._t_now,
+                "sim": None if sim is None else sim.get_state()}
+
+    def _set_fmu_state(self, state):
+        for k, v in state["params"].items():
+            setattr(self, k, v)
+        self._tolerance_set = bool(state["tolerance_set"])
+        self._setup = dict(state["setup"])
+        self._t_start = float(state["t_start"])
+        if state["sim"] is None:
+            self._sim, self._out = None, None
+            return
+        self._make_sim(float(state["rtol"]), float(state["t_stop"]))
+        self._sim.set_state(state["sim"])
+        self._update_outputs(float(state["t_now"]))
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        """Serialise without pickle: arrays to .npz, the small rest to JSON."""
+        buf = io.BytesIO()
+        arrays = {} if state["sim"] is None else {f"sim.{k}": v for k, v in state["sim"].items()}
+        meta = {k: v for k, v in state.items() if k != "sim"}
+        meta["has_sim"] = state["sim"] is not None
+        np.savez(buf, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
+        return buf.getvalue()
+
+    @staticmethod
+    def _fmu_state_from_bytes(data):
+        with np.load(io.BytesIO(bytes(data)), allow_pickle=False) as z:
+            meta = json.loads(z["__meta__"].tobytes().decode())
+            sim = {k[4:]: z[k].copy() for k in z.files if k.startswith("sim.")}
+        has_sim = meta.pop("has_sim")
+        meta["sim"] = sim if has_sim else None
+        return meta

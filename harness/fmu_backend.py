@@ -1,0 +1,126 @@
+"""Drive the absorber FMU through fmpy: extract once, instantiate once, fmi2Reset between runs.
+
+    fmu = AbsorberFMU()                      # dist/BistableAbsorber.fmu by default
+    res = fmu.run(M, V, material="bistable", eta=0.0, rtol=1e-12)
+    res["KE_mid_max"], res["energy_error"]
+
+(fmpy and the FMU's Python share one interpreter per process; one instance per process is
+reused for every run, which also avoids loading the FMU's library twice.)
+"""
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+from fmpy import extract, read_model_description
+from ctypes import byref
+
+from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+
+from bistable_absorber import UNDAMPED
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_FMU = ROOT / "dist" / "BistableAbsorber.fmu"
+MATERIAL_CODE = {"bistable": 0, "linear": 1}
+
+
+class FMUError(RuntimeError):
+    """An FMI call failed; the message carries the FMU's log."""
+
+
+class AbsorberFMU:
+    """One extracted, instantiated absorber FMU, reused for many runs."""
+
+    def __init__(self, path: str | Path | None = None, instance_name: str = "absorber"):
+        self.path = Path(path or DEFAULT_FMU)
+        if not self.path.exists():
+            raise FileNotFoundError(f"{self.path} does not exist: build it with `python build_fmu.py`")
+        self.md = read_model_description(str(self.path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.unzipdir = extract(str(self.path))
+        self.messages: list[tuple[int, str]] = []
+        self._logger = fmi2CallbackLoggerTYPE(self._log)  # keep a reference: C holds it
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = self._logger
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:  # fmpy's proxy expands printf-style arguments of the variadic logger
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(byref(callbacks))
+        except Exception:
+            pass
+        self._callbacks = callbacks
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=instance_name)
+        self.fmu.instantiate(callbacks=callbacks, loggingOn=True)
+        self.n_layers = int(self.fmu.getInteger([self.vr["N"]])[0])
+
+    def _log(self, env, instance, status, category, message):
+        self.messages.append((int(status), message.decode(errors="replace")))
+
+    def close(self) -> None:
+        try:
+            self.fmu.terminate()
+        except Exception:
+            pass
+        self.fmu.freeInstance()
+        shutil.rmtree(self.unzipdir, ignore_errors=True)
+
+    # -- one run --------------------------------------------------------------------
+    def run(self, mass_kg: float, velocity_m_per_s: float, material: str = "bistable",
+            eta: float = 0.0, rtol: float | None = None, stop_time: float | None = None,
+            step_size: float | None = None, outputs=("KE_mid_max", "energy_error")) -> dict:
+        """Initialise, step to stop_time (default T_s) with step_size (default: one step),
+        read the outputs, and fmi2Reset. Raises FMUError with the FMU's log on failure."""
+        fmu, vr = self.fmu, self.vr
+        if stop_time is None:
+            stop_time = UNDAMPED.with_(n_layers=self.n_layers).T_s_s
+        step_size = stop_time if step_size is None else step_size
+        self.messages.clear()
+        try:
+            fmu.setupExperiment(tolerance=rtol, startTime=0.0, stopTime=stop_time)
+            fmu.setInteger([vr["material"]], [MATERIAL_CODE[material]])
+            fmu.setReal([vr["eta"], vr["M"], vr["V"]], [eta, mass_kg, velocity_m_per_s])
+            fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+            n_steps = max(1, int(math.ceil(stop_time / step_size - 1e-9)))
+            t = 0.0
+            for k in range(n_steps):
+                h = min(step_size, stop_time - t) if k < n_steps - 1 else stop_time - t
+                fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+                t += h
+            values = dict(zip(outputs, fmu.getReal([vr[name] for name in outputs])))
+        except Exception as exc:
+            log = "; ".join(msg for _, msg in self.messages)
+            try:
+                fmu.reset()
+            except Exception:
+                pass
+            raise FMUError(f"{exc}: {log}") from exc
+        fmu.reset()
+        return values
+
+
+_INSTANCES: dict[str, AbsorberFMU] = {}
+
+
+def shared_fmu(fmu_path=None) -> AbsorberFMU:
+    """The process's instance for this FMU path (created on first use)."""
+    key = str(Path(fmu_path or DEFAULT_FMU).resolve())
+    if key not in _INSTANCES:
+        _INSTANCES[key] = AbsorberFMU(key)
+    return _INSTANCES[key]
+
+
+def fmu_pair(mass_kg: float, velocity_m_per_s: float, eta: float = 0.0, rtol: float = 1e-12,
+             fmu_path=None) -> dict:
+    """Both materials through the FMU; the same keys as bistable_absorber.scene.impact_pair."""
+    fmu = shared_fmu(fmu_path)
+    runs = {mat: fmu.run(mass_kg, velocity_m_per_s, mat, eta=eta, rtol=rtol)
+            for mat in ("bistable", "linear")}
+    b, lin = runs["bistable"]["KE_mid_max"], runs["linear"]["KE_mid_max"]
+    return {"ke_mid_max_bistable": b, "ke_mid_max_linear": lin,
+            "energy_error": max(r["energy_error"] for r in runs.values())}

@@ -1,0 +1,244 @@
+"""The FMU through fmpy: model description, agreement with the core, state, reset, bad input."""
+import resource
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
+
+from bistable_absorber import UNDAMPED
+from bistable_absorber.scene import run_scene
+from harness.fmu_backend import AbsorberFMU, FMUError
+
+M0, V0, T_S = UNDAMPED.M0_kg, UNDAMPED.V0_m_per_s, UNDAMPED.T_s_s
+
+
+@pytest.fixture(scope="module")
+def fmu(default_fmu):
+    return AbsorberFMU(default_fmu, instance_name="default")
+
+
+@pytest.fixture(scope="module")
+def small(small_fmu):
+    return AbsorberFMU(small_fmu, instance_name="small")
+
+
+def _init(f, M=M0, V=V0, material=0, rtol=1e-10, stop=T_S, eta=0.0, tolerance_parameter=None):
+    f.messages.clear()
+    f.fmu.setupExperiment(tolerance=rtol, startTime=0.0, stopTime=stop)
+    if tolerance_parameter is not None:
+        f.fmu.setReal([f.vr["tolerance"]], [tolerance_parameter])
+    f.fmu.setInteger([f.vr["material"]], [material])
+    f.fmu.setReal([f.vr["M"], f.vr["V"], f.vr["eta"]], [M, V, eta])
+    f.fmu.enterInitializationMode()
+    f.fmu.exitInitializationMode()
+
+
+def _reals(f, names):
+    return np.array(f.fmu.getReal([f.vr[n] for n in names]))
+
+
+def test_validation_finds_no_problem_in_default_and_sweep_builds(default_fmu, sweep_fmu):
+    assert validate_fmu(str(default_fmu)) == []
+    assert validate_fmu(str(sweep_fmu)) == []
+
+
+def test_model_description_is_complete(default_fmu, sweep_fmu):
+    md = read_model_description(str(default_fmu))
+    names = [v.name for v in md.modelVariables]
+    assert [f"KE[{i}]" for i in range(1, 101)] == [n for n in names if n.startswith("KE[")]
+    for v in md.modelVariables:
+        if v.type == "Real":
+            assert v.unit, f"{v.name} has no unit"
+            assert v.description
+    assert {u.name for u in md.unitDefinitions} >= {"kg", "m/s", "J", "N", "s"}
+    assert float(md.defaultExperiment.stopTime) == pytest.approx(T_S)
+    assert float(md.defaultExperiment.tolerance) > 0
+    outputs = {v.name for v in md.modelVariables if v.causality == "output"}
+    assert {u.variable.name for u in md.outputs} == outputs
+    assert {u.variable.name for u in md.initialUnknowns} >= outputs | {"M0", "V0", "T_s"}
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert md.coSimulation.canHandleVariableCommunicationStepSize
+    inputs = {v.name: v for v in md.modelVariables if v.causality == "input"}
+    assert set(inputs) == {"M", "V"}
+    assert float(inputs["M"].start) == pytest.approx(M0) and float(inputs["V"].start) == pytest.approx(V0)
+    sweep = read_model_description(str(sweep_fmu))
+    assert not any("[" in v.name for v in sweep.modelVariables)  # a scene models only what it needs
+    assert len(sweep.modelVariables) < 40
+
+
+@pytest.mark.parametrize("n_steps", [1, 7, 1000])
+@pytest.mark.parametrize("material", ["bistable", "linear"])
+def test_fmu_equals_core_at_any_communication_step(fmu, material, n_steps):
+    rtol = 1e-10
+    core = run_scene(M0, V0, material, rtol=rtol, outputs=("ke_mid_max", "energy"))
+    res = fmu.run(M0, V0, material, rtol=rtol, step_size=T_S / n_steps,
+                  outputs=("KE_mid_max", "energy_error", "E_dissipated"))
+    assert res["KE_mid_max"] == core.ke_mid_max_J  # the same step sequence, bit for bit
+    assert res["energy_error"] == core.energy_error
+    assert res["energy_error"] < 1e-8
+
+
+def test_outputs_are_physical_and_consistent(fmu):
+    _init(fmu, rtol=1e-10)
+    names = ["E_kinetic", "E_spring", "E_contact", "E_dissipated", "KE_impactor", "KE_mid",
+             "contact_force", "contact_overlap", "y_impactor", "v_impactor"]
+    e0 = 0.5 * M0 * V0 ** 2
+    initial = dict(zip(names, _reals(fmu, names)))
+    assert initial["KE_impactor"] == pytest.approx(e0) and initial["v_impactor"] == pytest.approx(-V0)
+    for k in range(1, 51):
+        fmu.fmu.doStep(currentCommunicationPoint=(k - 1) * T_S / 50, communicationStepSize=T_S / 50)
+        v = dict(zip(names, _reals(fmu, names)))
+        total = v["E_kinetic"] + v["E_spring"] + v["E_contact"] + v["E_dissipated"]
+        assert total == pytest.approx(e0, rel=1e-7)  # dense-output state at the comm point
+        if v["contact_overlap"] > 0:
+            assert v["contact_force"] == pytest.approx(8.51e8 * v["contact_overlap"] ** 1.5)
+        else:
+            assert v["contact_force"] == 0.0
+        ke = np.array(fmu.fmu.getReal([fmu.vr[f"KE[{i}]"] for i in range(1, 101)]))
+        assert ke[49] == v["KE_mid"]
+        assert v["E_kinetic"] == pytest.approx(ke.sum() + v["KE_impactor"], rel=1e-12)
+    fmu.fmu.reset()
+
+
+def test_tolerance_from_setup_experiment_takes_effect_and_parameter_overrides(small):
+    counts = {}
+    for rtol in (1e-6, 1e-11):
+        _init(small, rtol=rtol, stop=0.01)
+        small.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.01)
+        counts[rtol] = small.fmu.getInteger([small.vr["solver_steps"]])[0]
+        small.fmu.reset()
+    assert counts[1e-11] > 2 * counts[1e-6]
+    # an explicitly set 'tolerance' parameter wins over fmi2SetupExperiment's
+    _init(small, rtol=1e-11, stop=0.01, tolerance_parameter=1e-6)
+    small.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.01)
+    assert small.fmu.getInteger([small.vr["solver_steps"]])[0] == counts[1e-6]
+    small.fmu.reset()
+
+
+ALL_SMALL = ["KE_mid_max", "E_kinetic", "y_impactor", "energy_error"] + \
+    [f"KE[{i}]" for i in range(1, 11)] + [f"strain[{i}]" for i in range(1, 11)] + \
+    [f"KE_max[{i}]" for i in range(1, 11)]
+
+
+def _run_on(f, t0, t1, n):
+    h = (t1 - t0) / n
+    for k in range(n):
+        f.fmu.doStep(currentCommunicationPoint=t0 + k * h, communicationStepSize=h)
+    return _reals(f, ALL_SMALL)
+
+
+def test_get_set_state_mid_run_restores_everything(small):
+    T = UNDAMPED.with_(n_layers=10).T_s_s
+    _init(small, M=0.02, V=V0, stop=T)
+    _run_on(small, 0.0, 0.4 * T, 13)
+    state = small.fmu.getFMUstate()
+    first = _run_on(small, 0.4 * T, T, 17)
+    small.fmu.setFMUstate(state)
+    again = _run_on(small, 0.4 * T, T, 17)
+    np.testing.assert_array_equal(first, again)
+    # through serialisation
+    small.fmu.setFMUstate(state)
+    blob = small.fmu.serializeFMUstate(state)
+    small.fmu.freeFMUstate(state)
+    _run_on(small, 0.4 * T, 0.7 * T, 3)  # wander off, then come back from the bytes
+    restored = small.fmu.deSerializeFMUstate(blob)
+    small.fmu.setFMUstate(restored)
+    np.testing.assert_array_equal(first, _run_on(small, 0.4 * T, T, 17))
+    small.fmu.freeFMUstate(restored)
+    small.fmu.reset()
+
+
+def test_reset_and_rerun_is_identical_and_does_not_leak(small):
+    T = 2e-3  # a short run: this checks the lifecycle, not the physics
+
+    def cycle():
+        _init(small, M=0.05, V=2.0, stop=T)
+        small.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=T)
+        out = _reals(small, ALL_SMALL)
+        small.fmu.reset()
+        return out
+
+    reference = cycle()
+    for _ in range(100):  # warm up allocator pools
+        cycle()
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for _ in range(1000):
+        out = cycle()
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    np.testing.assert_array_equal(reference, out)
+    assert rss1 - rss0 < 20_000, f"max RSS grew by {rss1 - rss0} kB over 1000 reset cycles"
+
+
+@pytest.mark.parametrize("name, value, match", [
+    ("M", 0.0, "impactor mass"), ("M", float("nan"), "impactor mass"),
+    ("V", -1.0, "impact velocity"), ("V", float("inf"), "impact velocity"),
+    ("eta", -0.1, "eta"), ("tolerance", 0.0, "rtol"), ("tolerance", 1.0, "rtol"),
+    ("m", float("nan"), "parameter m"),
+])
+def test_bad_input_is_refused_with_a_logged_message(small, name, value, match):
+    small.messages.clear()
+    small.fmu.setupExperiment(startTime=0.0, stopTime=0.01)
+    with pytest.raises(FMICallException) as err:
+        small.fmu.setReal([small.vr[name]], [value])
+    assert err.value.status >= 3  # fmi2Error or, as pythonfmu 0.7 maps exceptions, fmi2Fatal
+    log = " ".join(m for _, m in small.messages)
+    assert match in log and "invalid" in log
+    small.fmu.reset()
+    # the instance still works after the refusal
+    assert small.run(0.05, 2.0, stop_time=1e-3)["energy_error"] < 1e-8
+
+
+def test_bad_tolerance_in_setup_experiment_is_refused(small):
+    small.messages.clear()
+    with pytest.raises(FMICallException):
+        small.fmu.setupExperiment(tolerance=2.0, startTime=0.0, stopTime=0.01)
+    assert "rtol" in " ".join(m for _, m in small.messages)
+    small.fmu.reset()
+
+
+def test_input_change_after_initialisation_is_refused_with_a_warning(small):
+    _init(small, M=0.05, V=2.0, stop=0.01)
+    small.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.005)
+    small.fmu.setReal([small.vr["V"]], [2.0])  # unchanged: no warning
+    assert not small.messages
+    small.fmu.setReal([small.vr["V"]], [3.0])
+    assert any(status == 1 and "refused" in msg and "V = 3.0" in msg for status, msg in small.messages)
+    assert small.fmu.getReal([small.vr["V"]])[0] == 2.0  # the value in use
+    small.fmu.reset()
+
+
+def test_step_past_stop_time_is_discarded(small):
+    _init(small, M=0.05, V=2.0, stop=0.01)
+    with pytest.raises(FMICallException) as err:
+        small.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.02)
+    assert err.value.status == 2  # fmi2Discard
+    assert any("past stopTime" in msg for _, msg in small.messages)
+    small.fmu.reset()
+
+
+def test_integrator_failure_is_a_discard_with_a_message(small):
+    with pytest.raises(FMUError, match="integration failed"):
+        _fail_integration(small)
+
+
+def _fail_integration(f):
+    """Make the integrator fail: a contact so stiff the step size underflows."""
+    f.fmu.setupExperiment(tolerance=1e-12, startTime=0.0, stopTime=0.01)
+    f.fmu.setReal([f.vr["K_c"], f.vr["M"], f.vr["V"]], [1e300, 0.05, 2.0])
+    f.fmu.enterInitializationMode()
+    f.fmu.exitInitializationMode()
+    try:
+        f.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.01)
+    except FMICallException as exc:
+        assert exc.status == 2
+        raise FMUError("; ".join(m for _, m in f.messages)) from exc
+    finally:
+        f.fmu.reset()
+
+
+def test_build_refuses_fewer_than_two_layers(tmp_path):
+    import build_fmu
+    with pytest.raises(ValueError, match="n_layers"):
+        build_fmu.build(tmp_path / "x.fmu", n_layers=1)
