@@ -1,9 +1,17 @@
-"""Command-line entry points of the harness: small commands over one function each."""
+"""Command-line entry points of the harness: small commands over one function each.
+
+Each command module below defines ``register(subparsers)``, which adds its sub-command and
+sets ``func`` to the function that runs it.
+"""
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
+
+#: Modules of harness/ that contribute sub-commands (besides `point`, defined here).
+COMMAND_MODULES = ("sweep", "figures", "table", "bench", "sensitivity", "cosim")
 
 
 def _cmd_point(args) -> int:
@@ -36,6 +44,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmu", default=None, help="FMU to use with --backend fmu (default dist/BistableAbsorber.fmu)")
     p.add_argument("--json", action="store_true", help="print one JSON line")
     p.set_defaults(func=_cmd_point)
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"harness.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"harness.{name}":
+                continue  # that command is not part of this checkout
+            raise
+        module.register(sub)
     return ap
 
 
