@@ -19,15 +19,19 @@ PER_LAYER = {"ke": "ke_per_layer", "strain": "strain_per_layer", "ke_max": "ke_m
 
 
 def build(out: str | Path = ROOT / "dist" / "BistableAbsorber.fmu", n_layers: int = 100,
-          outputs=("ke",)) -> Path:
-    """Build the FMU and return its path. ``outputs``: per-layer output groups to include."""
+          outputs=("ke",), force_input: bool = False) -> Path:
+    """Build the FMU and return its path.
+
+    ``outputs``: per-layer output groups to include; ``force_input``: add the coupling port
+    F_ext (an external force on the impactor, read every communication step)."""
     from pythonfmu import FmuBuilder
     if int(n_layers) != n_layers or n_layers < 2:
         raise ValueError(f"n_layers = {n_layers!r} is invalid: must be an integer >= 2")
     bad = set(outputs) - set(PER_LAYER)
     if bad:
         raise ValueError(f"per-layer outputs {sorted(bad)} are unknown: choose from {sorted(PER_LAYER)}")
-    scene = {"n_layers": int(n_layers), **{flag: (key in outputs) for key, flag in PER_LAYER.items()}}
+    scene = {"n_layers": int(n_layers), "force_input": bool(force_input),
+             **{flag: (key in outputs) for key, flag in PER_LAYER.items()}}
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
@@ -46,11 +50,13 @@ def main(argv=None) -> int:
     ap.add_argument("--n-layers", type=int, default=100, help="number of layers N (>= 2; default 100)")
     ap.add_argument("--outputs", default="ke",
                     help="comma-separated per-layer outputs: ke, strain, ke_max, or none (default ke)")
+    ap.add_argument("--force-input", action="store_true",
+                    help="add the coupling port: input F_ext [N], an external force on the impactor")
     ap.add_argument("--out", default=str(ROOT / "dist" / "BistableAbsorber.fmu"), help="FMU path")
     args = ap.parse_args(argv)
     groups = () if args.outputs.strip() in ("", "none") else tuple(s.strip() for s in args.outputs.split(","))
     try:
-        path = build(args.out, args.n_layers, groups)
+        path = build(args.out, args.n_layers, groups, force_input=args.force_input)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

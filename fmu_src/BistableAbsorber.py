@@ -98,7 +98,7 @@ UNIT_DEFINITIONS = {
 def _load_scene(resources):
     """The build-time scene (scene.json in the resources): N and which outputs exist."""
     scene = {"n_layers": 100, "ke_per_layer": True, "strain_per_layer": False,
-             "ke_max_per_layer": False}
+             "ke_max_per_layer": False, "force_input": False}
     if resources:
         path = Path(resources) / "scene.json"
         if path.exists():
@@ -134,6 +134,7 @@ class BistableAbsorber(Fmi2Slave):
         self.tolerance = DEFAULT_RTOL
         self.M = defaults.M0_kg
         self.V = defaults.V0_m_per_s
+        self.F_ext = 0.0
         self._tolerance_set = False
         self._setup = {"start": 0.0, "stop": None, "tolerance": None}
         self._sim = None
@@ -175,7 +176,10 @@ class BistableAbsorber(Fmi2Slave):
                    setter=lambda v: self._set_input("M", v))
         self._real("V", "m/s", "impact speed toward the wall (read at initialisation)", IN, cont,
                    setter=lambda v: self._set_input("V", v))
-        d = self._defaults
+        if self.scene["force_input"]:
+            self._real("F_ext", "N", "external force on the impactor, positive away from the wall "
+                       "(held constant over each communication step; a push toward the wall is "
+                       "negative)", IN, cont, setter=self._set_force)
         self.register_variable(Integer("N", causality=CP, variability=fixed,
                                        description="number of layers (chosen at build time)",
                                        getter=lambda: n))
@@ -199,6 +203,8 @@ class BistableAbsorber(Fmi2Slave):
             ("E_spring", "J", "energy stored in the layer springs", lambda: self._o("es")),
             ("E_contact", "J", "energy stored in the contact, 2/5 K_c d^{5/2}", lambda: self._o("ec")),
             ("E_dissipated", "J", "energy dissipated by the dashpots", lambda: self._o("ed")),
+            ("W_external", "J", "work done on the impactor by F_ext (0 without the force port)",
+             lambda: self._o("ew")),
             ("energy_error", "1", "largest relative departure of the energy balance over the "
                                   "integrator's completed steps", lambda: self._o("eerr")),
         ]
@@ -256,6 +262,12 @@ class BistableAbsorber(Fmi2Slave):
                      f"impact (initialisation); the run keeps {name} = {getattr(self, name)!r}. "
                      "Use fmi2Reset to start a new impact.", Fmi2Status.warning)
 
+    def _set_force(self, value):
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"input F_ext = {value!r} is invalid: must be a finite number [N]")
+        self.F_ext = value
+
     # -- lifecycle ----------------------------------------------------------------------
     def _chain(self):
         return ChainParameters(b1_N_per_m=self.b1, b2_N_per_m2=self.b2, b3_N_per_m3=self.b3,
@@ -287,6 +299,8 @@ class BistableAbsorber(Fmi2Slave):
         self._sim = ChainSimulation(self._chain(), MATERIAL_CODES[self.material], self.M, self.V,
                                     rtol=rtol, t_stop_s=t_stop,
                                     track="all" if self.scene["ke_max_per_layer"] else "mid")
+        # an input that changes at communication points needs steps that end there
+        self._sim.clip_steps = bool(self.scene["force_input"])
 
     def do_step(self, current_time, step_size):
         sim = self._sim
@@ -303,6 +317,8 @@ class BistableAbsorber(Fmi2Slave):
                      f"({sim.t_stop + self._t_start!r})", Fmi2Status.error)
             return False
         try:
+            if self.scene["force_input"]:
+                sim.set_external_force(self.F_ext)
             sim.advance_to(min(t_target, sim.t_stop))
         except IntegrationError as exc:
             self.log(str(exc), Fmi2Status.discard)
@@ -322,7 +338,7 @@ class BistableAbsorber(Fmi2Slave):
         out = {"x": x, "ke": ke, "ke_mid_max": ke_mid_max, "t_ke_mid_max": t_mid_max + self._t_start,
                "d": d, "fc": self.K_c * d ** 1.5 if d > 0 else 0.0,
                "ek": e["kinetic"], "es": e["spring"], "ec": e["contact"], "ed": e["dissipated"],
-               "eerr": sim.energy_error_max}
+               "ew": e["external_work"], "eerr": sim.energy_error_max}
         if self.scene["strain_per_layer"]:
             out["strain"] = np.diff(x[:n], prepend=0.0) / self.a
         if self.scene["ke_max_per_layer"]:
@@ -338,7 +354,7 @@ class BistableAbsorber(Fmi2Slave):
             ke = np.zeros(n + 1)
             ke[n] = 0.5 * self.M * self.V ** 2
             early = {"x": x, "ke": ke, "ke_mid_max": 0.0, "t_ke_mid_max": 0.0, "d": 0.0, "fc": 0.0,
-                     "ek": ke[n], "es": 0.0, "ec": 0.0, "ed": 0.0, "eerr": 0.0,
+                     "ek": ke[n], "es": 0.0, "ec": 0.0, "ed": 0.0, "ew": 0.0, "eerr": 0.0,
                      "strain": np.zeros(n), "ke_max": ke[:n]}
             return early[key]
         return self._out[key]
@@ -376,7 +392,8 @@ class BistableAbsorber(Fmi2Slave):
         return root
 
     # -- complete state (rollback by a master) ---------------------------------------------
-    _PARAMS = ("material", "eta", "b1", "b2", "b3", "k_lin", "m", "K_c", "a", "tolerance", "M", "V")
+    _PARAMS = ("material", "eta", "b1", "b2", "b3", "k_lin", "m", "K_c", "a", "tolerance", "M", "V",
+               "F_ext")
 
     def _get_fmu_state(self):
         sim = self._sim

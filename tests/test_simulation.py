@@ -74,7 +74,7 @@ def test_rhs_matches_hand_computed_forces_for_three_layers():
     sim = ChainSimulation(p, "bistable", 0.5, 1.0, track="none")
     y = np.array([-1e-3, -2.5e-3, -2.0e-3, -2.1e-3])  # impactor overlaps layer 3 by 0.1 mm
     v = np.array([0.1, -0.2, 0.3, -1.0])
-    x = np.concatenate([y, v, [0.0]])
+    x = np.concatenate([y, v, [0.0, 0.0]])
     out = np.empty_like(x)
     rhs(x, sim._p, 3, out)
     F = p.spring_force

@@ -328,8 +328,8 @@ def advance(t_target, x, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
             if not math.isfinite(x[j]):
                 return NOT_FINITE
         # --- energy balance
-        ek, es, ec, ed = energy_terms(x, p, n)
-        e_err = abs(ek + es + ec + ed - e0) / e_scale
+        ek, es, ec, ed, ew = energy_terms(x, p, n)
+        e_err = abs(ek + es + ec + ed - ew - e0) / e_scale
         sv[SV_EERR_LAST] = e_err
         if e_err > sv[SV_EERR_MAX]:
             sv[SV_EERR_MAX] = e_err

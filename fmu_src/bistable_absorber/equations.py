@@ -7,14 +7,19 @@ State vector x (length 2 (N+1) + 1), positions from rest, positive away from the
     x[N+1:2N+1]   y'_1 .. y'_N      layer velocities [m/s]
     x[2N+1]       y'_{N+1}          impactor velocity [m/s]
     x[2N+2]       D                 energy dissipated by the dashpots [J]
+    x[2N+3]       W                 work done on the impactor by an external force [J]
 
 With u_n = y_n - y_{n-1} (y_0 = 0, the wall), spring tension T_n = F(u_n) + eta u'_n and
 contact overlap d = y_N - y_{N+1}:
 
     m y''_n     = T_{n+1} - T_n                      1 <= n < N
     m y''_N     = -T_N - K_c [d]_+^{3/2}
-    M y''_{N+1} = K_c [d]_+^{3/2}
+    M y''_{N+1} = K_c [d]_+^{3/2} + F_ext
     D'          = eta sum_n (u'_n)^2
+    W'          = F_ext y'_{N+1}
+
+F_ext (0 in the paper's scene) is a force on the impactor from outside the block (gravity, a
+vehicle's push), positive away from the wall; the energy balance is then E = E_0 + W.
 
 F is the bistable fit F_L(u) = b3 u^3 + b2 u^2 + b1 u, or k_lin u for the linear control.
 The parameter vector p is laid out by the P_* indices below.
@@ -25,8 +30,8 @@ import numpy as np
 from numba import njit
 
 # Layout of the parameter vector p passed to the compiled functions.
-P_B1, P_B2, P_B3, P_KLIN, P_M, P_KC, P_MIMP, P_ETA, P_LINEAR = range(9)
-N_PARAMS = 9
+P_B1, P_B2, P_B3, P_KLIN, P_M, P_KC, P_MIMP, P_ETA, P_LINEAR, P_FEXT = range(10)
+N_PARAMS = 10
 
 
 def parameter_vector(params, impactor_mass_kg: float, material: str) -> np.ndarray:
@@ -45,7 +50,7 @@ def parameter_vector(params, impactor_mass_kg: float, material: str) -> np.ndarr
 
 
 def state_size(n_layers: int) -> int:
-    return 2 * (n_layers + 1) + 1
+    return 2 * (n_layers + 1) + 2
 
 
 @njit(cache=True, inline="always")
@@ -92,13 +97,14 @@ def rhs(x, p, n, dxdt):
         t_prev = t_next
     fc = contact_force(x[n - 1] - x[n], p)
     dxdt[nv + n - 1] = (-t_prev - fc) * inv_m
-    dxdt[nv + n] = fc / p[P_MIMP]
+    dxdt[nv + n] = (fc + p[P_FEXT]) / p[P_MIMP]
     dxdt[2 * n + 2] = eta * dissipation
+    dxdt[2 * n + 3] = p[P_FEXT] * x[nv + n]
 
 
 @njit(cache=True)
 def energy_terms(x, p, n):
-    """(kinetic, spring, contact, dissipated) energy [J] of state x."""
+    """(kinetic, spring, contact, dissipated, external work) energy [J] of state x."""
     nv = n + 1
     kinetic = 0.5 * p[P_MIMP] * x[nv + n] ** 2
     spring = spring_energy(x[0], p)
@@ -109,4 +115,4 @@ def energy_terms(x, p, n):
     kinetic += 0.5 * p[P_M] * vsum
     d = x[n - 1] - x[n]
     contact = 0.4 * p[P_KC] * d * d * math.sqrt(d) if d > 0.0 else 0.0
-    return kinetic, spring, contact, x[2 * n + 2]
+    return kinetic, spring, contact, x[2 * n + 2], x[2 * n + 3]

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from . import dop853 as _dp
-from .equations import energy_terms, parameter_vector, rhs, state_size
+from .equations import P_FEXT, energy_terms, parameter_vector, rhs, state_size
 from .parameters import MATERIALS, ChainParameters
 
 #: Default relative tolerance of the integrator (see README, "Tolerance policy").
@@ -80,8 +80,8 @@ class ChainSimulation:
         validate_rtol(rtol)
         if t_stop_s is None:
             t_stop_s = params.T_s_s
-        if not (math.isfinite(t_stop_s) and t_stop_s > 0):
-            raise ValueError(f"t_stop_s = {t_stop_s!r} is invalid: must be a finite number > 0")
+        if math.isnan(t_stop_s) or t_stop_s <= 0:
+            raise ValueError(f"t_stop_s = {t_stop_s!r} is invalid: must be > 0 (inf: no stop time)")
         if track not in ("all", "mid", "none"):
             raise ValueError(f"track = {track!r} is invalid: use 'all', 'mid' or 'none'")
         self.params = params
@@ -92,6 +92,7 @@ class ChainSimulation:
         self.t_stop = float(t_stop_s)
         self.track = track
         self.max_steps = int(max_steps)
+        self.clip_steps = False
         n = self.n = params.n_layers
         self.mid = n // 2  # layer N/2, 1-based; body index mid-1
         self._p = parameter_vector(params, self.mass, material)
@@ -101,7 +102,7 @@ class ChainSimulation:
         self._atol = np.empty(ns)
         self._atol[: n + 1] = self.rtol * abs(params.u2_m)
         self._atol[n + 1: 2 * n + 2] = self.rtol * v_scale
-        self._atol[2 * n + 2] = self.rtol * max(ke_i, 1e-6)
+        self._atol[2 * n + 2:] = self.rtol * max(ke_i, 1e-6)
         if track == "all":
             self._lo, self._hi = 0, n + 1
         elif track == "mid":
@@ -115,6 +116,7 @@ class ChainSimulation:
         """Back to the instant of impact (t = 0), or to the given initial state x0 (tests)."""
         n = self.n
         ns = state_size(n)
+        self._p[P_FEXT] = 0.0
         if x0 is None:
             self.x = np.zeros(ns)
             self.x[2 * n + 1] = -self.velocity
@@ -131,7 +133,8 @@ class ChainSimulation:
         self.sv[_dp.SV_T_STOP] = self.t_stop
         self.sv[_dp.SV_RTOL] = self.rtol
         self.sv[_dp.SV_MAX_STEPS] = self.max_steps
-        self.sv[_dp.SV_E0] = sum(energy_terms(self.x, self._p, n))
+        ek, es, ec, ed, ew = energy_terms(self.x, self._p, n)
+        self.sv[_dp.SV_E0] = ek + es + ec + ed - ew
         self.sv[_dp.SV_H_NEXT] = _dp.initial_step(self.x, self.f, self._atol, self.rtol,
                                                   self._p, n, self.t_stop)
         self.sv[_dp.SV_NFEV] = 2
@@ -164,8 +167,36 @@ class ChainSimulation:
         """The integrator's time (the end of its last step) [s]."""
         return float(self.sv[_dp.SV_T])
 
+    def set_external_force(self, force_N: float) -> None:
+        """Set F_ext on the impactor from now on (held constant until changed).
+
+        Steps taken beyond the current time with the old force are not undone: use
+        ``clip_steps=True`` so that every advance_to() ends exactly at its target."""
+        force_N = float(force_N)
+        if not math.isfinite(force_N):
+            raise ValueError(f"external force F_ext = {force_N!r} is invalid: must be a finite number")
+        if force_N != self._p[P_FEXT]:
+            self._p[P_FEXT] = force_N
+            rhs(self.x, self._p, self.n, self.f)  # the derivative at t changes with the force
+            self.sv[_dp.SV_NFEV] += 1
+
     def advance_to(self, t_target: float) -> int:
-        """Integrate until t >= t_target (or t_stop). Raises IntegrationError on failure."""
+        """Integrate until t >= t_target (or t_stop). Raises IntegrationError on failure.
+
+        With ``clip_steps`` the last step ends exactly at t_target (needed when an input
+        changes at t_target); otherwise steps run on and t_target is served by dense output."""
+        t_stop = self.sv[_dp.SV_T_STOP]
+        if self.clip_steps:
+            self.sv[_dp.SV_T_STOP] = min(t_stop, float(t_target))
+        try:
+            status = self._advance(t_target)
+        finally:
+            self.sv[_dp.SV_T_STOP] = t_stop
+        if status == _dp.REACHED_STOP and self.t < t_stop:
+            status = _dp.REACHED_TARGET
+        return status
+
+    def _advance(self, t_target: float) -> int:
         status = _dp.advance(
             float(t_target), self.x, self.x_old, self.f, self.K, self.F, self._atol, self._p,
             self.n, self.sv, _dp.A, _dp.B, _dp.E3, _dp.E5, _dp.D,
@@ -211,10 +242,11 @@ class ChainSimulation:
     def energies(self, x: np.ndarray | None = None) -> dict:
         """Energy terms [J] of state x (default: the current one) and the balance error."""
         x = self.x if x is None else x
-        ek, es, ec, ed = energy_terms(x, self._p, self.n)
+        ek, es, ec, ed, ew = energy_terms(x, self._p, self.n)
         e0 = self.sv[_dp.SV_E0]
-        return {"kinetic": ek, "spring": es, "contact": ec, "dissipated": ed,
-                "initial": e0, "balance_error": abs(ek + es + ec + ed - e0) / (e0 if e0 > 0 else 1.0)}
+        return {"kinetic": ek, "spring": es, "contact": ec, "dissipated": ed, "external_work": ew,
+                "initial": e0,
+                "balance_error": abs(ek + es + ec + ed - ew - e0) / (e0 if e0 > 0 else 1.0)}
 
     @property
     def energy_error_max(self) -> float:
@@ -233,7 +265,7 @@ class ChainSimulation:
         return self._t_out, self._y_out
 
     # -- complete state, for FMU get/set state -------------------------------------------
-    _STATE_ARRAYS = ("x", "x_old", "f", "K", "F", "sv", "ke_max", "t_at_max", "ke_max_prev",
+    _STATE_ARRAYS = ("x", "x_old", "f", "K", "F", "sv", "_p", "ke_max", "t_at_max", "ke_max_prev",
                      "t_at_max_prev", "_t_out", "_y_out", "_out_pos")
 
     def get_state(self) -> dict:
