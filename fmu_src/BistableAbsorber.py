@@ -293,7 +293,7 @@ class BistableAbsorber(Fmi2Slave):
         t_stop = math.inf if stop is None else float(stop) - self._setup["start"]
         self._t_start = self._setup["start"]
         self._make_sim(rtol, t_stop)
-        self._update_outputs(0.0)
+        self._mark_outputs(0.0)
 
     def _make_sim(self, rtol, t_stop):
         self._sim = ChainSimulation(self._chain(), MATERIAL_CODES[self.material], self.M, self.V,
@@ -323,8 +323,14 @@ class BistableAbsorber(Fmi2Slave):
         except IntegrationError as exc:
             self.log(str(exc), Fmi2Status.discard)
             return False
-        self._update_outputs(min(t_target, sim.t_stop))
+        self._mark_outputs(min(t_target, sim.t_stop))
         return True
+
+    def _mark_outputs(self, t):
+        """Outputs at t are computed on the first fmi2Get after the step (a master that
+        reads rarely pays nothing per step)."""
+        self._out = None
+        self._t_now = t
 
     def _update_outputs(self, t):
         sim = self._sim
@@ -347,6 +353,8 @@ class BistableAbsorber(Fmi2Slave):
         self._t_now = t
 
     def _o(self, key):
+        if self._out is None and self._sim is not None:
+            self._update_outputs(self._t_now)
         if self._out is None:  # before initialisation: the instant of impact
             n = self.n_layers
             x = np.zeros(2 * n + 3)
@@ -416,7 +424,7 @@ class BistableAbsorber(Fmi2Slave):
             return
         self._make_sim(float(state["rtol"]), float(state["t_stop"]))
         self._sim.set_state(state["sim"])
-        self._update_outputs(float(state["t_now"]))
+        self._mark_outputs(float(state["t_now"]))
 
     @staticmethod
     def _fmu_state_to_bytes(state):

@@ -104,6 +104,18 @@ class AbsorberFMU:
         return values
 
 
+def build_fmu_module():
+    """The repository's build_fmu.py as a module (it lives at the top level, not in a package)."""
+    import importlib.util
+    import sys
+    if "build_fmu" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("build_fmu", ROOT / "build_fmu.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["build_fmu"] = module
+        spec.loader.exec_module(module)
+    return sys.modules["build_fmu"]
+
+
 _INSTANCES: dict[str, AbsorberFMU] = {}
 
 

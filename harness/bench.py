@@ -1,0 +1,279 @@
+"""Speed against error: work-precision diagrams (``python -m harness bench --out DIR``).
+
+For three impact conditions (nominal; worst (10^-1, 10^0.75) undamped; damped (10^-0.25,
+10^0.25)) every solver runs both materials over a range of tolerances. Each run's relative
+error of max KE at layer N/2, and each pair's error of the KE ratio, is measured against a
+high-precision value: the core at rtol 1e-14, whose own uncertainty is taken as its distance
+to the core at 1e-13 (printed; where it is large the cell is chaotic and no solver can get
+below it in double precision).
+
+Solvers: the core's compiled DOP853; the FMU through fmpy at one communication step per run
+and at 100 and 1000 steps; scipy.integrate.solve_ivp (RK45, DOP853, Radau, LSODA) on the
+independent reference right-hand side (numpy); solve_ivp(DOP853) on the core's compiled
+(numba) right-hand side. The table gives, at equal error (1e-3 and 1e-6 in the KE ratio),
+each solver's wall time per pair relative to the core's, interpolated along its curve.
+"""
+from __future__ import annotations
+
+import json
+import math
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bistable_absorber import UNDAMPED
+from bistable_absorber.scene import run_scene
+
+CONDITIONS = {
+    "nominal": (1.0, 1.0, 0.0),
+    "worst_undamped": (10 ** -1, 10 ** 0.75, 0.0),
+    "damped_best": (10 ** -0.25, 10 ** 0.25, 0.164),
+}
+CORE_RTOLS = [1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12, 1e-13]
+FMU_RTOLS = [1e-6, 1e-8, 1e-10, 1e-12]
+FMU_STEPS = [1, 100, 1000]
+SCIPY_RTOLS = {"RK45": [1e-4, 1e-6, 1e-8], "DOP853": [1e-6, 1e-8, 1e-10, 1e-12],
+               "Radau": [1e-4, 1e-6, 1e-8], "LSODA": [1e-4, 1e-6, 1e-8, 1e-10]}
+COMPILED_RTOLS = [1e-6, 1e-8, 1e-10, 1e-12]
+REFERENCE_RTOL = 1e-14
+MATERIALS = ("bistable", "linear")
+
+
+def _condition(name):
+    mr, vr, eta = CONDITIONS[name]
+    p = UNDAMPED.with_(eta_Ns_per_m=eta)
+    return mr * p.M0_kg, vr * p.V0_m_per_s, eta, p
+
+
+def _core(M, V, eta, p, material, rtol):
+    r = run_scene(M, V, material, eta_Ns_per_m=eta, rtol=rtol, params=p)
+    return r.ke_mid_max_J, r.wall_s
+
+
+def _reference_rhs(M, V, eta, p, material, rtol, method):
+    from .reference import simulate_reference
+    r = simulate_reference(M, V, material=material, eta=eta, n_layers=p.n_layers, b1=p.b1_N_per_m,
+                           b2=p.b2_N_per_m2, b3=p.b3_N_per_m3, k_lin=p.k_lin_N_per_m, m=p.m_kg,
+                           K_c=p.K_c_N_per_m1p5, rtol=rtol, method=method)
+    return float(r.ke_max[0]), r.wall_s
+
+
+def _compiled_rhs_dop853(M, V, eta, p, material, rtol):
+    """solve_ivp(DOP853) on the core's numba right-hand side; max KE at N/2 by events."""
+    from scipy.integrate import solve_ivp
+
+    from bistable_absorber.equations import parameter_vector, rhs, state_size
+    n = p.n_layers
+    pv = parameter_vector(p, M, material)
+    ns = state_size(n)
+    out = np.empty(ns)
+    x0 = np.zeros(ns)
+    x0[2 * n + 1] = -V
+    j = n + 1 + n // 2 - 1
+
+    def f(t, y):
+        rhs(y, pv, n, out)
+        return out.copy()
+
+    def accel(t, y):
+        rhs(y, pv, n, out)
+        return out[j]
+
+    atol = np.empty(ns)
+    atol[: n + 1] = rtol * abs(p.u2_m)
+    atol[n + 1:] = rtol * max(V, 1e-3 * p.V0_m_per_s)
+    f(0.0, x0)  # compile outside the timing
+    start = time.perf_counter()
+    sol = solve_ivp(f, (0.0, p.T_s_s), x0, method="DOP853", rtol=rtol, atol=atol, events=accel)
+    vmax = max(np.max(np.abs(sol.y[j])), np.max(np.abs(sol.y_events[0][:, j])) if sol.y_events[0].size else 0.0)
+    return 0.5 * p.m_kg * vmax ** 2, time.perf_counter() - start
+
+
+def _fmu_runner(path):
+    from .fmu_backend import AbsorberFMU
+    fmu = AbsorberFMU(path, instance_name="bench")
+
+    def run(M, V, eta, p, material, rtol, steps):
+        start = time.perf_counter()
+        res = fmu.run(M, V, material, eta=eta, rtol=rtol, step_size=p.T_s_s / steps)
+        return res["KE_mid_max"], time.perf_counter() - start
+    return run
+
+
+def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False, log=print) -> dict:
+    """Measure all solvers at all conditions; write bench.json and the plots into out_dir."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if fmu_path is None:
+        from .fmu_backend import build_fmu_module
+        fmu_path = build_fmu_module().build(out / "BistableAbsorber_sweep.fmu", outputs=())
+    fmu_run = _fmu_runner(fmu_path)
+    scipy_rtols = {k: v[:2] for k, v in SCIPY_RTOLS.items()} if quick else SCIPY_RTOLS
+    results = {"machine": _machine(), "reference_rtol": REFERENCE_RTOL, "conditions": {}}
+    _core(*_condition("nominal"), "bistable", 1e-6)  # load compiled code outside the timing
+    for name in conditions:
+        M, V, eta, p = _condition(name)
+        ref = {mat: _core(M, V, eta, p, mat, REFERENCE_RTOL)[0] for mat in MATERIALS}
+        ref_13 = {mat: _core(M, V, eta, p, mat, 1e-13)[0] for mat in MATERIALS}
+        unc = {mat: abs(ref[mat] - ref_13[mat]) / ref[mat] for mat in MATERIALS}
+        ratio_ref = ref["linear"] / ref["bistable"]
+        ratio_unc = abs(ratio_ref - ref_13["linear"] / ref_13["bistable"]) / ratio_ref
+        log(f"[{name}] reference (core, rtol {REFERENCE_RTOL:g}): KE ratio {ratio_ref:.7g} "
+            f"(uncertainty {ratio_unc:.1e} = distance to rtol 1e-13)")
+        solvers = {"core DOP853 (numba)": [(r, lambda mat, r=r: _core(M, V, eta, p, mat, r)) for r in CORE_RTOLS]}
+        for steps in FMU_STEPS:
+            solvers[f"FMU via fmpy, {steps} comm. step{'s' if steps > 1 else ''}"] = [
+                (r, lambda mat, r=r, s=steps: fmu_run(M, V, eta, p, mat, r, s)) for r in FMU_RTOLS]
+        solvers["solve_ivp DOP853, numba rhs"] = [
+            (r, lambda mat, r=r: _compiled_rhs_dop853(M, V, eta, p, mat, r)) for r in COMPILED_RTOLS]
+        for method, rtols in scipy_rtols.items():
+            solvers[f"solve_ivp {method}, numpy rhs"] = [
+                (r, lambda mat, r=r, m=method: _reference_rhs(M, V, eta, p, mat, r, m)) for r in rtols]
+        cond = {"mass_ratio": CONDITIONS[name][0], "velocity_ratio": CONDITIONS[name][1], "eta": eta,
+                "reference": {"ke_mid_max": ref, "ke_ratio": ratio_ref, "uncertainty_ke": unc,
+                              "uncertainty_ratio": ratio_unc}, "solvers": {}}
+        for label, runs in solvers.items():
+            rows = []
+            for rtol, fn in runs:
+                vals, walls = {}, {}
+                for mat in MATERIALS:
+                    try:
+                        vals[mat], walls[mat] = fn(mat)
+                    except Exception as exc:  # a failed solver run is recorded, the rest go on
+                        vals[mat], walls[mat] = float("nan"), float("nan")
+                        log(f"  {label} rtol {rtol:g} {mat}: failed: {exc}")
+                ratio = vals["linear"] / vals["bistable"]
+                rows.append({"rtol": rtol,
+                             "err_bistable": abs(vals["bistable"] - ref["bistable"]) / ref["bistable"],
+                             "err_linear": abs(vals["linear"] - ref["linear"]) / ref["linear"],
+                             "err_ratio": abs(ratio - ratio_ref) / ratio_ref,
+                             "wall_bistable": walls["bistable"], "wall_linear": walls["linear"],
+                             "wall_pair": walls["bistable"] + walls["linear"]})
+                log(f"  {label:38s} rtol {rtol:7.0e}: ratio err {rows[-1]['err_ratio']:.1e}, "
+                    f"pair {rows[-1]['wall_pair'] * 1e3:9.1f} ms")
+            cond["solvers"][label] = rows
+        results["conditions"][name] = cond
+    results["speed_ratios"] = speed_ratios(results)
+    (out / "bench.json").write_text(json.dumps(results, indent=1))
+    plot(results, out)
+    return results
+
+
+def _machine() -> dict:
+    import os
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "platform": platform.platform()}
+
+
+def time_at_error(rows, target, key="err_ratio"):
+    """Wall time per pair at a given error, interpolated log-log along a solver's curve.
+
+    Returns None when the solver never reaches that error."""
+    pts = sorted((r[key], r["wall_pair"]) for r in rows if math.isfinite(r[key]) and r[key] > 0)
+    reached = [w for e, w in pts if e <= target]
+    if not reached:
+        return None
+    # the cheapest run at or below the target, refined by interpolation to the next looser one
+    best = None
+    for (e1, w1), (e2, w2) in zip(pts, pts[1:]):
+        if e1 <= target <= e2 and e2 > e1:
+            f = (math.log(target) - math.log(e1)) / (math.log(e2) - math.log(e1))
+            w = math.exp(math.log(w1) + f * (math.log(w2) - math.log(w1)))
+            best = w if best is None else min(best, w)
+    return min(min(reached), best) if best is not None else min(reached)
+
+
+def speed_ratios(results) -> dict:
+    """For each condition and target error: each solver's time / the core's time."""
+    table = {}
+    for name, cond in results["conditions"].items():
+        floor = cond["reference"]["uncertainty_ratio"]
+        table[name] = {}
+        for target in (1e-3, 1e-6):
+            if target < 10 * floor:
+                table[name][f"{target:g}"] = {"note": f"below 10x the reference uncertainty {floor:.1e}"}
+                continue
+            core_t = time_at_error(cond["solvers"]["core DOP853 (numba)"], target)
+            row = {}
+            for label, rows in cond["solvers"].items():
+                t = time_at_error(rows, target)
+                row[label] = {"wall_pair_s": t, "ratio_to_core": None if (t is None or core_t is None) else t / core_t}
+            table[name][f"{target:g}"] = row
+    return table
+
+
+def format_table(results) -> str:
+    lines = [f"Machine: {results['machine']['cpu']}, {results['machine']['cores']} cores, "
+             f"Python {results['machine']['python']}", ""]
+    for name, by_target in results["speed_ratios"].items():
+        for target, row in by_target.items():
+            lines.append(f"### {name}, KE-ratio error {target}")
+            if "note" in row:
+                lines.append(f"not measurable: {row['note']}")
+                lines.append("")
+                continue
+            lines.append("| solver | wall per pair [ms] | time / core |")
+            lines.append("|---|---|---|")
+            for label, v in row.items():
+                t = "not reached" if v["wall_pair_s"] is None else f"{v['wall_pair_s'] * 1e3:.1f}"
+                r = "" if v["ratio_to_core"] is None else f"{v['ratio_to_core']:.2f}"
+                lines.append(f"| {label} | {t} | {r} |")
+            lines.append("")
+    return "\n".join(lines)
+
+
+def plot(results, out: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    conds = list(results["conditions"])
+    fig, axes = plt.subplots(2, len(conds), figsize=(5.2 * len(conds), 8.5), squeeze=False)
+    for c, name in enumerate(conds):
+        cond = results["conditions"][name]
+        for r, (key, what, wall) in enumerate((("err_bistable", "max KE$_{N/2}$ (bistable)", "wall_bistable"),
+                                               ("err_ratio", "KE ratio", "wall_pair"))):
+            ax = axes[r, c]
+            for label, rows in cond["solvers"].items():
+                pts = [(row[wall], max(row[key], 1e-16)) for row in rows if math.isfinite(row[key])]
+                if pts:
+                    ax.loglog(*zip(*pts), marker="o", ms=3, label=label)
+            refc = cond["reference"]
+            floor = refc["uncertainty_ratio"] if key == "err_ratio" else refc["uncertainty_ke"]["bistable"]
+            ax.axhline(max(floor, 1e-16), color="grey", ls=":", lw=1, label="reference uncertainty")
+            ax.set_xlabel("wall time per run [s]" if wall != "wall_pair" else "wall time per pair (both materials) [s]")
+            ax.set_ylabel(f"relative error of {what}")
+            mr, vr = cond["mass_ratio"], cond["velocity_ratio"]
+            ax.set_title(f"{name}: M/M0 = {mr:.3g}, V/V0 = {vr:.3g}, eta = {cond['eta']:g}", fontsize=9)
+            ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"Work-precision, {results['machine']['cpu']} ({results['machine']['cores']} cores)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "work_precision.png", dpi=110)
+    fig.savefig(out / "work_precision.pdf")
+    plt.close(fig)
+
+
+def _cmd_bench(args) -> int:
+    res = run_bench(args.out, quick=args.quick, fmu_path=args.fmu)
+    table = format_table(res)
+    (Path(args.out) / "speed_ratios.md").write_text(table + "\n")
+    print(table)
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bench", help="work-precision diagrams and speed ratios at equal error")
+    p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
+    p.add_argument("--fmu", default=None, help="FMU to time (default: a sweep build made in --out)")
+    p.add_argument("--quick", action="store_true", help="fewer solve_ivp tolerances")
+    p.set_defaults(func=_cmd_bench)
