@@ -19,11 +19,13 @@ PER_LAYER = {"ke": "ke_per_layer", "strain": "strain_per_layer", "ke_max": "ke_m
 
 
 def build(out: str | Path = ROOT / "dist" / "BistableAbsorber.fmu", n_layers: int = 100,
-          outputs=("ke",), force_input: bool = False) -> Path:
+          outputs=("ke",), force_input: bool = False, warm: bool = True) -> Path:
     """Build the FMU and return its path.
 
     ``outputs``: per-layer output groups to include; ``force_input``: add the coupling port
-    F_ext (an external force on the impactor, read every communication step)."""
+    F_ext (an external force on the impactor, read every communication step); ``warm``: run
+    the FMU once in a separate process so that numba's compilation (tens of seconds, once
+    per version of the core and per user) happens now and not in the first simulation."""
     from pythonfmu import FmuBuilder
     if int(n_layers) != n_layers or n_layers < 2:
         raise ValueError(f"n_layers = {n_layers!r} is invalid: must be an integer >= 2")
@@ -42,7 +44,17 @@ def build(out: str | Path = ROOT / "dist" / "BistableAbsorber.fmu", n_layers: in
             project_files=[SRC / "bistable_absorber", scene_file],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True,
             canHandleVariableCommunicationStepSize=True, needsExecutionTool=True)
+    if warm:
+        warm_up(path)
     return Path(path)
+
+
+def warm_up(fmu_path) -> None:
+    """Instantiate the FMU and run a few steps in a child process (fills the compile cache)."""
+    import subprocess
+    code = ("import fmpy, sys; fmpy.simulate_fmu(sys.argv[1], stop_time=1e-4, output_interval=1e-4, "
+            "output=['KE_mid_max'])")
+    subprocess.run([sys.executable, "-c", code, str(fmu_path)], check=True)
 
 
 def main(argv=None) -> int:
@@ -52,11 +64,14 @@ def main(argv=None) -> int:
                     help="comma-separated per-layer outputs: ke, strain, ke_max, or none (default ke)")
     ap.add_argument("--force-input", action="store_true",
                     help="add the coupling port: input F_ext [N], an external force on the impactor")
+    ap.add_argument("--no-warm", action="store_true",
+                    help="skip the warm-up run that fills the compilation cache")
     ap.add_argument("--out", default=str(ROOT / "dist" / "BistableAbsorber.fmu"), help="FMU path")
     args = ap.parse_args(argv)
     groups = () if args.outputs.strip() in ("", "none") else tuple(s.strip() for s in args.outputs.split(","))
     try:
-        path = build(args.out, args.n_layers, groups, force_input=args.force_input)
+        path = build(args.out, args.n_layers, groups, force_input=args.force_input,
+                     warm=not args.no_warm)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -74,6 +74,29 @@ def _load_core():
     return module
 
 
+def _pin_own_library():
+    """Keep this FMU's shared library loaded until the process ends.
+
+    Measured with pythonfmu 0.7 and fmpy: when a host unloads the library (dlclose, as
+    fmpy.simulate_fmu does after fmi2FreeInstance) while its Python interpreter lives on, the
+    heap is corrupted and the host aborts at exit ("corrupted double-linked list") in about
+    half of the runs. One extra reference to the library (never released) prevents the unload.
+    """
+    import ctypes
+    names = {"linux": ("linux64", ".so"), "darwin": ("darwin64", ".dylib")}
+    for prefix, (folder, ext) in names.items():
+        if sys.platform.startswith(prefix):
+            lib = _HERE.parent / "binaries" / folder / ("BistableAbsorber" + ext)
+            if lib.exists():
+                mode = os.RTLD_NOW | getattr(os, "RTLD_NODELETE", 0) | getattr(os, "RTLD_NOLOAD", 0)
+                try:
+                    _PINNED.append(ctypes.CDLL(str(lib), mode=mode))
+                except OSError:
+                    pass  # not loaded from this file (e.g. at build time): nothing to pin
+
+
+_PINNED = []
+_pin_own_library()
 _core = _load_core()
 _params_mod = sys.modules[_core.__name__ + ".parameters"]
 _sim_mod = sys.modules[_core.__name__ + ".simulation"]

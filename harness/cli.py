@@ -11,7 +11,7 @@ import json
 import sys
 
 #: Modules of harness/ that contribute sub-commands (besides `point`, defined here).
-COMMAND_MODULES = ("sweep", "figures", "table", "bench", "sensitivity", "cosim")
+COMMAND_MODULES = ("sweep", "figures", "table", "bench", "sensitivity", "startup", "cosim")
 
 
 def _cmd_point(args) -> int:
