@@ -1,0 +1,35 @@
+"""The absorber FMU in a plain C host (tests/c_host/fmi2_host.c), not only inside Python."""
+import shutil
+
+import numpy as np
+import pytest
+
+from bistable_absorber import UNDAMPED
+from harness.chost import run_c_host
+from harness.fmu_backend import AbsorberFMU
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")
+
+OUTPUTS = ["KE_mid_max", "KE_mid", "y_impactor", "contact_force", "energy_error"]
+
+
+def test_absorber_runs_in_a_c_host_and_matches_fmpy(small_fmu):
+    p = UNDAMPED.with_(n_layers=10)
+    stop, step = p.T_s_s, p.T_s_s / 20
+    start = {"M": p.M0_kg, "V": p.V0_m_per_s}
+    res = run_c_host(small_fmu, start_values=start, outputs=OUTPUTS, stop_time=stop,
+                     step_size=step, tolerance=1e-10, reset=True, state=True, timeout=300)
+    main = res.main
+    assert main["time"][-1] == pytest.approx(stop)
+    assert main["energy_error"][-1] < 1e-8
+    # identical to the same FMU driven by fmpy in this process
+    fmu = AbsorberFMU(small_fmu, instance_name="chost-compare")
+    ref = fmu.run(p.M0_kg, p.V0_m_per_s, rtol=1e-10, stop_time=stop, step_size=step,
+                  outputs=tuple(OUTPUTS))
+    for name in OUTPUTS:
+        assert main[name][-1] == ref[name], name
+    # fmi2Reset in the C host reproduces the run; so do the saved and the deserialized state
+    for run in ("reset", "restored", "deserialized"):
+        other = res.runs[run]
+        np.testing.assert_array_equal(other["KE_mid_max"][-1], main["KE_mid_max"][-1])
+        np.testing.assert_array_equal(other["y_impactor"][-1], main["y_impactor"][-1])
