@@ -87,28 +87,45 @@ def initial_step(x, f, atol, rtol, p, n, t_span):
     return min(100.0 * h0, h1, t_span)
 
 
+@njit(cache=True, inline="always")
+def _combine(coef, K, s, x, h, out, acc):
+    """out = x + h * sum_{k<s} coef[k] K[k] (zero coefficients skipped)."""
+    ns = x.size
+    for j in range(ns):
+        acc[j] = 0.0
+    for k in range(s):
+        c = coef[k]
+        if c != 0.0:
+            for j in range(ns):
+                acc[j] += c * K[k, j]
+    for j in range(ns):
+        out[j] = x[j] + h * acc[j]
+
+
 @njit(cache=True)
 def dense_coefficients(x, x_old, f, K, F, h, p, n, A, D):
     """Build the 7th-order interpolant of the last step [x_old -> x] into F (3 extra stages)."""
     ns = x.size
     xs = np.empty(ns)
+    acc = np.empty(ns)
     for s in range(N_STAGES + 1, N_STAGES_EXTENDED):
-        for j in range(ns):
-            acc = 0.0
-            for k in range(s):
-                acc += A[s, k] * K[k, j]
-            xs[j] = x_old[j] + h * acc
+        _combine(A[s], K, s, x_old, h, xs, acc)
         rhs(xs, p, n, K[s])
     for j in range(ns):
         dx = x[j] - x_old[j]
         F[0, j] = dx
         F[1, j] = h * K[0, j] - dx
         F[2, j] = 2.0 * dx - h * (f[j] + K[0, j])
-        for i in range(INTERPOLATOR_POWER - 3):
-            acc = 0.0
-            for k in range(N_STAGES_EXTENDED):
-                acc += D[i, k] * K[k, j]
-            F[3 + i, j] = h * acc
+    for i in range(INTERPOLATOR_POWER - 3):
+        for j in range(ns):
+            acc[j] = 0.0
+        for k in range(N_STAGES_EXTENDED):
+            c = D[i, k]
+            if c != 0.0:
+                for j in range(ns):
+                    acc[j] += c * K[k, j]
+        for j in range(ns):
+            F[3 + i, j] = h * acc[j]
 
 
 @njit(cache=True, inline="always")
@@ -234,6 +251,8 @@ def advance(t_target, x, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
     e_scale = e0 if e0 > 0.0 else 1.0
     x_new = np.empty(ns)
     xs = np.empty(ns)
+    acc = np.empty(ns)
+    acc3 = np.empty(ns)
     while sv[SV_T] < t_target and sv[SV_T] < t_stop:
         if sv[SV_NACC] + sv[SV_NREJ] >= sv[SV_MAX_STEPS]:
             return TOO_MANY_STEPS
@@ -252,32 +271,31 @@ def advance(t_target, x, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
             # --- one DOP853 step: stages K[0..11], solution, FSAL stage K[12]
             for j in range(ns):
                 K[0, j] = f[j]
+            # Stage sums with the stage index outside and the component inside: contiguous,
+            # vectorisable loops, and the tableau's zeros skipped (same sums, same order).
             for s in range(1, N_STAGES):
-                for j in range(ns):
-                    acc = 0.0
-                    for k in range(s):
-                        acc += A[s, k] * K[k, j]
-                    xs[j] = x[j] + h * acc
+                _combine(A[s], K, s, x, h, xs, acc)
                 rhs(xs, p, n, K[s])
-            for j in range(ns):
-                acc = 0.0
-                for k in range(N_STAGES):
-                    acc += B[k] * K[k, j]
-                x_new[j] = x[j] + h * acc
+            _combine(B, K, N_STAGES, x, h, x_new, acc)
             rhs(x_new, p, n, K[N_STAGES])
             sv[SV_NFEV] += N_STAGES
             # --- error norm (5th and 3rd order estimates combined, as in DOP853)
+            for j in range(ns):
+                acc[j] = 0.0
+                acc3[j] = 0.0
+            for k in range(N_STAGES + 1):
+                c5 = E5[k]
+                c3 = E3[k]
+                if c5 != 0.0 or c3 != 0.0:
+                    for j in range(ns):
+                        acc[j] += c5 * K[k, j]
+                        acc3[j] += c3 * K[k, j]
             err5 = 0.0
             err3 = 0.0
             for j in range(ns):
                 sc = atol[j] + rtol * max(abs(x[j]), abs(x_new[j]))
-                e5 = 0.0
-                e3 = 0.0
-                for k in range(N_STAGES + 1):
-                    e5 += E5[k] * K[k, j]
-                    e3 += E3[k] * K[k, j]
-                err5 += (e5 / sc) ** 2
-                err3 += (e3 / sc) ** 2
+                err5 += (acc[j] / sc) ** 2
+                err3 += (acc3[j] / sc) ** 2
             if err5 == 0.0 and err3 == 0.0:
                 err = 0.0
             else:
