@@ -166,3 +166,19 @@ def test_step_budget_exhaustion_is_an_error_not_a_hang():
     sim = ChainSimulation(UNDAMPED, "bistable", M0, V0, max_steps=50)
     with pytest.raises(IntegrationError, match="max_steps"):
         sim.run()
+
+
+def test_clipped_steps_at_many_communication_points_neither_hang_nor_drift():
+    """Steps that end at every communication point (the F_ext port) keep a sane step size:
+    a step-size suggestion taken from the unclipped step used to grow 10x per step to inf."""
+    p = UNDAMPED.with_(n_layers=10)
+    free = ChainSimulation(p, "bistable", 0.05, V0, rtol=1e-10).run()
+    clipped = ChainSimulation(p, "bistable", 0.05, V0, rtol=1e-10, max_steps=200_000)
+    clipped.clip_steps = True
+    n_comm = 2000
+    for k in range(1, n_comm + 1):
+        clipped.advance_to(p.T_s_s * k / n_comm)
+    assert clipped.t == pytest.approx(p.T_s_s)
+    assert math.isfinite(clipped.sv[1])  # the next step size
+    assert clipped.ke_max[4] == pytest.approx(free.ke_max[4], rel=1e-7)
+    assert clipped.energy_error_max < 1e-8

@@ -264,8 +264,13 @@ def advance(t_target, x, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
         while True:
             if h_abs < min_step:
                 return STEP_TOO_SMALL
+            if not math.isfinite(h_abs):
+                return NOT_FINITE
+            if sv[SV_NACC] + sv[SV_NREJ] >= sv[SV_MAX_STEPS]:
+                return TOO_MANY_STEPS  # rejections count too: no endless retry loop
             t_new = t + h_abs
-            if t_new > t_stop:
+            clipped = t_new > t_stop
+            if clipped:
                 t_new = t_stop
             h = t_new - t
             # --- one DOP853 step: stages K[0..11], solution, FSAL stage K[12]
@@ -301,7 +306,7 @@ def advance(t_target, x, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
             else:
                 err = h * err5 / math.sqrt((err5 + 0.01 * err3) * ns)
             if not math.isfinite(err):
-                h_abs *= MIN_FACTOR
+                h_abs = h * MIN_FACTOR
                 rejected = True
                 sv[SV_NREJ] += 1
                 continue
@@ -314,7 +319,7 @@ def advance(t_target, x, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
                     factor = min(1.0, factor)
                 if truncated:
                     break  # keep the step-size suggestion of the untruncated attempt
-                sv[SV_H_NEXT] = h_abs * factor
+                sv[SV_H_NEXT] = min(h_abs, h * factor) if clipped else h_abs * factor
                 # The contact force K_c [d]_+^{3/2} has a kink at d = 0: a step across it
                 # loses the method's order. End the step at the crossing instead.
                 d0 = x[n - 1] - x[n]
@@ -329,7 +334,7 @@ def advance(t_target, x, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
                         sv[SV_NCROSS] += 1
                         continue
                 break
-            h_abs *= max(MIN_FACTOR, SAFETY * err ** ERROR_EXPONENT)
+            h_abs = h * max(MIN_FACTOR, SAFETY * err ** ERROR_EXPONENT)
             rejected = True
             sv[SV_NREJ] += 1
         # --- accept the step
