@@ -1,0 +1,338 @@
+"""The paper's figures from our sweeps and histories.
+
+    python -m harness figures --out docs/figures [--sweeps out]
+
+Fig. 2a / 4a  KE ratio over M/M0 and V/V0 (log axes), read from SWEEPS/sweep_undamped/sweep.csv
+              and SWEEPS/sweep_damped/sweep.csv. White/blue threshold at ratio 1 (grey below,
+              blue above, a black contour at 1); sensitive cells (ensemble spread > target)
+              hatched, flagged cells (convergence not reached) outlined in red; the paper's named points
+              marked, and our best cell starred.
+Fig. 2b-e / 4b-e  kappa_n = N KE_n / KE_I and strain eps_n = u_n / a over layer n and
+              tau = t sqrt(b1/m), at M0, V0, bistable and linear; kappa saturated at N/10
+              (KE_n = KE_I / 10), as the paper says. The impactor is layer N + 1 in the kappa
+              plots and is left out of the strain plots.
+Fig. 3a-c / 5a-c  kappa of the bistable chain at the paper's named conditions.
+
+Histories are computed here with the core (bistable_absorber.scene.run_scene). The time axis
+is tau = t sqrt(b1/m) (T_s = 1.2 tau_l is tau = 120 for N = 100); the right-hand axis gives t
+in ms. (The paper's prose puts features at tau ~ 4-5, which fits an axis ~10x shorter.)
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .sweep import DAMPING, read_csv
+
+#: The paper's named impact conditions (log10 M/M0, log10 V/V0), per figure panel.
+NAMED = {
+    "undamped": {"fig3a": (-1.0, 0.75, "3a worst"), "fig3b": (-0.625, 0.25, "3b good"),
+                 "fig3c": (0.75, 0.75, "3c poor")},
+    "damped": {"fig5a": (-1.0, 0.75, "5a worst"), "fig5b": (-0.25, 0.25, "5b best"),
+               "fig5c": (0.75, 0.75, "5c poor")},
+}
+#: The paper's reported KE ratios at those points (MODEL.md).
+PAPER_RATIO = {("undamped", -1.0, 0.75): 0.0848, ("undamped", -0.625, 0.25): 4.44,
+               ("undamped", 0.75, 0.75): 0.246, ("damped", -0.25, 0.25): 34.58,
+               ("damped", -1.0, 0.75): 0.2073}
+MAP_FIG = {"undamped": "fig2", "damped": "fig4"}
+DETAIL_FIG = {"undamped": "fig3", "damped": "fig5"}
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, out: Path, name: str, formats) -> list[Path]:
+    paths = []
+    for fmt in formats:
+        p = out / f"{name}.{fmt}"
+        fig.savefig(p, dpi=150 if fmt == "png" else None, bbox_inches="tight")
+        paths.append(p)
+    _plt().close(fig)
+    return paths
+
+
+def _grid(rows: list[dict], key: str):
+    """rows -> (log10 M axis, log10 V axis, array [iv, im] of row[key]) for a full grid."""
+    lm = sorted({r["log10_mass_ratio"] for r in rows})
+    lv = sorted({r["log10_velocity_ratio"] for r in rows})
+    z = np.full((len(lv), len(lm)), np.nan)
+    im = {x: i for i, x in enumerate(lm)}
+    iv = {x: i for i, x in enumerate(lv)}
+    for r in rows:
+        val = r.get(key)
+        if isinstance(val, bool):
+            val = float(val)
+        elif isinstance(val, str):
+            val = 1.0 if val else 0.0
+        z[iv[r["log10_velocity_ratio"]], im[r["log10_mass_ratio"]]] = val
+    return np.array(lm), np.array(lv), z
+
+
+def _edges(centres: np.ndarray) -> np.ndarray:
+    if centres.size == 1:
+        return np.array([centres[0] - 0.0625, centres[0] + 0.0625])
+    mid = 0.5 * (centres[1:] + centres[:-1])
+    return np.concatenate([[2 * centres[0] - mid[0]], mid, [2 * centres[-1] - mid[-1]]])
+
+
+def ratio_colormap(log_min: float, log_max: float):
+    """Grey (ratio < 1, bistable worse) through white at 1 to blue (bistable better)."""
+    from matplotlib.colors import LinearSegmentedColormap, TwoSlopeNorm
+    import matplotlib
+    log_min = min(log_min, -1e-3)
+    log_max = max(log_max, 1e-3)
+    greys = matplotlib.colormaps["Greys"]
+    blues = matplotlib.colormaps["Blues"]
+    lo = [greys(x) for x in np.linspace(0.55, 0.0, 128)]
+    hi = [blues(x) for x in np.linspace(0.0, 1.0, 128)]
+    hi[0] = lo[-1] = (1.0, 1.0, 1.0, 1.0)
+    cmap = LinearSegmentedColormap.from_list("ratio", lo + hi)
+    return cmap, TwoSlopeNorm(vmin=log_min, vcenter=0.0, vmax=log_max)
+
+
+def plot_ratio_map(rows: list[dict], damping: str, out: Path, formats=("png", "pdf"),
+                   name: str | None = None, title: str | None = None) -> list[Path]:
+    """Fig. 2a / 4a: KE ratio map with quality marks and named points."""
+    plt = _plt()
+    from matplotlib.patches import Patch
+    from matplotlib.lines import Line2D
+    ok = [r for r in rows if r.get("status", "ok") == "ok"]
+    lm, lv, z = _grid(rows, "ke_ratio")
+    _, _, sens = _grid(rows, "sensitive")
+    _, _, flag = _grid(rows, "flag")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lz = np.log10(z)
+    finite = lz[np.isfinite(lz)]
+    cmap, norm = ratio_colormap(float(finite.min()), float(finite.max()))
+    xe, ye = 10.0 ** _edges(lm), 10.0 ** _edges(lv)
+    fig, ax = plt.subplots(figsize=(7.6, 6.2))
+    mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(lz), cmap=cmap, norm=norm, shading="flat",
+                         edgecolors="none")
+    # failed cells: red
+    failed = ~np.isfinite(lz)
+    for iv, im in zip(*np.nonzero(failed)):
+        ax.add_patch(plt.Rectangle((xe[im], ye[iv]), xe[im + 1] - xe[im], ye[iv + 1] - ye[iv],
+                                   facecolor="red", edgecolor="none", alpha=0.6))
+    # sensitive cells hatched, flagged cells crossed
+    for iv, im in zip(*np.nonzero(np.nan_to_num(sens) > 0)):
+        ax.add_patch(plt.Rectangle((xe[im], ye[iv]), xe[im + 1] - xe[im], ye[iv + 1] - ye[iv],
+                                   fill=False, hatch="////", edgecolor=(0.35, 0.35, 0.35),
+                                   linewidth=0))
+    for iv, im in zip(*np.nonzero(np.nan_to_num(flag) > 0)):
+        if failed[iv, im]:
+            continue
+        ax.add_patch(plt.Rectangle((xe[im], ye[iv]), xe[im + 1] - xe[im], ye[iv + 1] - ye[iv],
+                                   fill=False, edgecolor="tab:red", linewidth=1.6, zorder=3))
+    if lm.size > 1 and lv.size > 1 and np.isfinite(lz).all():
+        ax.contour(10 ** lm, 10 ** lv, lz, levels=[0.0], colors="k", linewidths=1.2)
+    # values in the cells
+    for iv in range(lv.size):
+        for im in range(lm.size):
+            if np.isfinite(z[iv, im]):
+                v = z[iv, im]
+                txt = f"{v:.2g}" if v < 10 else f"{v:.0f}"
+                dark = norm(lz[iv, im]) > 0.8
+                ax.text(10 ** lm[im], 10 ** lv[iv], txt, ha="center", va="center", fontsize=4.6,
+                        color="white" if dark else "0.15")
+    # named points
+    handles = []
+    for key, (pm, pv, label) in NAMED[damping].items():
+        ax.plot(10 ** pm, 10 ** pv, marker="o", mfc="none", mec="tab:purple", ms=13, mew=1.6)
+        dx = -9 if pm > 0.3 else 9
+        dy = -14 if pv > 0.5 else 8
+        ax.annotate(label, (10 ** pm, 10 ** pv), xytext=(dx, dy), textcoords="offset points",
+                    ha="right" if dx < 0 else "left", color="tab:purple", fontsize=8,
+                    fontweight="bold", bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none",
+                                                 alpha=0.8))
+    ax.plot(1, 1, marker="s", mfc="none", mec="tab:orange", ms=13, mew=1.6)
+    ax.annotate("M0, V0", (1, 1), xytext=(8, -12), textcoords="offset points", color="tab:orange",
+                fontsize=8, fontweight="bold")
+    if ok:
+        best = max((r for r in ok if math.isfinite(r["ke_ratio"])), key=lambda r: r["ke_ratio"])
+        ax.plot(best["mass_ratio"], best["velocity_ratio"], marker="*", color="gold", mec="k", ms=14)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(xe[0], xe[-1])
+    ax.set_ylim(ye[0], ye[-1])
+    ax.set_xlabel(r"impactor mass $M/M_0$  ($M_0$ = 0.1878 kg)")
+    ax.set_ylabel(r"impact velocity $V/V_0$  ($V_0$ = 3.590 m/s)")
+    cb = fig.colorbar(mesh, ax=ax, pad=0.02)
+    cb.set_label("KE ratio (linear / bistable), max KE at layer N/2  [–]")
+    ticks = [t for t in (0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50)
+             if norm.vmin <= math.log10(t) <= norm.vmax]
+    cb.set_ticks([math.log10(t) for t in ticks])
+    cb.set_ticklabels([f"{t:g}" for t in ticks])
+    n_sens = int(np.nansum(np.nan_to_num(sens) > 0))
+    n_flag = int(np.nansum(np.nan_to_num(flag) > 0))
+    handles += [Line2D([], [], color="k", lw=1.2, label="ratio = 1"),
+                Patch(facecolor="white", edgecolor="0.35", hatch="////",
+                      label=f"ensemble spread > 1e-3 ({n_sens})"),
+                Patch(facecolor="none", edgecolor="tab:red", linewidth=1.6,
+                      label=f"flagged: convergence > 1e-3 ({n_flag})"),
+                Line2D([], [], ls="", marker="o", mfc="none", mec="tab:purple", ms=9, label="paper's named points"),
+                Line2D([], [], ls="", marker="*", color="gold", mec="k", ms=11, label="our best cell")]
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize=7,
+              frameon=False)
+    letter = "Fig. 2a" if damping == "undamped" else "Fig. 4a"
+    eta = DAMPING[damping]
+    ax.set_title(title or f"{letter}: KE ratio, {damping} (eta = {eta:g} N s/m), N = 100", fontsize=10)
+    return _save(fig, out, name or f"{MAP_FIG[damping]}a_ke_ratio_{damping}", formats)
+
+
+def histories(log10_m: float, log10_v: float, damping: str, material: str, rtol: float = 1e-12,
+              samples: int = 2401):
+    """kappa (len(t) x N+1), strain (len(t) x N), tau, t of one scene."""
+    from bistable_absorber import UNDAMPED
+    from bistable_absorber.scene import run_scene
+    p = UNDAMPED.with_(eta_Ns_per_m=DAMPING[damping])
+    M = 10.0 ** log10_m * p.M0_kg
+    V = 10.0 ** log10_v * p.V0_m_per_s
+    t = np.linspace(0.0, p.T_s_s, samples)
+    res = run_scene(M, V, material, eta_Ns_per_m=p.eta_Ns_per_m, rtol=rtol,
+                    outputs=("histories", "ke_mid_max"), t_out=t, params=p)
+    ke_i = 0.5 * M * V * V
+    kappa = p.n_layers * res.ke_J / ke_i
+    return {"kappa": kappa, "strain": res.strain, "t_s": res.t_s, "tau": res.t_s / p.time_unit_s,
+            "params": p, "M": M, "V": V, "ke_mid_max": res.ke_mid_max_J,
+            "energy_error": res.energy_error}
+
+
+def _time_axes(ax, p):
+    ax.set_ylabel(r"$\tau = t\sqrt{\beta_1/m}$  [–]")
+    sec = ax.secondary_yaxis("right", functions=(lambda tau: tau * p.time_unit_s * 1e3,
+                                                 lambda tms: tms / (p.time_unit_s * 1e3)))
+    sec.set_ylabel("t  [ms]")
+
+
+def plot_field(h: dict, field: str, title: str, out: Path, name: str, formats=("png", "pdf")):
+    """kappa or strain over layer n (x) and tau (y)."""
+    plt = _plt()
+    from matplotlib.colors import TwoSlopeNorm
+    p = h["params"]
+    N = p.n_layers
+    tau = h["tau"]
+    fig, ax = plt.subplots(figsize=(6.4, 5.0))
+    if field == "kappa":
+        data = h["kappa"]
+        vmax = N / 10.0
+        img = ax.imshow(data, origin="lower", aspect="auto", cmap="viridis", vmin=0.0, vmax=vmax,
+                        extent=(0.5, N + 1.5, tau[0], tau[-1]), interpolation="nearest")
+        cb = fig.colorbar(img, ax=ax, extend="max", pad=0.12)
+        cb.set_label(r"$\kappa = N\,\mathrm{KE}_n/\mathrm{KE}_I$  [–]  (saturated at KE$_I$/10)")
+        ax.axvline(N + 0.5, color="w", lw=0.6, ls=":")
+        ax.set_xlabel(f"layer n  (1 = at the wall, {N} = impacted, {N + 1} = impactor)")
+    else:
+        data = h["strain"]
+        lo, hi = float(np.nanmin(data)), float(np.nanmax(data))
+        lo, hi = min(lo, -1e-6), max(hi, 1e-6)
+        img = ax.imshow(data, origin="lower", aspect="auto", cmap="RdBu_r",
+                        norm=TwoSlopeNorm(vmin=lo, vcenter=0.0, vmax=hi),
+                        extent=(0.5, N + 0.5, tau[0], tau[-1]), interpolation="nearest")
+        cb = fig.colorbar(img, ax=ax, pad=0.17)
+        cb.set_label(r"strain $\varepsilon_n = u_n/a$  [–]  (compression < 0)")
+        for eps, lab in ((p.eps0, r"$\varepsilon_0$"), (p.eps2, r"$\varepsilon_2$")):
+            if lo <= eps <= hi:
+                cb.ax.axhline(eps, color="k", lw=1.0)
+                cb.ax.text(-0.2, eps, lab, transform=cb.ax.get_yaxis_transform(), ha="right",
+                           va="center", fontsize=8)
+        ax.set_xlabel(f"layer n  (1 = at the wall, {N} = impacted)")
+    ax.axvline(N / 2, color="w" if field == "kappa" else "k", lw=0.6, ls="--")
+    _time_axes(ax, p)
+    ax.set_title(title, fontsize=9)
+    return _save(fig, out, name, formats)
+
+
+def _ratio_at(rows, lm, lv):
+    for r in rows or ():
+        if abs(r["log10_mass_ratio"] - lm) < 1e-9 and abs(r["log10_velocity_ratio"] - lv) < 1e-9:
+            return r
+    return None
+
+
+def make_figures(out: str | Path, sweeps: str | Path = "out", undamped_csv=None, damped_csv=None,
+                 rtol: float = 1e-12, samples: int = 2401, formats=("png", "pdf"),
+                 which=("maps", "nominal", "named"), log=print) -> list[Path]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    csvs = {"undamped": Path(undamped_csv) if undamped_csv else Path(sweeps) / "sweep_undamped" / "sweep.csv",
+            "damped": Path(damped_csv) if damped_csv else Path(sweeps) / "sweep_damped" / "sweep.csv"}
+    rows = {}
+    for damping, path in csvs.items():
+        if path.exists():
+            rows[damping] = read_csv(path)
+        else:
+            log(f"warning: {path} is missing: no Fig. {MAP_FIG[damping][3]}a map; run "
+                f"`python -m harness sweep --damping {damping}` first")
+    paths: list[Path] = []
+    for damping in ("undamped", "damped"):
+        fig_no = MAP_FIG[damping]
+        if "maps" in which and damping in rows:
+            paths += plot_ratio_map(rows[damping], damping, out, formats)
+        if "nominal" in which:
+            r = _ratio_at(rows.get(damping), 0.0, 0.0)
+            note = (f"KE ratio {r['ke_ratio']:.4g}" if r else "")
+            for mat, (kl, sl) in (("bistable", ("b", "c")), ("linear", ("d", "e"))):
+                t0 = time.perf_counter()
+                h = histories(0.0, 0.0, damping, mat, rtol=rtol, samples=samples)
+                base = f"{damping}, {mat}, M = M0, V = V0"
+                paths += plot_field(h, "kappa", f"Fig. {fig_no[3]}{kl}: kappa, {base}  ({note})",
+                                    out, f"{fig_no}{kl}_kappa_{mat}_{damping}", formats)
+                paths += plot_field(h, "strain", f"Fig. {fig_no[3]}{sl}: strain, {base}",
+                                    out, f"{fig_no}{sl}_strain_{mat}_{damping}", formats)
+                log(f"  {fig_no}{kl}/{sl} {damping} {mat}: {time.perf_counter() - t0:.1f} s")
+        if "named" in which:
+            for key, (lm, lv, label) in NAMED[damping].items():
+                t0 = time.perf_counter()
+                h = histories(lm, lv, damping, "bistable", rtol=rtol, samples=samples)
+                r = _ratio_at(rows.get(damping), lm, lv)
+                paper = PAPER_RATIO.get((damping, lm, lv))
+                note = f"ours {r['ke_ratio']:.4g}" if r else ""
+                if r and r.get("sensitive"):
+                    note += f" (ensemble {r['ensemble_mean']:.4g}, spread {r['robustness']:.2g})"
+                if paper is not None:
+                    note += f", paper {paper:g}"
+                title = (f"Fig. {key[3:]}: kappa, {damping} bistable, "
+                         f"M/M0 = 10^{lm:g}, V/V0 = 10^{lv:g}\nKE ratio {note}")
+                paths += plot_field(h, "kappa", title, out, f"{key}_kappa_bistable_{damping}", formats)
+                log(f"  {key} {damping}: {time.perf_counter() - t0:.1f} s")
+    return paths
+
+
+def _cmd_figures(args) -> int:
+    formats = tuple(f.strip() for f in args.formats.split(",") if f.strip())
+    bad = set(formats) - {"png", "pdf", "svg"}
+    if bad:
+        raise ValueError(f"formats {sorted(bad)} are unknown: use png, pdf, svg")
+    if args.samples < 2:
+        raise ValueError(f"samples = {args.samples!r} is invalid: must be >= 2")
+    which = tuple(w.strip() for w in args.which.split(","))
+    start = time.perf_counter()
+    paths = make_figures(args.out, args.sweeps, args.undamped, args.damped, rtol=args.rtol,
+                         samples=args.samples, formats=formats, which=which)
+    print(f"wrote {len(paths)} files to {args.out} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("figures", help="the paper's Fig. 2-5 from our sweeps and histories",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="docs/figures", help="output folder (default docs/figures)")
+    p.add_argument("--sweeps", default="out",
+                   help="folder holding sweep_undamped/ and sweep_damped/ (default out)")
+    p.add_argument("--undamped", default=None, help="undamped sweep.csv (overrides --sweeps)")
+    p.add_argument("--damped", default=None, help="damped sweep.csv (overrides --sweeps)")
+    p.add_argument("--rtol", type=float, default=1e-12, help="tolerance of the history runs (default 1e-12)")
+    p.add_argument("--samples", type=int, default=2401, help="output times over T_s (default 2401)")
+    p.add_argument("--formats", default="png,pdf", help="comma-separated: png, pdf, svg (default png,pdf)")
+    p.add_argument("--which", default="maps,nominal,named",
+                   help="comma-separated subset of maps, nominal, named (default all)")
+    p.set_defaults(func=_cmd_figures)

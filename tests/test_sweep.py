@@ -1,0 +1,124 @@
+"""harness.sweep: one cell's ladder and ensemble, the CSV/JSON, resume, failures, and the FMU
+backend against the reference backend on a small sub-grid (coarse tolerances: fast)."""
+import argparse
+import json
+import math
+
+import pytest
+
+from harness import sweep
+from harness.sweep import CSV_COLUMNS, CellConfig, evaluate_cell, flag_reason, read_csv, run_sweep
+
+# easy cells: low velocity, far from the chaotic region; converge to ~1e-8 by rtol 1e-8
+EASY_M = (-1.0, -0.875)
+EASY_V = (-1.0, -0.875)
+COARSE = (1e-7, 1e-8)
+
+
+def cli_main(argv):
+    """`python -m harness ARGV` for this module's commands only (as harness.cli runs them), so
+    that these tests do not depend on the other command modules."""
+    ap = argparse.ArgumentParser(prog="python -m harness")
+    sweep.register(ap.add_subparsers(dest="command", required=True))
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as exc:
+        import sys
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def test_paper_grid_is_15_by_15_from_minus_1_to_0_75():
+    g = sweep.PAPER_EXPONENTS
+    assert len(g) == 15 and g[0] == -1.0 and g[-1] == 0.75
+    assert all(abs((b - a) - 0.125) < 1e-15 for a, b in zip(g, g[1:]))
+    for named in (-1.0, -0.625, -0.25, 0.25, 0.75):
+        assert named in g
+
+
+def test_cell_ladder_ensemble_and_columns():
+    row = evaluate_cell(-1.0, -1.0, CellConfig(backend="core", rtols=(1e-6, 1e-7, 1e-8), ensemble=1))
+    assert row["status"] == "ok", row["error"]
+    assert set(CSV_COLUMNS) <= set(row)
+    assert row["convergence"] <= 1e-3 and row["converged"] and row["flag"] == ""
+    # stops as soon as two successive tolerances agree: 1e-6 and 1e-7 suffice here
+    assert row["rtol_ladder"] == "1e-06;1e-07" and row["rtol"] == 1e-7
+    assert row["ensemble_n"] == 3 and row["n_pairs"] == 2 + 2
+    assert row["ensemble_min"] <= row["ke_ratio"] <= row["ensemble_max"]
+    assert 0 <= row["robustness"] < 1e-3 and not row["sensitive"]
+    assert row["ke_ratio"] == pytest.approx(row["ke_mid_max_linear"] / row["ke_mid_max_bistable"])
+    assert row["ke_ratio"] == pytest.approx(1.40309, rel=1e-5)
+
+
+def test_flag_reasons():
+    base = {"rtol_ladder": "1e-11;1e-12;1e-13"}
+    assert flag_reason({**base, "convergence": 5e-4, "robustness": 0.3}, 1e-3) == ""
+    chaotic = flag_reason({**base, "convergence": 0.02, "robustness": 0.3}, 1e-3)
+    assert chaotic.startswith("chaotic: ensemble spread 0.3 exceeds 0.001")
+    slow = flag_reason({**base, "convergence": 0.02, "robustness": 1e-5}, 1e-3)
+    assert slow.startswith("not converged: successive tolerances differ by 0.02")
+    one = flag_reason({"rtol_ladder": "1e-12", "convergence": float("nan"),
+                       "robustness": float("nan")}, 1e-3)
+    assert one.startswith("convergence not estimated")
+
+
+def test_sweep_csv_json_resume_and_failed_cell(tmp_path, monkeypatch):
+    out = tmp_path / "s"
+    cfg = CellConfig(backend="core", rtols=COARSE, ensemble=1)
+    real_pair = sweep.pair
+
+    def flaky(mr, vr, config, rtol):
+        if abs(math.log10(mr) + 0.875) < 1e-9 and abs(math.log10(vr) + 0.875) < 1e-6:
+            raise RuntimeError("injected failure")
+        return real_pair(mr, vr, config, rtol)
+
+    monkeypatch.setattr(sweep, "pair", flaky)
+    rec = run_sweep(out, cfg, EASY_M, EASY_V, jobs=1, progress=False)
+    rows = read_csv(out / "sweep.csv")
+    assert len(rows) == 4
+    header = (out / "sweep.csv").read_text().splitlines()[0].split(",")
+    assert tuple(header[:len(CSV_COLUMNS)]) == CSV_COLUMNS
+    failed = [r for r in rows if r["status"] != "ok"]
+    assert len(failed) == 1 and "injected failure" in failed[0]["error"]
+    assert failed[0]["flag"].startswith("failed")
+    assert rec["summary"]["n_failed"] == 1 and rec["summary"]["n_ok"] == 3
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["status"] == "done" and meta["config"]["rtols"] == list(COARSE)
+    assert meta["versions"]["numpy"] and meta["parameters"]["M0_kg"] == pytest.approx(0.18779, rel=1e-4)
+    assert meta["timing"]["cells_this_run"] == 4
+
+    # rerun: only the failed cell runs again
+    monkeypatch.setattr(sweep, "pair", real_pair)
+    rec2 = run_sweep(out, cfg, EASY_M, EASY_V, jobs=1, progress=False)
+    assert rec2["timing"]["cells_this_run"] == 1 and rec2["timing"]["cells_resumed"] == 3
+    assert rec2["summary"]["n_failed"] == 0
+    assert all(r["status"] == "ok" for r in read_csv(out / "sweep.csv"))
+    # resuming with another configuration is refused
+    with pytest.raises(ValueError, match="another configuration"):
+        run_sweep(out, CellConfig(backend="core", rtols=(1e-6, 1e-7), ensemble=1), EASY_M, EASY_V,
+                  jobs=1, progress=False)
+
+
+def test_fmu_and_reference_sweeps_agree_on_a_subgrid(tmp_path, sweep_fmu, capsys):
+    """The FMU (through fmpy, in worker processes) against SciPy, cell by cell."""
+    common = ["--log10-mass-ratios=-1,-0.875", "--log10-velocity-ratios=-1,-0.875",
+              "--rtols", "1e-9", "--ensemble", "0", "--no-progress"]
+    fmu_dir, ref_dir = tmp_path / "fmu", tmp_path / "ref"
+    assert cli_main(["sweep", "--backend", "fmu", "--fmu", str(sweep_fmu), "--jobs", "2",
+                     "--out", str(fmu_dir), *common]) == 0
+    assert cli_main(["sweep", "--backend", "reference", "--jobs", "2", "--out", str(ref_dir),
+                     *common]) == 0
+    text = capsys.readouterr().out
+    assert "flagged: 4 (convergence not estimated 4)" in text  # one tolerance: not estimated
+    cmp = sweep.compare_sweeps(fmu_dir, ref_dir, tol=1e-6)
+    assert cmp["n_common"] == 4 and cmp["disagree"] == []
+    assert cmp["max_rel_diff"] < 1e-6
+    assert cli_main(["sweep-compare", str(fmu_dir), str(ref_dir)]) == 0
+
+
+def test_cli_rejects_bad_arguments(tmp_path, capsys):
+    assert cli_main(["sweep", "--backend", "core", "--rtols", "0", "--out", str(tmp_path)]) == 2
+    assert "rtols" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli_main(["sweep", "--log10-mass-ratios", "x"])
