@@ -74,30 +74,100 @@ def _load_core():
     return module
 
 
-def _pin_own_library():
-    """Keep this FMU's shared library loaded until the process ends.
+def _guard_process_exit(resources):
+    """Make the exit of a Python host safe from pythonfmu 0.7's libraries (Linux).
 
-    Measured with pythonfmu 0.7 and fmpy: when a host unloads the library (dlclose, as
-    fmpy.simulate_fmu does after fmi2FreeInstance) while its Python interpreter lives on, the
-    heap is corrupted and the host aborts at exit ("corrupted double-linked list") in about
-    half of the runs. One extra reference to the library (never released) prevents the unload.
+    Root cause (measured; valgrind): a pythonfmu FMU's shared library keeps its ``PyState``
+    in a static ``std::shared_ptr``.  When the process exits with the library still loaded
+    (always: dlclose leaves it mapped -- it defines STB_GNU_UNIQUE symbols, which glibc
+    never unloads), the C++ destructor of that shared_ptr runs first (an exit handler) and
+    frees the 128-byte block; then ``_dl_fini`` runs the library's ``onLibraryUnload``,
+    which assigns ``nullptr`` to the destroyed shared_ptr and so decrements a count inside
+    the freed block.  Where malloc keeps its list pointer there (a chunk in the unsorted or
+    small bin), the heap is corrupted and the host aborts a little later in ``_dl_fini``
+    ("corrupted double-linked list", SIGABRT, exit status 134): in a third to two thirds
+    of the fmpy runs of this FMU, now and then for any pythonfmu FMU.  Calling a library's
+    exported ``finalizePythonInterpreter`` before the C exit handlers (a Python atexit
+    handler runs in Py_FinalizeEx, before them) empties its shared_ptr properly, after
+    which both exit paths are no-ops.
+
+    Every extraction of an FMU is a separate copy of its library with its own PyState, and
+    a master may load other pythonfmu FMUs (the co-simulation's carriage), so at exit this
+    is done for every loaded library that exports the function.  Only where the host
+    process is Python: there a PyState owns nothing (the interpreter was already running).
+    Where pythonfmu itself started the interpreter (a C host; ``sys.orig_argv`` is then
+    empty), finalizing it is the host's business (tests/c_host/fmi2_host.c does it).
+    Registered once per process, and only by an instance created through this FMU's own
+    library (not at build time, nor when the class is used from Python directly).
     """
+    if not sys.platform.startswith("linux") or not resources or not getattr(sys, "orig_argv", None):
+        return
+    import atexit
     import ctypes
-    names = {"linux": ("linux64", ".so"), "darwin": ("darwin64", ".dylib")}
-    for prefix, (folder, ext) in names.items():
-        if sys.platform.startswith(prefix):
-            lib = _HERE.parent / "binaries" / folder / ("BistableAbsorber" + ext)
-            if lib.exists():
-                mode = os.RTLD_NOW | getattr(os, "RTLD_NODELETE", 0) | getattr(os, "RTLD_NOLOAD", 0)
-                try:
-                    _PINNED.append(ctypes.CDLL(str(lib), mode=mode))
-                except OSError:
-                    pass  # not loaded from this file (e.g. at build time): nothing to pin
+    import types
+    marker = "_bistable_absorber_fmu_exit_guard"  # one per process, whichever module copy runs
+    if marker in sys.modules:
+        return
+    lib = Path(resources).parent / "binaries" / "linux64" / "BistableAbsorber.so"
+    try:
+        ctypes.CDLL(str(lib), mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
+    except OSError:
+        return  # not loaded from this file: not hosted through pythonfmu's library
+    sys.modules[marker] = types.ModuleType(marker)
+    atexit.register(_finalize_pythonfmu_libraries)
 
 
-_PINNED = []
-_pin_own_library()
-_core = _load_core()
+def _loaded_libraries():
+    """File names of the shared objects loaded in this process (dl_iterate_phdr)."""
+    import ctypes
+
+    class Info(ctypes.Structure):  # the leading fields of struct dl_phdr_info
+        _fields_ = [("addr", ctypes.c_void_p), ("name", ctypes.c_char_p)]
+
+    names = []
+
+    def collect(info, size, data):  # runs under the loader's lock: no dlopen in here
+        if info.contents.name:
+            names.append(os.fsdecode(info.contents.name))
+        return 0
+
+    callback = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(Info), ctypes.c_size_t,
+                                ctypes.c_void_p)(collect)
+    ctypes.CDLL(None).dl_iterate_phdr(callback, None)
+    return names
+
+
+def _finalize_pythonfmu_libraries():
+    """At exit: ``finalizePythonInterpreter()`` in every loaded pythonfmu library."""
+    import ctypes
+    try:
+        names = _loaded_libraries()
+    except Exception:  # never disturb the exit
+        return
+    for name in names:
+        try:
+            finalize = ctypes.CDLL(name, mode=os.RTLD_NOW | os.RTLD_NOLOAD).finalizePythonInterpreter
+        except (OSError, AttributeError):
+            continue  # not a pythonfmu library
+        finalize.restype = None
+        finalize.argtypes = []
+        finalize()
+
+
+if locals() is not globals():
+    # pythonfmu 0.7 runs this file twice per fmi2Instantiate: it imports the module, then
+    # executes the file's text again in the imported module's namespace (its "findClass"
+    # looks for the Fmi2Slave subclass among the new names).  An exception in that second
+    # run is not handled there and crashes the host (segfault in PySlaveInstance's
+    # constructor).  So this run only reuses what the import made, touching no file, and
+    # removes the module from sys.modules: otherwise the next instance -- typically a new
+    # extraction of the FMU, with the previous folder already deleted -- would get this
+    # stale module (whose __file__ and bundle no longer exist) instead of its own file.
+    _core = globals().get("_core") or _load_core()
+    if getattr(sys.modules.get(__name__), "__dict__", None) is globals():
+        del sys.modules[__name__]
+else:
+    _core = _load_core()
 _params_mod = sys.modules[_core.__name__ + ".parameters"]
 _sim_mod = sys.modules[_core.__name__ + ".simulation"]
 ChainParameters = _params_mod.ChainParameters
@@ -138,6 +208,7 @@ class BistableAbsorber(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        _guard_process_exit(self.resources)
         self.scene = _load_scene(self.resources)
         n = self.n_layers = int(self.scene["n_layers"])
         defaults = ChainParameters(n_layers=n)
