@@ -10,7 +10,7 @@ below it in double precision).
 Solvers: the core's compiled DOP853; the FMU through fmpy at one communication step per run
 and at 100 and 1000 steps; scipy.integrate.solve_ivp (RK45, DOP853, Radau, LSODA) on the
 independent reference right-hand side (numpy); solve_ivp(DOP853) on the core's compiled
-(numba) right-hand side. The table gives, at equal error (1e-3 and 1e-6 in the KE ratio),
+(numba) right-hand side. The table gives, at equal error (1e-3, 1e-5 and 1e-6 in the KE ratio),
 each solver's wall time per pair relative to the core's, interpolated along its curve.
 """
 from __future__ import annotations
@@ -32,12 +32,14 @@ CONDITIONS = {
     "damped_best": (10 ** -0.25, 10 ** 0.25, 0.164),
 }
 CORE_RTOLS = [1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12, 1e-13]
-FMU_RTOLS = [1e-6, 1e-8, 1e-10, 1e-12]
+FMU_RTOLS = [1e-6, 1e-8, 1e-10, 1e-11, 1e-12]
 FMU_STEPS = [1, 100, 1000]
 SCIPY_RTOLS = {"RK45": [1e-4, 1e-6, 1e-8], "DOP853": [1e-6, 1e-8, 1e-10, 1e-12],
                "Radau": [1e-4, 1e-6, 1e-8], "LSODA": [1e-4, 1e-6, 1e-8, 1e-10]}
-COMPILED_RTOLS = [1e-6, 1e-8, 1e-10, 1e-12]
+COMPILED_RTOLS = [1e-6, 1e-8, 1e-10, 1e-12, 1e-13]
 REFERENCE_RTOL = 1e-14
+#: KE-ratio errors at which times are compared (1e-5: issue 5's "converged pair")
+TARGET_ERRORS = (1e-3, 1e-5, 1e-6)
 MATERIALS = ("bistable", "linear")
 
 
@@ -199,7 +201,7 @@ def speed_ratios(results) -> dict:
     for name, cond in results["conditions"].items():
         floor = cond["reference"]["uncertainty_ratio"]
         table[name] = {}
-        for target in (1e-3, 1e-6):
+        for target in TARGET_ERRORS:
             if target < 10 * floor:
                 table[name][f"{target:g}"] = {"note": f"below 10x the reference uncertainty {floor:.1e}"}
                 continue
@@ -228,6 +230,11 @@ def format_table(results) -> str:
                 t = "not reached" if v["wall_pair_s"] is None else f"{v['wall_pair_s'] * 1e3:.1f}"
                 r = "" if v["ratio_to_core"] is None else f"{v['ratio_to_core']:.2f}"
                 lines.append(f"| {label} | {t} | {r} |")
+            fmu = row.get("FMU via fmpy, 1 comm. step", {}).get("wall_pair_s")
+            ivp = row.get("solve_ivp DOP853, numba rhs", {}).get("wall_pair_s")
+            if fmu and ivp:
+                lines.append("")
+                lines.append(f"solve_ivp DOP853 (numba rhs) / FMU (1 comm. step): {ivp / fmu:.1f}x")
             lines.append("")
     return "\n".join(lines)
 
