@@ -97,6 +97,7 @@ class CellConfig:
         if self.backend == "ode45":
             d["atol"] = ODE45_ATOL
             d["method"] = "RK45"
+            d["split_at_contact"] = False
         return d
 
 
@@ -179,7 +180,9 @@ def pair(mass_ratio: float, velocity_ratio: float, config: CellConfig, rtol: flo
     M, V = mass_ratio * p.M0_kg, velocity_ratio * p.V0_m_per_s
     res = reference_ke_ratio(M, V, eta=config.eta, n_layers=p.n_layers, b1=p.b1_N_per_m,
                              b2=p.b2_N_per_m2, b3=p.b3_N_per_m3, k_lin=p.k_lin_N_per_m, m=p.m_kg,
-                             K_c=p.K_c_N_per_m1p5, rtol=rtol, atol=ODE45_ATOL, method="RK45")
+                             K_c=p.K_c_N_per_m1p5, rtol=rtol, atol=ODE45_ATOL, method="RK45",
+                             # MATLAB's ode45 integrates straight through the contact's kink
+                             split_at_contact=False)
     return {"ke_mid_max_bistable": res["ke_mid_max_bistable"],
             "ke_mid_max_linear": res["ke_mid_max_linear"], "ke_ratio": res["ke_ratio"],
             "energy_error": res["energy_error"], "rtol": rtol}

@@ -10,8 +10,9 @@ ours      the sweep's converged value (tolerance ladder to 1e-3, from SWEEPS/swe
           (V * (1 + k*1e-9), k = -3..3).
 ode45     the same point with SciPy's RK45 (the Dormand-Prince 5(4) pair MATLAB's ode45 uses) at
           ode45's default tolerances, rtol 1e-3 and a scalar atol 1e-6 (harness.reference with
-          method="RK45"), with the same ensemble. "Best of sweep" rows use the best cell of an
-          ode45 sweep (SWEEPS/sweep_DAMPING_ode45) if there is one, else our best cell.
+          method="RK45", integrating straight through the contact's kink as ode45 does), with
+          the same ensemble. "Best of sweep" rows use the best cell of an ode45 sweep
+          (SWEEPS/sweep_DAMPING_ode45) if there is one, else our best cell.
 
 Relative differences are (value - paper) / paper.
 """
