@@ -115,6 +115,7 @@ def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False,
     scipy_rtols = {k: v[:2] for k, v in SCIPY_RTOLS.items()} if quick else SCIPY_RTOLS
     results = {"machine": _machine(), "reference_rtol": REFERENCE_RTOL, "conditions": {}}
     _core(*_condition("nominal"), "bistable", 1e-6)  # load compiled code outside the timing
+    fmu_run(*_condition("nominal"), "bistable", 1e-6, 1)  # and the FMU's (its own copy)
     for name in conditions:
         M, V, eta, p = _condition(name)
         ref = {mat: _core(M, V, eta, p, mat, REFERENCE_RTOL)[0] for mat in MATERIALS}
