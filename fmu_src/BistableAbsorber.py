@@ -14,6 +14,7 @@ communication points; values at a communication point come from the 7th-order de
 and the running maximum is tracked inside the step loop, so results do not depend on the
 communication step size.
 """
+import functools
 import hashlib
 import io
 import json
@@ -96,11 +97,14 @@ def _guard_process_exit(resources):
     is done for every loaded library that exports the function.  Only where the host
     process is Python: there a PyState owns nothing (the interpreter was already running).
     Where pythonfmu itself started the interpreter (a C host; ``sys.orig_argv`` is then
-    empty), finalizing it is the host's business (tests/c_host/fmi2_host.c does it).
-    Registered once per process, and only by an instance created through this FMU's own
-    library (not at build time, nor when the class is used from Python directly).
+    empty), see _guard_c_host_exit.  Registered once per process, and only by an instance
+    created through this FMU's own library (not at build time, nor when the class is used
+    from Python directly).
     """
-    if not sys.platform.startswith("linux") or not resources or not getattr(sys, "orig_argv", None):
+    if not sys.platform.startswith("linux") or not resources:
+        return
+    if not getattr(sys, "orig_argv", None):
+        _guard_c_host_exit(resources, "instantiate")
         return
     import atexit
     import ctypes
@@ -115,6 +119,42 @@ def _guard_process_exit(resources):
         return  # not loaded from this file: not hosted through pythonfmu's library
     sys.modules[marker] = types.ModuleType(marker)
     atexit.register(_finalize_pythonfmu_libraries)
+
+
+def _guard_c_host_exit(resources, stage):
+    """Make the exit of a C host (fmusim, OMSimulator, ...) safe: finalize Python early.
+
+    In a C host pythonfmu starts the interpreter itself and finalizes it (Py_Finalize) from
+    the destructor of its static PyState, a C++ exit handler registered when the FMU's
+    library was loaded -- before numba loaded LLVM.  Exit handlers run last-registered
+    first, so LLVM's static destructors have run by then, and Py_Finalize, tearing numba
+    down, corrupts the heap: measured, 20 of 20 runs of tests/c_host/fmi2_host.c with
+    --no-finalize aborted at exit ("free(): corrupted unsorted chunks", status 134) after a
+    correct simulation.  So the library's exported ``finalizePythonInterpreter`` is
+    registered as an exit handler of its own (``__cxa_atexit``; a C function, no Python
+    frame on the stack when it runs) *after* LLVM is loaded: it then runs before LLVM's
+    destructors, and the library's own handler later finds nothing left to do (as when a
+    host calls the function itself before exiting, which stays harmless).  Done at
+    instantiation and again at the first fmi2Terminate (LLVM may create more static
+    objects while compiling or running), once per library copy and stage.  The library is
+    never unloaded (see _guard_process_exit), so the handler's address stays valid.
+    """
+    import ctypes
+    import types
+    lib_path = Path(resources).parent / "binaries" / "linux64" / "BistableAbsorber.so"
+    marker = f"_bistable_absorber_c_exit_{stage}_{hashlib.sha1(str(lib_path).encode()).hexdigest()[:12]}"
+    if marker in sys.modules:
+        return
+    try:
+        lib = ctypes.CDLL(str(lib_path), mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
+        finalize = ctypes.cast(lib.finalizePythonInterpreter, ctypes.c_void_p).value
+        cxa_atexit = ctypes.CDLL(None).__cxa_atexit
+    except (OSError, AttributeError):
+        return  # not hosted through this FMU's library, or not glibc
+    cxa_atexit.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    cxa_atexit.restype = ctypes.c_int
+    if cxa_atexit(finalize, None, None) == 0:
+        sys.modules[marker] = types.ModuleType(marker)
 
 
 def _loaded_libraries():
@@ -152,6 +192,56 @@ def _finalize_pythonfmu_libraries():
         finalize.restype = None
         finalize.argtypes = []
         finalize()
+
+
+def _loaded_through_library(resources):
+    """Whether this FMU's own pythonfmu library (from this extraction) is loaded here."""
+    if not sys.platform.startswith("linux") or not resources:
+        return False
+    import ctypes
+    lib = Path(resources).parent / "binaries" / "linux64" / "BistableAbsorber.so"
+    try:
+        ctypes.CDLL(str(lib), mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
+    except OSError:
+        return False
+    return True
+
+
+#: the slave methods pythonfmu's library calls on an instance (fmi2SetupExperiment, ...)
+_PYTHONFMU_ENTRY_POINTS = (
+    "setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "do_step",
+    "terminate", "set_real", "set_integer", "set_boolean", "set_string", "get_real",
+    "get_integer", "get_boolean", "get_string", "_get_fmu_state", "_set_fmu_state")
+
+
+def _balanced_on_error(method):
+    """Keep pythonfmu 0.7's references valid when a slave method raises.
+
+    When an exception leaves a slave method, pythonfmu's library logs it, returns fmi2Fatal
+    and (handle_py_exception -> cleanPyObject) releases its references to the instance,
+    the instance's class and its log queue -- without forgetting them: fmi2FreeInstance
+    and fmi2Reset release them a second time.  Measured through fmpy: each fmi2Fatal lowers
+    the three reference counts by one; the third bad fmi2SetReal on one instance crashed the
+    process (segfault), and a test run that provokes many errors crashed later, in the
+    garbage collector.  So before the exception leaves, one reference to each is taken on
+    the library's behalf; its release then balances.  Only for instances created through
+    the library (self._hosted): an instance used from Python directly keeps its counts.
+    """
+    if getattr(method, "_balanced_on_error", False):
+        return method  # never twice: each wrapper would take its own reference
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except BaseException:
+            if getattr(self, "_hosted", False):
+                import ctypes
+                for obj in (self, type(self), self.log_queue):
+                    ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+            raise
+    wrapper._balanced_on_error = True
+    return wrapper
 
 
 if locals() is not globals():
@@ -208,6 +298,7 @@ class BistableAbsorber(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        self._hosted = _loaded_through_library(self.resources)
         _guard_process_exit(self.resources)
         self.scene = _load_scene(self.resources)
         n = self.n_layers = int(self.scene["n_layers"])
@@ -379,7 +470,8 @@ class BistableAbsorber(Fmi2Slave):
         self._setup = {"start": float(start_time), "stop": stop_time, "tolerance": tolerance}
 
     def exit_initialization_mode(self):
-        # A ValueError here names the bad value; pythonfmu logs it and returns an error status.
+        # A ValueError here names the bad value; pythonfmu logs it and returns fmi2Fatal (0.7
+        # maps every exception to fmi2Fatal; a pythonfmu slave cannot return fmi2Error).
         rtol = self.tolerance
         if not self._tolerance_set and self._setup["tolerance"] is not None:
             rtol = float(self._setup["tolerance"])
@@ -419,6 +511,10 @@ class BistableAbsorber(Fmi2Slave):
             return False
         self._mark_outputs(min(t_target, sim.t_stop))
         return True
+
+    def terminate(self):
+        if sys.platform.startswith("linux") and self.resources and not getattr(sys, "orig_argv", None):
+            _guard_c_host_exit(self.resources, "terminate")  # a C host: see there
 
     def _mark_outputs(self, t):
         """Outputs at t are computed on the first fmi2Get after the step (a master that
@@ -508,6 +604,8 @@ class BistableAbsorber(Fmi2Slave):
                 "sim": None if sim is None else sim.get_state()}
 
     def _set_fmu_state(self, state):
+        if "invalid" in state:
+            raise ValueError(state["invalid"])
         for k, v in state["params"].items():
             setattr(self, k, v)
         self._tolerance_set = bool(state["tolerance_set"])
@@ -523,6 +621,8 @@ class BistableAbsorber(Fmi2Slave):
     @staticmethod
     def _fmu_state_to_bytes(state):
         """Serialise without pickle: arrays to .npz, the small rest to JSON."""
+        if "invalid" in state:  # a state that failed to deserialize: stays invalid (and no raise
+            return b""          # on the class, see _fmu_state_from_bytes)
         buf = io.BytesIO()
         arrays = {} if state["sim"] is None else {f"sim.{k}": v for k, v in state["sim"].items()}
         meta = {k: v for k, v in state.items() if k != "sim"}
@@ -532,9 +632,21 @@ class BistableAbsorber(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_from_bytes(data):
-        with np.load(io.BytesIO(bytes(data)), allow_pickle=False) as z:
-            meta = json.loads(z["__meta__"].tobytes().decode())
-            sim = {k[4:]: z[k].copy() for k in z.files if k.startswith("sim.")}
-        has_sim = meta.pop("has_sim")
-        meta["sim"] = sim if has_sim else None
-        return meta
+        # Called on the class: an exception here would release the instance's references
+        # too (see _balanced_on_error) with no instance at hand to balance them, so bad bytes
+        # give a state that fmi2SetFMUstate refuses instead.
+        try:
+            with np.load(io.BytesIO(bytes(data)), allow_pickle=False) as z:
+                meta = json.loads(z["__meta__"].tobytes().decode())
+                sim = {k[4:]: z[k].copy() for k in z.files if k.startswith("sim.")}
+            has_sim = meta.pop("has_sim")
+            meta["sim"] = sim if has_sim else None
+            return meta
+        except Exception as exc:
+            return {"invalid": f"fmi2DeSerializeFMUstate: not a serialized state of this FMU "
+                               f"({len(data)} bytes): {type(exc).__name__}: {exc}"}
+
+
+for _name in _PYTHONFMU_ENTRY_POINTS:  # inherited ones included: their errors count the same
+    setattr(BistableAbsorber, _name, _balanced_on_error(getattr(BistableAbsorber, _name)))
+del _name

@@ -33,3 +33,15 @@ def test_absorber_runs_in_a_c_host_and_matches_fmpy(small_fmu):
         other = res.runs[run]
         np.testing.assert_array_equal(other["KE_mid_max"][-1], main["KE_mid_max"][-1])
         np.testing.assert_array_equal(other["y_impactor"][-1], main["y_impactor"][-1])
+
+
+def test_c_host_that_never_calls_finalize_exits_cleanly(small_fmu):
+    # A generic host (fmusim, OMSimulator) does not call pythonfmu's finalizePythonInterpreter
+    # before exiting.  Without the FMU's own exit handler (BistableAbsorber._guard_c_host_exit)
+    # 20 of 20 such processes aborted at exit (status 134) after a correct simulation.
+    p = UNDAMPED.with_(n_layers=10)
+    for _ in range(3):
+        res = run_c_host(small_fmu, start_values={"M": p.M0_kg, "V": p.V0_m_per_s},
+                         outputs=["KE_mid_max"], stop_time=p.T_s_s / 10, step_size=p.T_s_s / 20,
+                         finalize=False, debug_logging=False, timeout=300)  # raises on exit status != 0
+        assert res.main["KE_mid_max"][-1] > 0

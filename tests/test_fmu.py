@@ -150,6 +150,20 @@ def test_get_set_state_mid_run_restores_everything(small):
     small.fmu.reset()
 
 
+def test_corrupt_serialized_state_is_refused_with_a_message(small):
+    T = UNDAMPED.with_(n_layers=10).T_s_s
+    _init(small, M=0.02, V=V0, stop=T)
+    _run_on(small, 0.0, 0.1 * T, 2)
+    small.messages.clear()
+    bad = small.fmu.deSerializeFMUstate(b"not a state")  # accepted; the bytes are checked here:
+    with pytest.raises(FMICallException):
+        small.fmu.setFMUstate(bad)
+    assert "not a serialized state of this FMU" in " ".join(m for _, m in small.messages)
+    small.fmu.freeFMUstate(bad)
+    small.fmu.reset()
+    assert small.run(0.05, 2.0, stop_time=1e-3)["energy_error"] < 1e-8
+
+
 def test_reset_and_rerun_is_identical_and_does_not_leak(small):
     T = 2e-3  # a short run: this checks the lifecycle, not the physics
 

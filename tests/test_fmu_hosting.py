@@ -10,7 +10,10 @@ in fresh subprocesses (they are about the whole process, up to its exit):
 * exit: pythonfmu's library releases its static ``PyState`` twice when the process exits
   with it loaded, which corrupted the heap ("corrupted double-linked list", exit status 134,
   in about a third to two thirds of the processes).  A lucky process exits cleanly, so
-  several processes are run.
+  several processes are run;
+* errors: every exception that leaves a slave method (fmi2Fatal) made pythonfmu release its
+  references to the instance, its class and its log queue once too often; the third bad
+  fmi2SetReal on one instance crashed the process.
 """
 import os
 import subprocess
@@ -72,3 +75,52 @@ def test_fresh_processes_exit_cleanly(fmu):
     assert not failed, (f"{len(failed)} of {N_PROCESSES} processes failed; exit statuses "
                         f"{[rc for rc, _ in failed]}; first output:\n{failed[0][1][-3000:]}")
     assert all("all calls done" in out for _, out in results)
+
+
+ERRORS = r"""
+import gc, sys
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+path, class_name, bad_name, good = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4] == "run"
+md = read_model_description(path)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), instanceName="errors",
+                modelIdentifier=md.coSimulation.modelIdentifier)
+fmu.instantiate()
+inst = next(o for o in gc.get_objects() if type(o).__name__ == class_name)
+counts = lambda: (sys.getrefcount(inst), sys.getrefcount(type(inst)), sys.getrefcount(inst.log_queue))
+before = counts()
+fatal = 0
+for k in range(20):
+    try:
+        fmu.setReal([vr[bad_name]], [-1.0])
+    except Exception:
+        fatal += 1
+    gc.collect()
+assert fatal == 20, fatal
+assert counts() == before, (before, counts())
+if good:  # the instance still works after a reset
+    fmu.reset()
+    fmu.setupExperiment(startTime=0.0, stopTime=1e-4)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.doStep(0.0, 1e-4)
+fmu.terminate()
+fmu.freeInstance()
+gc.collect()
+print("errors survived", flush=True)
+"""
+
+
+@pytest.mark.parametrize("which", ["absorber", "carriage"])
+def test_twenty_fatal_errors_leave_reference_counts_and_the_process_intact(fmu, which, tmp_path):
+    if which == "absorber":
+        path, args = fmu, ["BistableAbsorber", "eta", "run"]
+    else:
+        from harness.cosim import build_carriage
+        path, args = build_carriage(tmp_path), ["DropCarriage", "Mc", "run"]
+    proc = subprocess.run([sys.executable, "-c", ERRORS, str(path), *args], capture_output=True,
+                          text=True, timeout=300, cwd=str(tmp_path))
+    assert proc.returncode == 0, f"exit status {proc.returncode}\n{(proc.stdout + proc.stderr)[-3000:]}"
+    assert "errors survived" in proc.stdout

@@ -24,8 +24,13 @@ A communication step longer than ``max_step_size`` (a parameter; 0 = no limit) i
 with fmi2Discard: a master is expected to roll back (fmi2SetFMUstate) and retry shorter.
 """
 import cmath
+import ctypes
+import functools
 import json
 import math
+import os
+import sys
+from pathlib import Path
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.default_experiment import DefaultExperiment
@@ -62,6 +67,35 @@ def _propagate(y, v, h, k, c, mass, forcing):
     return ystar + m00 * x0 + m01 * x1, m10 * x0 + m11 * x1
 
 
+def _balanced_on_error(method):
+    """pythonfmu 0.7 releases its references to the instance, its class and its log queue
+    once when a slave method raises (fmi2Fatal) and again at fmi2FreeInstance: take one
+    more before the exception leaves.  The same fix, measured and explained, is
+    BistableAbsorber._balanced_on_error (each FMU must be self-contained)."""
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except BaseException:
+            if getattr(self, "_hosted", False):
+                for obj in (self, type(self), self.log_queue):
+                    ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+            raise
+    return wrapper
+
+
+def _loaded_through_library(resources):
+    """Whether this extraction's pythonfmu library is loaded (not a direct Python use)."""
+    if not sys.platform.startswith("linux") or not resources:
+        return False
+    lib = Path(resources).parent / "binaries" / "linux64" / "DropCarriage.so"
+    try:
+        ctypes.CDLL(str(lib), mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
+    except OSError:
+        return False
+    return True
+
+
 class DropCarriage(Fmi2Slave):
     author = "bistable-absorber project"
     description = ("Drop-tower carriage (mass Mc, gravity g) on a spring-damper suspension that "
@@ -72,6 +106,7 @@ class DropCarriage(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        self._hosted = _loaded_through_library(self.resources)
         self.units = {}
         self.Mc = 0.15
         self.k_s = 5.0e3
@@ -227,6 +262,8 @@ class DropCarriage(Fmi2Slave):
                 "y": self._y, "v": self._v, "t": self._t, "start": self._start}
 
     def _set_fmu_state(self, state):
+        if "invalid" in state:
+            raise ValueError(state["invalid"])
         for k, v in state["params"].items():
             setattr(self, k, float(v))
         self.y_striker, self.v_striker = (float(x) for x in state["inputs"])
@@ -240,4 +277,13 @@ class DropCarriage(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_from_bytes(data):
-        return json.loads(bytes(data).decode("utf-8"))
+        try:  # never raise on the class (no instance to balance, see _balanced_on_error)
+            return json.loads(bytes(data).decode("utf-8"))
+        except ValueError as exc:
+            return {"invalid": f"fmi2DeSerializeFMUstate: not a state of this FMU: {exc}"}
+
+
+for _name in ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode",
+              "do_step", "terminate", "set_real", "get_real", "_get_fmu_state", "_set_fmu_state"):
+    setattr(DropCarriage, _name, _balanced_on_error(getattr(DropCarriage, _name)))
+del _name
