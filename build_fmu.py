@@ -19,13 +19,17 @@ PER_LAYER = {"ke": "ke_per_layer", "strain": "strain_per_layer", "ke_max": "ke_m
 
 
 def build(out: str | Path = ROOT / "dist" / "BistableAbsorber.fmu", n_layers: int = 100,
-          outputs=("ke",), force_input: bool = False, warm: bool = True) -> Path:
+          outputs=("ke",), force_input: bool = False, warm: bool = True,
+          status_shim: bool = True) -> Path:
     """Build the FMU and return its path.
 
     ``outputs``: per-layer output groups to include; ``force_input``: add the coupling port
     F_ext (an external force on the impactor, read every communication step); ``warm``: run
     the FMU once in a separate process so that numba's compilation (tens of seconds, once
-    per version of the core and per user) happens now and not in the first simulation."""
+    per version of the core and per user) happens now and not in the first simulation;
+    ``status_shim``: put fmu_src/status_shim in front of pythonfmu's Linux library, so that
+    refused input gives fmi2Error rather than pythonfmu's fmi2Fatal (needs gcc; without it
+    the FMU is built without the shim and says so)."""
     from pythonfmu import FmuBuilder
     if int(n_layers) != n_layers or n_layers < 2:
         raise ValueError(f"n_layers = {n_layers!r} is invalid: must be an integer >= 2")
@@ -44,9 +48,49 @@ def build(out: str | Path = ROOT / "dist" / "BistableAbsorber.fmu", n_layers: in
             project_files=[SRC / "bistable_absorber", scene_file],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True,
             canHandleVariableCommunicationStepSize=True, needsExecutionTool=True)
+    if status_shim:
+        add_status_shim(path)
     if warm:
         warm_up(path)
     return Path(path)
+
+
+MODEL_IDENTIFIER = "BistableAbsorber"
+SHIM_SOURCE = SRC / "status_shim" / "fmi2_status_shim.c"
+
+
+def add_status_shim(fmu_path, model_identifier: str = MODEL_IDENTIFIER) -> bool:
+    """Compile the status shim and make it the FMU's Linux binary (pythonfmu's library is kept
+    beside it as <id>_pythonfmu.so); False, with a message, where gcc is missing."""
+    import shutil
+    import subprocess
+    import zipfile
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        print("warning: gcc not found: the FMU is built without its status shim, so refused "
+              "input gives pythonfmu's fmi2Fatal instead of fmi2Error", file=sys.stderr)
+        return False
+    binary = f"binaries/linux64/{model_identifier}.so"
+    real = f"{model_identifier}_pythonfmu.so"
+    with tempfile.TemporaryDirectory() as tmp:
+        shim = Path(tmp) / "shim.so"
+        cmd = [gcc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(shim),
+               str(SHIM_SOURCE), "-ldl", f'-DREAL_LIBRARY="{real}"']
+        subprocess.run(cmd, check=True, capture_output=True, text=True)
+        rebuilt = Path(tmp) / "rebuilt.fmu"
+        with zipfile.ZipFile(fmu_path) as src, zipfile.ZipFile(rebuilt, "w", zipfile.ZIP_DEFLATED) as dst:
+            names = src.namelist()
+            if binary not in names:
+                raise RuntimeError(f"{fmu_path} has no {binary} to put the status shim in front of")
+            for name in names:
+                data = src.read(name)
+                if name == binary:
+                    dst.writestr(f"binaries/linux64/{real}", data)
+                    dst.write(shim, binary)
+                else:
+                    dst.writestr(src.getinfo(name), data)
+        shutil.move(str(rebuilt), str(fmu_path))
+    return True
 
 
 def warm_up(fmu_path) -> None:
@@ -66,12 +110,14 @@ def main(argv=None) -> int:
                     help="add the coupling port: input F_ext [N], an external force on the impactor")
     ap.add_argument("--no-warm", action="store_true",
                     help="skip the warm-up run that fills the compilation cache")
+    ap.add_argument("--no-status-shim", action="store_true",
+                    help="leave pythonfmu's library alone (refused input then gives fmi2Fatal)")
     ap.add_argument("--out", default=str(ROOT / "dist" / "BistableAbsorber.fmu"), help="FMU path")
     args = ap.parse_args(argv)
     groups = () if args.outputs.strip() in ("", "none") else tuple(s.strip() for s in args.outputs.split(","))
     try:
         path = build(args.out, args.n_layers, groups, force_input=args.force_input,
-                     warm=not args.no_warm)
+                     warm=not args.no_warm, status_shim=not args.no_status_shim)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -214,6 +214,23 @@ _PYTHONFMU_ENTRY_POINTS = (
     "get_integer", "get_boolean", "get_string", "_get_fmu_state", "_set_fmu_state")
 
 
+def _refused_input_flag(resources):
+    """The status shim's flag (fmu_src/status_shim), or None where the FMU has no shim.
+
+    Every refusal of a value (a ValueError naming it and the valid range) sets it just before
+    the exception leaves; the shim then returns fmi2Error for the call, and logs its message
+    as fmi2Error, where pythonfmu alone would say fmi2Fatal.  Other exceptions stay fatal."""
+    if not _loaded_through_library(resources):
+        return None
+    import ctypes
+    lib = Path(resources).parent / "binaries" / "linux64" / "BistableAbsorber.so"
+    try:
+        return ctypes.c_int.in_dll(ctypes.CDLL(str(lib), mode=os.RTLD_NOW | os.RTLD_NOLOAD),
+                                   "fmi2_status_shim_refused")
+    except (OSError, ValueError):
+        return None  # built without the shim (no compiler): pythonfmu's statuses
+
+
 def _balanced_on_error(method):
     """Keep pythonfmu 0.7's references valid when a slave method raises.
 
@@ -234,11 +251,14 @@ def _balanced_on_error(method):
     def wrapper(self, *args, **kwargs):
         try:
             return method(self, *args, **kwargs)
-        except BaseException:
+        except BaseException as exc:
             if getattr(self, "_hosted", False):
                 import ctypes
                 for obj in (self, type(self), self.log_queue):
                     ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+            flag = getattr(self, "_refused_flag", None)
+            if flag is not None and isinstance(exc, ValueError):
+                flag.value = 1  # a refused value, not a broken instance: fmi2Error (see below)
             raise
     wrapper._balanced_on_error = True
     return wrapper
@@ -299,6 +319,7 @@ class BistableAbsorber(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._hosted = _loaded_through_library(self.resources)
+        self._refused_flag = _refused_input_flag(self.resources)
         _guard_process_exit(self.resources)
         self.scene = _load_scene(self.resources)
         n = self.n_layers = int(self.scene["n_layers"])

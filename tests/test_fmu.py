@@ -196,9 +196,11 @@ def test_bad_input_is_refused_with_a_logged_message(small, name, value, match):
     small.fmu.setupExperiment(startTime=0.0, stopTime=0.01)
     with pytest.raises(FMICallException) as err:
         small.fmu.setReal([small.vr[name]], [value])
-    assert err.value.status >= 3  # fmi2Error or, as pythonfmu 0.7 maps exceptions, fmi2Fatal
+    assert err.value.status == 3  # fmi2Error (the status shim; pythonfmu alone: fmi2Fatal)
     log = " ".join(m for _, m in small.messages)
     assert match in log and "invalid" in log
+    assert any(status == 3 and match in m for status, m in small.messages)  # logged as fmi2Error
+    assert not any(status == 4 for status, _ in small.messages)
     small.fmu.reset()
     # the instance still works after the refusal
     assert small.run(0.05, 2.0, stop_time=1e-3)["energy_error"] < 1e-8
@@ -206,8 +208,9 @@ def test_bad_input_is_refused_with_a_logged_message(small, name, value, match):
 
 def test_bad_tolerance_in_setup_experiment_is_refused(small):
     small.messages.clear()
-    with pytest.raises(FMICallException):
+    with pytest.raises(FMICallException) as err:
         small.fmu.setupExperiment(tolerance=2.0, startTime=0.0, stopTime=0.01)
+    assert err.value.status == 3
     assert "rtol" in " ".join(m for _, m in small.messages)
     small.fmu.reset()
 
@@ -256,3 +259,21 @@ def test_build_refuses_fewer_than_two_layers(tmp_path):
     import build_fmu
     with pytest.raises(ValueError, match="n_layers"):
         build_fmu.build(tmp_path / "x.fmu", n_layers=1)
+
+
+def test_status_shim_is_the_linux_binary_and_is_skipped_without_a_compiler(tmp_path, monkeypatch,
+                                                                           capsys):
+    import shutil
+    import zipfile
+
+    import build_fmu
+    with_shim = build_fmu.build(tmp_path / "shim.fmu", n_layers=4, outputs=(), warm=False)
+    names = zipfile.ZipFile(with_shim).namelist()
+    assert "binaries/linux64/BistableAbsorber_pythonfmu.so" in names
+    assert "binaries/linux64/BistableAbsorber.so" in names
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    plain = build_fmu.build(tmp_path / "plain.fmu", n_layers=4, outputs=(), warm=False)
+    assert "without its status shim" in capsys.readouterr().err
+    names = zipfile.ZipFile(plain).namelist()
+    assert "binaries/linux64/BistableAbsorber_pythonfmu.so" not in names
+    assert validate_fmu(str(plain)) == []  # still a valid FMU, fmi2Fatal on refusals

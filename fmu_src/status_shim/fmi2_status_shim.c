@@ -1,0 +1,262 @@
+/* FMI 2.0 status shim: lets a pythonfmu FMU answer bad input with fmi2Error.
+ *
+ * pythonfmu 0.7 turns every Python exception into fmi2Fatal: its C++ layer reads no status
+ * from setters or lifecycle calls, so a slave cannot return fmi2Error.  FMI 2.0 wants
+ * fmi2Error for a refused value (the instance stays usable: fmi2Reset, fmi2SetFMUstate) and
+ * reserves fmi2Fatal for an instance that is beyond repair.  This library is the FMU's
+ * binary (binaries/linux64/<modelIdentifier>.so); it forwards every fmi2 function to
+ * pythonfmu's library, renamed to <modelIdentifier>_pythonfmu.so beside it, and where the
+ * Python slave has marked the exception it raises as a refused input (by setting
+ * fmi2_status_shim_refused = 1 just before raising), it turns that call's fmi2Fatal -- and the
+ * fmi2Fatal status of the messages logged during it -- into fmi2Error.  Any other
+ * exception stays fmi2Fatal.
+ *
+ * build_fmu.py compiles it (gcc -shared -fPIC fmi2_status_shim.c -ldl
+ * -DREAL_LIBRARY='"<modelIdentifier>_pythonfmu.so"').  One thread at a time per process,
+ * as pythonfmu itself (one interpreter lock).
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#ifndef REAL_LIBRARY
+#error "define REAL_LIBRARY, the file name of pythonfmu's library"
+#endif
+
+#define EXPORT __attribute__((visibility("default")))
+
+typedef void *fmi2Component;
+typedef void *fmi2ComponentEnvironment;
+typedef void *fmi2FMUstate;
+typedef unsigned int fmi2ValueReference;
+typedef double fmi2Real;
+typedef int fmi2Integer;
+typedef int fmi2Boolean;
+typedef char fmi2Char;
+typedef const fmi2Char *fmi2String;
+typedef char fmi2Byte;
+typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
+typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
+typedef enum { fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated } fmi2StatusKind;
+
+typedef void (*fmi2CallbackLogger)(fmi2ComponentEnvironment, fmi2String, fmi2Status, fmi2String,
+                                   fmi2String, ...);
+typedef struct {
+    fmi2CallbackLogger logger;
+    void *(*allocateMemory)(size_t, size_t);
+    void (*freeMemory)(void *);
+    void (*stepFinished)(fmi2ComponentEnvironment, fmi2Status);
+    fmi2ComponentEnvironment componentEnvironment;
+} fmi2CallbackFunctions;
+
+/* Set to 1 by the Python slave just before it raises for a refused input (ctypes). */
+EXPORT int fmi2_status_shim_refused = 0;
+
+static void *real_library;
+
+static void *real(const char *name)
+{
+    if (!real_library) {
+        Dl_info info;
+        char path[4096];
+        if (!dladdr((void *)&real, &info) || !info.dli_fname)
+            return NULL;
+        const char *slash = strrchr(info.dli_fname, '/');
+        size_t dir = slash ? (size_t)(slash - info.dli_fname + 1) : 0;
+        if (dir + strlen(REAL_LIBRARY) + 1 > sizeof path)
+            return NULL;
+        memcpy(path, info.dli_fname, dir);
+        strcpy(path + dir, REAL_LIBRARY);
+        real_library = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+        if (!real_library) {
+            fprintf(stderr, "fmi2_status_shim: cannot load %s: %s\n", path, dlerror());
+            return NULL;
+        }
+        /* The exit handlers the Python slave registers point into this library (via
+         * finalizePythonInterpreter below): it must stay mapped until the process ends. */
+        dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE);
+    }
+    return dlsym(real_library, name);
+}
+
+static fmi2Status settle(fmi2Status status)
+{
+    if (status == fmi2Fatal && fmi2_status_shim_refused)
+        status = fmi2Error;
+    fmi2_status_shim_refused = 0;
+    return status;
+}
+
+/* -- the logger: messages logged while a refused input is being reported say fmi2Error -- */
+typedef struct Wrapped {
+    fmi2CallbackFunctions callbacks; /* what pythonfmu gets: our logger, env = this struct */
+    fmi2CallbackLogger logger;       /* the host's */
+    fmi2ComponentEnvironment environment;
+    fmi2Component component;
+    struct Wrapped *next;
+} Wrapped;
+
+static Wrapped *wrapped;
+
+static void shim_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
+                        fmi2String category, fmi2String message, ...)
+{
+    Wrapped *w = (Wrapped *)env;
+    char small[1024], *text = small;
+    va_list ap, again;
+    va_start(ap, message);
+    va_copy(again, ap);
+    int n = vsnprintf(small, sizeof small, message ? message : "", ap);
+    if (n >= (int)sizeof small && (text = malloc((size_t)n + 1)) != NULL)
+        vsnprintf(text, (size_t)n + 1, message, again);
+    else if (n >= (int)sizeof small)
+        text = small; /* out of memory: the message is cut */
+    va_end(again);
+    va_end(ap);
+    const char *shown = text;
+    if (status == fmi2Fatal && fmi2_status_shim_refused) {
+        static const char fatal_prefix[] = "Fatal py exception encountered: ";
+        status = fmi2Error;
+        category = "logStatusError";
+        if (!strncmp(shown, fatal_prefix, sizeof fatal_prefix - 1))
+            shown += sizeof fatal_prefix - 1; /* pythonfmu's words; it is not fatal here */
+    }
+    if (w->logger)
+        w->logger(w->environment, name, status, category, "%s", shown);
+    if (text != small)
+        free(text);
+}
+
+typedef fmi2Component (*Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String,
+                                     const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean);
+
+EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
+                                     fmi2String resources, const fmi2CallbackFunctions *cb,
+                                     fmi2Boolean visible, fmi2Boolean logging)
+{
+    Instantiate f = (Instantiate)real("fmi2Instantiate");
+    if (!f || !cb)
+        return NULL;
+    Wrapped *w = calloc(1, sizeof *w);
+    if (!w)
+        return NULL;
+    w->callbacks = *cb;
+    w->logger = cb->logger;
+    w->environment = cb->componentEnvironment;
+    w->callbacks.logger = shim_logger;
+    w->callbacks.componentEnvironment = w;
+    fmi2_status_shim_refused = 0;
+    w->component = f(name, type, guid, resources, &w->callbacks, visible, logging);
+    fmi2_status_shim_refused = 0;
+    if (!w->component) {
+        free(w);
+        return NULL;
+    }
+    w->next = wrapped;
+    wrapped = w;
+    return w->component;
+}
+
+EXPORT void fmi2FreeInstance(fmi2Component c)
+{
+    void (*f)(fmi2Component) = (void (*)(fmi2Component))real("fmi2FreeInstance");
+    if (f)
+        f(c);
+    for (Wrapped **p = &wrapped; *p; p = &(*p)->next)
+        if ((*p)->component == c) {
+            Wrapped *w = *p;
+            *p = w->next;
+            free(w);
+            break;
+        }
+}
+
+EXPORT const char *fmi2GetTypesPlatform(void)
+{
+    const char *(*f)(void) = (const char *(*)(void))real("fmi2GetTypesPlatform");
+    return f ? f() : "default";
+}
+
+EXPORT const char *fmi2GetVersion(void)
+{
+    const char *(*f)(void) = (const char *(*)(void))real("fmi2GetVersion");
+    return f ? f() : "2.0";
+}
+
+EXPORT void finalizePythonInterpreter(void)
+{
+    void (*f)(void) = (void (*)(void))real("finalizePythonInterpreter");
+    if (f)
+        f();
+}
+
+/* Every other function: forward, then settle the status.  PARAMS is the parameter list,
+ * ARGS the argument names. */
+#define FORWARD(NAME, PARAMS, ARGS)                                              \
+    EXPORT fmi2Status NAME PARAMS                                                \
+    {                                                                            \
+        typedef fmi2Status(*Fn) PARAMS;                                          \
+        Fn f = (Fn)real(#NAME);                                                  \
+        if (!f)                                                                  \
+            return fmi2Fatal;                                                    \
+        fmi2_status_shim_refused = 0;                                            \
+        return settle(f ARGS);                                                   \
+    }
+
+FORWARD(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]),
+        (c, on, n, cat))
+FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol,
+                              fmi2Real start, fmi2Boolean stopDefined, fmi2Real stop),
+        (c, tolDefined, tol, start, stopDefined, stop))
+FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (c))
+FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (c))
+FORWARD(fmi2Terminate, (fmi2Component c), (c))
+FORWARD(fmi2Reset, (fmi2Component c), (c))
+FORWARD(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
+        (c, vr, n, v))
+FORWARD(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
+        (c, vr, n, v))
+FORWARD(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
+        (c, vr, n, v))
+FORWARD(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
+        (c, vr, n, v))
+FORWARD(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
+        (c, vr, n, v))
+FORWARD(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                         const fmi2Integer v[]),
+        (c, vr, n, v))
+FORWARD(fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                         const fmi2Boolean v[]),
+        (c, vr, n, v))
+FORWARD(fmi2SetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                        const fmi2String v[]),
+        (c, vr, n, v))
+FORWARD(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
+FORWARD(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))
+FORWARD(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
+FORWARD(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (c, s, size))
+FORWARD(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size),
+        (c, s, b, size))
+FORWARD(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s),
+        (c, b, size, s))
+FORWARD(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference u[], size_t nu,
+                                       const fmi2ValueReference z[], size_t nz,
+                                       const fmi2Real dv[], fmi2Real dz[]),
+        (c, u, nu, z, nz, dv, dz))
+FORWARD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                      const fmi2Integer order[], const fmi2Real v[]),
+        (c, vr, n, order, v))
+FORWARD(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                       const fmi2Integer order[], fmi2Real v[]),
+        (c, vr, n, order, v))
+FORWARD(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior),
+        (c, t, h, noSetPrior))
+FORWARD(fmi2CancelStep, (fmi2Component c), (c))
+FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (c, k, v))
+FORWARD(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v), (c, k, v))
+FORWARD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v), (c, k, v))
+FORWARD(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v), (c, k, v))
+FORWARD(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String *v), (c, k, v))
