@@ -38,6 +38,8 @@ SCIPY_RTOLS = {"RK45": [1e-4, 1e-6, 1e-8], "DOP853": [1e-6, 1e-8, 1e-10, 1e-12],
                "Radau": [1e-4, 1e-6, 1e-8], "LSODA": [1e-4, 1e-6, 1e-8, 1e-10]}
 COMPILED_RTOLS = [1e-6, 1e-8, 1e-10, 1e-12, 1e-13]
 REFERENCE_RTOL = 1e-14
+#: runs shorter than REPEAT_BELOW_S are timed REPEATS times and the best time kept
+REPEATS, REPEAT_BELOW_S = 5, 0.2
 #: KE-ratio errors at which times are compared (1e-5: issue 5's "converged pair")
 TARGET_ERRORS = (1e-3, 1e-5, 1e-6)
 MATERIALS = ("bistable", "linear")
@@ -144,6 +146,10 @@ def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False,
                 for mat in MATERIALS:
                     try:
                         vals[mat], walls[mat] = fn(mat)
+                        for _ in range(REPEATS - 1):  # short runs: best of REPEATS (timer noise)
+                            if walls[mat] > REPEAT_BELOW_S:
+                                break
+                            walls[mat] = min(walls[mat], fn(mat)[1])
                     except Exception as exc:  # a failed solver run is recorded, the rest go on
                         vals[mat], walls[mat] = float("nan"), float("nan")
                         log(f"  {label} rtol {rtol:g} {mat}: failed: {exc}")
