@@ -164,6 +164,38 @@ def test_corrupt_serialized_state_is_refused_with_a_message(small):
     assert small.run(0.05, 2.0, stop_time=1e-3)["energy_error"] < 1e-8
 
 
+def test_fmu_state_functions_follow_fmi2_on_free_overwrite_and_buffer_size(small):
+    # the status shim: pythonfmu 0.7 alone left a freed pointer set, leaked an overwritten
+    # state and copied whatever size it was given
+    from ctypes import byref, c_size_t, create_string_buffer
+    T = UNDAMPED.with_(n_layers=10).T_s_s
+    _init(small, M=0.02, V=V0, stop=T)
+    _run_on(small, 0.0, 0.2 * T, 3)
+    f = small.fmu
+    state = f.getFMUstate()
+    f.freeFMUstate(state)
+    assert not state  # fmi2FreeFMUstate set *FMUstate to NULL
+    f.freeFMUstate(state)  # and freeing NULL is a no-op
+    state = f.getFMUstate()
+    _run_on(small, 0.2 * T, 0.3 * T, 2)
+    f.fmi2GetFMUstate(f.component, byref(state))  # overwrite the existing state: now at 0.3 T
+    expected = _run_on(small, 0.3 * T, 0.5 * T, 4)
+    f.setFMUstate(state)
+    np.testing.assert_array_equal(expected, _run_on(small, 0.3 * T, 0.5 * T, 4))
+    size = c_size_t()
+    f.fmi2SerializedFMUstateSize(f.component, state, byref(size))
+    small.messages.clear()
+    with pytest.raises(FMICallException) as err:
+        f.fmi2SerializeFMUstate(f.component, state, create_string_buffer(size.value - 1),
+                                size.value - 1)
+    assert err.value.status == 3 and "too small" in " ".join(m for _, m in small.messages)
+    big = create_string_buffer(size.value + 100)
+    f.fmi2SerializeFMUstate(f.component, state, big, size.value + 100)
+    assert big.raw[:size.value] == f.serializeFMUstate(state) and big.raw[size.value:] == bytes(100)
+    f.freeFMUstate(state)
+    f.reset()
+
+
 def test_reset_and_rerun_is_identical_and_does_not_leak(small):
     T = 2e-3  # a short run: this checks the lifecycle, not the physics
 

@@ -11,6 +11,15 @@
  * fmi2Fatal status of the messages logged during it -- into fmi2Error.  Any other
  * exception stays fmi2Fatal.
  *
+ * It also makes pythonfmu's FMU-state functions behave as FMI 2.0 says:
+ *   fmi2FreeFMUstate sets *FMUstate to NULL (pythonfmu leaves it, so a second free released
+ *     the state twice);
+ *   fmi2GetFMUstate with *FMUstate != NULL overwrites that state (pythonfmu dropped it and
+ *     leaked it): the old one is freed and the new one returned in its place;
+ *   fmi2SerializeFMUstate with a buffer of the wrong size: fmi2Error for one too small
+ *     (pythonfmu copied a truncated state), and only the state's bytes are copied into one
+ *     too large (pythonfmu read past the end of its own buffer).
+ *
  * build_fmu.py compiles it (gcc -shared -fPIC fmi2_status_shim.c -ldl
  * -DREAL_LIBRARY='"<modelIdentifier>_pythonfmu.so"').  One thread at a time per process,
  * as pythonfmu itself (one interpreter lock).
@@ -195,16 +204,17 @@ EXPORT void finalizePythonInterpreter(void)
 
 /* Every other function: forward, then settle the status.  PARAMS is the parameter list,
  * ARGS the argument names. */
-#define FORWARD(NAME, PARAMS, ARGS)                                              \
-    EXPORT fmi2Status NAME PARAMS                                                \
+#define FORWARD_TO(STORAGE, NAME, SYMBOL, PARAMS, ARGS)                         \
+    STORAGE fmi2Status NAME PARAMS                                               \
     {                                                                            \
         typedef fmi2Status(*Fn) PARAMS;                                          \
-        Fn f = (Fn)real(#NAME);                                                  \
+        Fn f = (Fn)real(SYMBOL);                                                 \
         if (!f)                                                                  \
             return fmi2Fatal;                                                    \
         fmi2_status_shim_refused = 0;                                            \
         return settle(f ARGS);                                                   \
     }
+#define FORWARD(NAME, PARAMS, ARGS) FORWARD_TO(EXPORT, NAME, #NAME, PARAMS, ARGS)
 
 FORWARD(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]),
         (c, on, n, cat))
@@ -234,12 +244,58 @@ FORWARD(fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t 
 FORWARD(fmi2SetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                         const fmi2String v[]),
         (c, vr, n, v))
-FORWARD(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
+FORWARD_TO(static, real_fmi2GetFMUstate, "fmi2GetFMUstate", (fmi2Component c, fmi2FMUstate *s), (c, s))
 FORWARD(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))
-FORWARD(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
+FORWARD_TO(static, real_fmi2FreeFMUstate, "fmi2FreeFMUstate", (fmi2Component c, fmi2FMUstate *s), (c, s))
 FORWARD(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (c, s, size))
-FORWARD(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size),
-        (c, s, b, size))
+FORWARD_TO(static, real_fmi2SerializeFMUstate, "fmi2SerializeFMUstate",
+           (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size), (c, s, b, size))
+
+EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s)
+{
+    if (!s || !*s)
+        return fmi2OK; /* nothing to free */
+    fmi2Status status = real_fmi2FreeFMUstate(c, s);
+    if (status <= fmi2Warning)
+        *s = NULL;
+    return status;
+}
+
+EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s)
+{
+    if (!s)
+        return fmi2Error;
+    fmi2FMUstate previous = *s, fresh = NULL;
+    fmi2Status status = real_fmi2GetFMUstate(c, &fresh);
+    if (status > fmi2Warning)
+        return status; /* *s untouched */
+    if (previous)
+        real_fmi2FreeFMUstate(c, &previous); /* "overwritten": the old state is released */
+    *s = fresh;
+    return status;
+}
+
+EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size)
+{
+    size_t needed = 0;
+    fmi2Status status = fmi2SerializedFMUstateSize(c, s, &needed);
+    if (status > fmi2Warning)
+        return status;
+    if (size < needed) {
+        Wrapped *w = wrapped;
+        while (w && w->component != c)
+            w = w->next;
+        if (w && w->logger)
+            w->logger(w->environment, "", fmi2Error, "logStatusError",
+                      "fmi2SerializeFMUstate: buffer of %zu bytes is too small: the state needs "
+                      "%zu (fmi2SerializedFMUstateSize)", size, needed);
+        return fmi2Error;
+    }
+    status = real_fmi2SerializeFMUstate(c, s, b, needed);
+    if (size > needed)
+        memset(b + needed, 0, size - needed);
+    return status;
+}
 FORWARD(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s),
         (c, b, size, s))
 FORWARD(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference u[], size_t nu,
