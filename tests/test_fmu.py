@@ -80,6 +80,24 @@ def test_fmu_equals_core_at_any_communication_step(fmu, material, n_steps):
     assert res["energy_error"] < 1e-8
 
 
+# (log10 M/M0, log10 V/V0, eta, material): converged cells of tests/test_core_vs_reference.py,
+# where core and reference agree to <= 4e-10 at rtol 1e-11
+FMU_VS_REFERENCE = [(-1.0, -1.0, 0.0, "bistable"), (-1.0, 0.75, 0.164, "bistable"),
+                    (0.75, -1.0, 0.0, "bistable"), (-0.125, -0.125, 0.0, "linear")]
+
+
+@pytest.mark.parametrize("lm, lv, eta, material", FMU_VS_REFERENCE)
+def test_fmu_through_fmpy_agrees_with_the_reference_at_three_communication_steps(
+        fmu, lm, lv, eta, material):
+    from harness.reference import simulate_reference
+    M, V = M0 * 10.0 ** lm, V0 * 10.0 ** lv
+    ref = float(simulate_reference(M, V, material=material, eta=eta, rtol=1e-11).ke_max[0])
+    for n_steps in (1, 10, 500):  # one step for the whole run, and finer
+        res = fmu.run(M, V, material, eta=eta, rtol=1e-11, step_size=T_S / n_steps,
+                      outputs=("KE_mid_max",))
+        assert res["KE_mid_max"] == pytest.approx(ref, rel=1e-6), n_steps
+
+
 def test_outputs_are_physical_and_consistent(fmu):
     _init(fmu, rtol=1e-10)
     names = ["E_kinetic", "E_spring", "E_contact", "E_dissipated", "KE_impactor", "KE_mid",
