@@ -45,7 +45,7 @@ def build(out: str | Path = ROOT / "dist" / "BistableAbsorber.fmu", n_layers: in
         scene_file.write_text(json.dumps(scene, indent=1))
         path = FmuBuilder.build_FMU(
             SRC / "BistableAbsorber.py", dest=out,
-            project_files=[SRC / "bistable_absorber", scene_file],
+            project_files=[SRC / "bistable_absorber", SRC / "pythonfmu_fixes.py", scene_file],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True,
             canHandleVariableCommunicationStepSize=True, needsExecutionTool=True)
     if status_shim:

@@ -14,7 +14,6 @@ communication points; values at a communication point come from the 7th-order de
 and the running maximum is tracked inside the step loop, so results do not depend on the
 communication step size.
 """
-import functools
 import hashlib
 import io
 import json
@@ -75,193 +74,21 @@ def _load_core():
     return module
 
 
-def _guard_process_exit(resources):
-    """Make the exit of a Python host safe from pythonfmu 0.7's libraries (Linux).
-
-    Root cause (measured; valgrind): a pythonfmu FMU's shared library keeps its ``PyState``
-    in a static ``std::shared_ptr``.  When the process exits with the library still loaded
-    (always: dlclose leaves it mapped -- it defines STB_GNU_UNIQUE symbols, which glibc
-    never unloads), the C++ destructor of that shared_ptr runs first (an exit handler) and
-    frees the 128-byte block; then ``_dl_fini`` runs the library's ``onLibraryUnload``,
-    which assigns ``nullptr`` to the destroyed shared_ptr and so decrements a count inside
-    the freed block.  Where malloc keeps its list pointer there (a chunk in the unsorted or
-    small bin), the heap is corrupted and the host aborts a little later in ``_dl_fini``
-    ("corrupted double-linked list", SIGABRT, exit status 134): in a third to two thirds
-    of the fmpy runs of this FMU, now and then for any pythonfmu FMU.  Calling a library's
-    exported ``finalizePythonInterpreter`` before the C exit handlers (a Python atexit
-    handler runs in Py_FinalizeEx, before them) empties its shared_ptr properly, after
-    which both exit paths are no-ops.
-
-    Every extraction of an FMU is a separate copy of its library with its own PyState, and
-    a master may load other pythonfmu FMUs (the co-simulation's carriage), so at exit this
-    is done for every loaded library that exports the function.  Only where the host
-    process is Python: there a PyState owns nothing (the interpreter was already running).
-    Where pythonfmu itself started the interpreter (a C host; ``sys.orig_argv`` is then
-    empty), see _guard_c_host_exit.  Registered once per process, and only by an instance
-    created through this FMU's own library (not at build time, nor when the class is used
-    from Python directly).
-    """
-    if not sys.platform.startswith("linux") or not resources:
-        return
-    if not getattr(sys, "orig_argv", None):
-        _guard_c_host_exit(resources, "instantiate")
-        return
-    import atexit
-    import ctypes
-    import types
-    marker = "_bistable_absorber_fmu_exit_guard"  # one per process, whichever module copy runs
-    if marker in sys.modules:
-        return
-    lib = Path(resources).parent / "binaries" / "linux64" / "BistableAbsorber.so"
-    try:
-        ctypes.CDLL(str(lib), mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
-    except OSError:
-        return  # not loaded from this file: not hosted through pythonfmu's library
-    sys.modules[marker] = types.ModuleType(marker)
-    atexit.register(_finalize_pythonfmu_libraries)
+def _load_fixes():
+    """fmu_src/pythonfmu_fixes.py (bundled beside this file in the FMU), imported under a name
+    keyed by its content, so that two FMUs built from different versions never share one."""
+    import importlib.util
+    path = _HERE / "pythonfmu_fixes.py"
+    name = "pythonfmu_fixes_" + hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
-def _guard_c_host_exit(resources, stage):
-    """Make the exit of a C host (fmusim, OMSimulator, ...) safe: finalize Python early.
-
-    In a C host pythonfmu starts the interpreter itself and finalizes it (Py_Finalize) from
-    the destructor of its static PyState, a C++ exit handler registered when the FMU's
-    library was loaded -- before numba loaded LLVM.  Exit handlers run last-registered
-    first, so LLVM's static destructors have run by then, and Py_Finalize, tearing numba
-    down, corrupts the heap: measured, 20 of 20 runs of tests/c_host/fmi2_host.c with
-    --no-finalize aborted at exit ("free(): corrupted unsorted chunks", status 134) after a
-    correct simulation.  So the library's exported ``finalizePythonInterpreter`` is
-    registered as an exit handler of its own (``__cxa_atexit``; a C function, no Python
-    frame on the stack when it runs) *after* LLVM is loaded: it then runs before LLVM's
-    destructors, and the library's own handler later finds nothing left to do (as when a
-    host calls the function itself before exiting, which stays harmless).  Done at
-    instantiation and again at the first fmi2Terminate (LLVM may create more static
-    objects while compiling or running), once per library copy and stage.  The library is
-    never unloaded (see _guard_process_exit), so the handler's address stays valid.
-    """
-    import ctypes
-    import types
-    lib_path = Path(resources).parent / "binaries" / "linux64" / "BistableAbsorber.so"
-    marker = f"_bistable_absorber_c_exit_{stage}_{hashlib.sha1(str(lib_path).encode()).hexdigest()[:12]}"
-    if marker in sys.modules:
-        return
-    try:
-        lib = ctypes.CDLL(str(lib_path), mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
-        finalize = ctypes.cast(lib.finalizePythonInterpreter, ctypes.c_void_p).value
-        cxa_atexit = ctypes.CDLL(None).__cxa_atexit
-    except (OSError, AttributeError):
-        return  # not hosted through this FMU's library, or not glibc
-    cxa_atexit.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-    cxa_atexit.restype = ctypes.c_int
-    if cxa_atexit(finalize, None, None) == 0:
-        sys.modules[marker] = types.ModuleType(marker)
-
-
-def _loaded_libraries():
-    """File names of the shared objects loaded in this process (dl_iterate_phdr)."""
-    import ctypes
-
-    class Info(ctypes.Structure):  # the leading fields of struct dl_phdr_info
-        _fields_ = [("addr", ctypes.c_void_p), ("name", ctypes.c_char_p)]
-
-    names = []
-
-    def collect(info, size, data):  # runs under the loader's lock: no dlopen in here
-        if info.contents.name:
-            names.append(os.fsdecode(info.contents.name))
-        return 0
-
-    callback = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(Info), ctypes.c_size_t,
-                                ctypes.c_void_p)(collect)
-    ctypes.CDLL(None).dl_iterate_phdr(callback, None)
-    return names
-
-
-def _finalize_pythonfmu_libraries():
-    """At exit: ``finalizePythonInterpreter()`` in every loaded pythonfmu library."""
-    import ctypes
-    try:
-        names = _loaded_libraries()
-    except Exception:  # never disturb the exit
-        return
-    for name in names:
-        try:
-            finalize = ctypes.CDLL(name, mode=os.RTLD_NOW | os.RTLD_NOLOAD).finalizePythonInterpreter
-        except (OSError, AttributeError):
-            continue  # not a pythonfmu library
-        finalize.restype = None
-        finalize.argtypes = []
-        finalize()
-
-
-def _loaded_through_library(resources):
-    """Whether this FMU's own pythonfmu library (from this extraction) is loaded here."""
-    if not sys.platform.startswith("linux") or not resources:
-        return False
-    import ctypes
-    lib = Path(resources).parent / "binaries" / "linux64" / "BistableAbsorber.so"
-    try:
-        ctypes.CDLL(str(lib), mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
-    except OSError:
-        return False
-    return True
-
-
-#: the slave methods pythonfmu's library calls on an instance (fmi2SetupExperiment, ...)
-_PYTHONFMU_ENTRY_POINTS = (
-    "setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "do_step",
-    "terminate", "set_real", "set_integer", "set_boolean", "set_string", "get_real",
-    "get_integer", "get_boolean", "get_string", "_get_fmu_state", "_set_fmu_state")
-
-
-def _refused_input_flag(resources):
-    """The status shim's flag (fmu_src/status_shim), or None where the FMU has no shim.
-
-    Every refusal of a value (a ValueError naming it and the valid range) sets it just before
-    the exception leaves; the shim then returns fmi2Error for the call, and logs its message
-    as fmi2Error, where pythonfmu alone would say fmi2Fatal.  Other exceptions stay fatal."""
-    if not _loaded_through_library(resources):
-        return None
-    import ctypes
-    lib = Path(resources).parent / "binaries" / "linux64" / "BistableAbsorber.so"
-    try:
-        return ctypes.c_int.in_dll(ctypes.CDLL(str(lib), mode=os.RTLD_NOW | os.RTLD_NOLOAD),
-                                   "fmi2_status_shim_refused")
-    except (OSError, ValueError):
-        return None  # built without the shim (no compiler): pythonfmu's statuses
-
-
-def _balanced_on_error(method):
-    """Keep pythonfmu 0.7's references valid when a slave method raises.
-
-    When an exception leaves a slave method, pythonfmu's library logs it, returns fmi2Fatal
-    and (handle_py_exception -> cleanPyObject) releases its references to the instance,
-    the instance's class and its log queue -- without forgetting them: fmi2FreeInstance
-    and fmi2Reset release them a second time.  Measured through fmpy: each fmi2Fatal lowers
-    the three reference counts by one; the third bad fmi2SetReal on one instance crashed the
-    process (segfault), and a test run that provokes many errors crashed later, in the
-    garbage collector.  So before the exception leaves, one reference to each is taken on
-    the library's behalf; its release then balances.  Only for instances created through
-    the library (self._hosted): an instance used from Python directly keeps its counts.
-    """
-    if getattr(method, "_balanced_on_error", False):
-        return method  # never twice: each wrapper would take its own reference
-
-    @functools.wraps(method)
-    def wrapper(self, *args, **kwargs):
-        try:
-            return method(self, *args, **kwargs)
-        except BaseException as exc:
-            if getattr(self, "_hosted", False):
-                import ctypes
-                for obj in (self, type(self), self.log_queue):
-                    ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
-            flag = getattr(self, "_refused_flag", None)
-            if flag is not None and isinstance(exc, ValueError):
-                flag.value = 1  # a refused value, not a broken instance: fmi2Error (see below)
-            raise
-    wrapper._balanced_on_error = True
-    return wrapper
+MODEL_IDENTIFIER = "BistableAbsorber"
 
 
 if locals() is not globals():
@@ -274,10 +101,12 @@ if locals() is not globals():
     # extraction of the FMU, with the previous folder already deleted -- would get this
     # stale module (whose __file__ and bundle no longer exist) instead of its own file.
     _core = globals().get("_core") or _load_core()
+    _fixes = globals().get("_fixes") or _load_fixes()
     if getattr(sys.modules.get(__name__), "__dict__", None) is globals():
         del sys.modules[__name__]
 else:
     _core = _load_core()
+    _fixes = _load_fixes()
 _params_mod = sys.modules[_core.__name__ + ".parameters"]
 _sim_mod = sys.modules[_core.__name__ + ".simulation"]
 ChainParameters = _params_mod.ChainParameters
@@ -318,9 +147,7 @@ class BistableAbsorber(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self._hosted = _loaded_through_library(self.resources)
-        self._refused_flag = _refused_input_flag(self.resources)
-        _guard_process_exit(self.resources)
+        _fixes.install(self, MODEL_IDENTIFIER)
         self.scene = _load_scene(self.resources)
         n = self.n_layers = int(self.scene["n_layers"])
         defaults = ChainParameters(n_layers=n)
@@ -534,8 +361,7 @@ class BistableAbsorber(Fmi2Slave):
         return True
 
     def terminate(self):
-        if sys.platform.startswith("linux") and self.resources and not getattr(sys, "orig_argv", None):
-            _guard_c_host_exit(self.resources, "terminate")  # a C host: see there
+        _fixes.on_terminate(self, MODEL_IDENTIFIER)
 
     def _mark_outputs(self, t):
         """Outputs at t are computed on the first fmi2Get after the step (a master that
@@ -668,6 +494,4 @@ class BistableAbsorber(Fmi2Slave):
                                f"({len(data)} bytes): {type(exc).__name__}: {exc}"}
 
 
-for _name in _PYTHONFMU_ENTRY_POINTS:  # inherited ones included: their errors count the same
-    setattr(BistableAbsorber, _name, _balanced_on_error(getattr(BistableAbsorber, _name)))
-del _name
+_fixes.patch_entry_points(BistableAbsorber)

@@ -274,14 +274,22 @@ def monolithic(sc: Scenario, rtol: float = 1e-12, record_dt: float | None = None
 # Building and loading the two FMUs
 # ------------------------------------------------------------------------------------------
 def build_carriage(out_dir: str | Path) -> Path:
-    """Build DropCarriage.fmu (fmu_src/carriage/DropCarriage.py) into out_dir."""
+    """Build DropCarriage.fmu (fmu_src/carriage/DropCarriage.py) into out_dir, with the status
+    shim of build_fmu.py (refused values give fmi2Error)."""
     from pythonfmu import FmuBuilder
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    return Path(FmuBuilder.build_FMU(CARRIAGE_SRC, dest=out_dir, canGetAndSetFMUstate=True,
+    path = Path(FmuBuilder.build_FMU(CARRIAGE_SRC, dest=out_dir,
+                                     project_files=[ROOT / "fmu_src" / "pythonfmu_fixes.py"],
+                                     canGetAndSetFMUstate=True,
                                      canSerializeFMUstate=True,
                                      canHandleVariableCommunicationStepSize=True,
                                      needsExecutionTool=True))
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    import build_fmu
+    build_fmu.add_status_shim(path, "DropCarriage")
+    return path
 
 
 def build_absorber(out_dir: str | Path, n_layers: int = 100) -> Path:

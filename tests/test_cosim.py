@@ -103,6 +103,19 @@ def test_carriage_is_exact_discards_long_steps_and_restores_state(fmus):
     c.free_state(state)
 
 
+def test_carriage_refuses_a_bad_parameter_with_fmi2error_and_stays_usable(fmus):
+    from fmpy.fmi1 import FMICallException
+    c = cosim.slave(fmus[1], "carriage-bad-input")
+    c.fmu.reset()  # the harness may hand out an instance already in use
+    c.messages.clear()
+    with pytest.raises(FMICallException) as err:
+        c.fmu.setReal([c.vr["Mc"]], [-1.0])
+    assert err.value.status == 3  # fmi2Error, through the status shim
+    assert any(status == 3 and "Mc" in m and "invalid" in m for status, m in c.messages), c.messages
+    c.start(0.0, 1.0, reals={"Mc": 0.15})
+    assert c.do_step(0.0, 1e-4)
+
+
 def test_monolithic_reference_conserves_energy_and_is_converged():
     """The independent one-ODE solution: energy is conserved without damping and gravity, and
     the compared quantities agree between rtol 1e-11 and 1e-12."""

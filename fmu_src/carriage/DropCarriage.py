@@ -24,11 +24,9 @@ A communication step longer than ``max_step_size`` (a parameter; 0 = no limit) i
 with fmi2Discard: a master is expected to roll back (fmi2SetFMUstate) and retry shorter.
 """
 import cmath
-import ctypes
-import functools
+import hashlib
 import json
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -67,33 +65,25 @@ def _propagate(y, v, h, k, c, mass, forcing):
     return ystar + m00 * x0 + m01 * x1, m10 * x0 + m11 * x1
 
 
-def _balanced_on_error(method):
-    """pythonfmu 0.7 releases its references to the instance, its class and its log queue
-    once when a slave method raises (fmi2Fatal) and again at fmi2FreeInstance: take one
-    more before the exception leaves.  The same fix, measured and explained, is
-    BistableAbsorber._balanced_on_error (each FMU must be self-contained)."""
-    @functools.wraps(method)
-    def wrapper(self, *args, **kwargs):
-        try:
-            return method(self, *args, **kwargs)
-        except BaseException:
-            if getattr(self, "_hosted", False):
-                for obj in (self, type(self), self.log_queue):
-                    ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
-            raise
-    return wrapper
+def _load_fixes():
+    """pythonfmu_fixes.py: beside this file in the FMU, in fmu_src/ at build time; imported
+    under a name keyed by its content (see fmu_src/BistableAbsorber.py, _load_fixes)."""
+    import importlib.util
+    here = Path(__file__).resolve().parent
+    path = next(p for p in (here / "pythonfmu_fixes.py", here.parent / "pythonfmu_fixes.py")
+                if p.exists())
+    name = "pythonfmu_fixes_" + hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
-def _loaded_through_library(resources):
-    """Whether this extraction's pythonfmu library is loaded (not a direct Python use)."""
-    if not sys.platform.startswith("linux") or not resources:
-        return False
-    lib = Path(resources).parent / "binaries" / "linux64" / "DropCarriage.so"
-    try:
-        ctypes.CDLL(str(lib), mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
-    except OSError:
-        return False
-    return True
+# pythonfmu 0.7 executes this file a second time in the imported module's namespace: reuse
+_fixes = globals().get("_fixes") or _load_fixes()
+MODEL_IDENTIFIER = "DropCarriage"
 
 
 class DropCarriage(Fmi2Slave):
@@ -106,7 +96,7 @@ class DropCarriage(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self._hosted = _loaded_through_library(self.resources)
+        _fixes.install(self, MODEL_IDENTIFIER)
         self.units = {}
         self.Mc = 0.15
         self.k_s = 5.0e3
@@ -283,7 +273,4 @@ class DropCarriage(Fmi2Slave):
             return {"invalid": f"fmi2DeSerializeFMUstate: not a state of this FMU: {exc}"}
 
 
-for _name in ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode",
-              "do_step", "terminate", "set_real", "get_real", "_get_fmu_state", "_set_fmu_state"):
-    setattr(DropCarriage, _name, _balanced_on_error(getattr(DropCarriage, _name)))
-del _name
+_fixes.patch_entry_points(DropCarriage)
