@@ -76,7 +76,11 @@ def add_status_shim(fmu_path, model_identifier: str = MODEL_IDENTIFIER) -> bool:
         shim = Path(tmp) / "shim.so"
         cmd = [gcc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(shim),
                str(SHIM_SOURCE), "-ldl", f'-DREAL_LIBRARY="{real}"']
-        subprocess.run(cmd, check=True, capture_output=True, text=True)
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            print(f"warning: compiling the status shim failed ({' '.join(cmd)}):\n{proc.stderr}"
+                  "the FMU is built without it: refused input gives fmi2Fatal", file=sys.stderr)
+            return False
         rebuilt = Path(tmp) / "rebuilt.fmu"
         with zipfile.ZipFile(fmu_path) as src, zipfile.ZipFile(rebuilt, "w", zipfile.ZIP_DEFLATED) as dst:
             names = src.namelist()
