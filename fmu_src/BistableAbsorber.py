@@ -318,8 +318,8 @@ class BistableAbsorber(Fmi2Slave):
         self._setup = {"start": float(start_time), "stop": stop_time, "tolerance": tolerance}
 
     def exit_initialization_mode(self):
-        # A ValueError here names the bad value; pythonfmu logs it and returns fmi2Fatal (0.7
-        # maps every exception to fmi2Fatal; a pythonfmu slave cannot return fmi2Error).
+        # A ValueError here names the bad value; pythonfmu logs it, and the status shim turns
+        # its fmi2Fatal into fmi2Error (pythonfmu_fixes.refused_input_flag).
         rtol = self.tolerance
         if not self._tolerance_set and self._setup["tolerance"] is not None:
             rtol = float(self._setup["tolerance"])
@@ -480,7 +480,7 @@ class BistableAbsorber(Fmi2Slave):
     @staticmethod
     def _fmu_state_from_bytes(data):
         # Called on the class: an exception here would release the instance's references
-        # too (see _balanced_on_error) with no instance at hand to balance them, so bad bytes
+        # too (see pythonfmu_fixes.balanced_on_error) with no instance at hand to balance them, so bad bytes
         # give a state that fmi2SetFMUstate refuses instead.
         try:
             with np.load(io.BytesIO(bytes(data)), allow_pickle=False) as z:

@@ -267,7 +267,7 @@ class DropCarriage(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_from_bytes(data):
-        try:  # never raise on the class (no instance to balance, see _balanced_on_error)
+        try:  # never raise on the class (no instance to balance: pythonfmu_fixes.balanced_on_error)
             return json.loads(bytes(data).decode("utf-8"))
         except ValueError as exc:
             return {"invalid": f"fmi2DeSerializeFMUstate: not a state of this FMU: {exc}"}
