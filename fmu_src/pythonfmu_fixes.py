@@ -28,7 +28,25 @@ def library_path(resources, model_identifier):
     return str(Path(resources).parent / "binaries" / "linux64" / f"{model_identifier}.so")
 
 
-def guard_process_exit(resources, model_identifier):
+def own_library(resources, model_identifier):
+    """This FMU's library (from this extraction) if it is loaded in this process, else None:
+    None also where the slave class is used from Python directly or at build time."""
+    if not sys.platform.startswith("linux") or not resources:
+        return None
+    import ctypes
+    try:
+        return ctypes.CDLL(library_path(resources, model_identifier),
+                           mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
+    except OSError:
+        return None
+
+
+def _c_host():
+    """Whether pythonfmu started this interpreter (a C host): ``sys.orig_argv`` is empty."""
+    return not getattr(sys, "orig_argv", None)
+
+
+def guard_process_exit():
     """Make the exit of a Python host safe from pythonfmu 0.7's libraries (Linux).
 
     Root cause (measured; valgrind): a pythonfmu FMU's shared library keeps its ``PyState``
@@ -51,25 +69,13 @@ def guard_process_exit(resources, model_identifier):
     process is Python: there a PyState owns nothing (the interpreter was already running).
     Where pythonfmu itself started the interpreter (a C host; ``sys.orig_argv`` is then
     empty), see guard_c_host_exit.  Registered once per process, and only by an instance
-    created through this FMU's own library (not at build time, nor when the class is used
-    from Python directly).
+    created through this FMU's own library (install; not at build time, nor when the class
+    is used from Python directly).
     """
-    if not sys.platform.startswith("linux") or not resources:
-        return
-    if not getattr(sys, "orig_argv", None):
-        guard_c_host_exit(resources, model_identifier, "instantiate")
-        return
     import atexit
-    import ctypes
-    if _registered["python_exit"]:
-        return
-    lib = library_path(resources, model_identifier)
-    try:
-        ctypes.CDLL(lib, mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
-    except OSError:
-        return  # not loaded from this file: not hosted through pythonfmu's library
-    _registered["python_exit"] = True
-    atexit.register(finalize_pythonfmu_libraries)
+    if not _registered["python_exit"]:
+        _registered["python_exit"] = True
+        atexit.register(finalize_pythonfmu_libraries)
 
 
 def guard_c_host_exit(resources, model_identifier, stage):
@@ -94,12 +100,14 @@ def guard_c_host_exit(resources, model_identifier, stage):
     lib_path = library_path(resources, model_identifier)
     if (lib_path, stage) in _registered["c_exit"]:
         return
+    lib = own_library(resources, model_identifier)
+    if lib is None:
+        return  # not hosted through this FMU's library
     try:
-        lib = ctypes.CDLL(lib_path, mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
         finalize = ctypes.cast(lib.finalizePythonInterpreter, ctypes.c_void_p).value
         cxa_atexit = ctypes.CDLL(None).__cxa_atexit
     except (OSError, AttributeError):
-        return  # not hosted through this FMU's library, or not glibc
+        return  # not glibc
     cxa_atexit.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
     cxa_atexit.restype = ctypes.c_int
     if cxa_atexit(finalize, None, None) == 0:
@@ -143,19 +151,6 @@ def finalize_pythonfmu_libraries():
         finalize()
 
 
-def loaded_through_library(resources, model_identifier):
-    """Whether this FMU's own pythonfmu library (from this extraction) is loaded here."""
-    if not sys.platform.startswith("linux") or not resources:
-        return False
-    import ctypes
-    lib = library_path(resources, model_identifier)
-    try:
-        ctypes.CDLL(lib, mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
-    except OSError:
-        return False
-    return True
-
-
 #: the slave methods pythonfmu's library calls on an instance (fmi2SetupExperiment, ...)
 ENTRY_POINTS = (
     "setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "do_step",
@@ -163,20 +158,19 @@ ENTRY_POINTS = (
     "get_integer", "get_boolean", "get_string", "_get_fmu_state", "_set_fmu_state")
 
 
-def refused_input_flag(resources, model_identifier):
-    """The status shim's flag (fmu_src/status_shim), or None where the FMU has no shim.
+def refused_input_flag(lib):
+    """The status shim's flag (fmu_src/status_shim) in the FMU's loaded library ``lib``, or
+    None where there is no library or it has no shim.
 
     Every refusal of a value (a ValueError naming it and the valid range) sets it just before
     the exception leaves; the shim then returns fmi2Error for the call, and logs its message
     as fmi2Error, where pythonfmu alone would say fmi2Fatal.  Other exceptions stay fatal."""
-    if not loaded_through_library(resources, model_identifier):
+    if lib is None:
         return None
     import ctypes
-    lib = library_path(resources, model_identifier)
     try:
-        return ctypes.c_int.in_dll(ctypes.CDLL(lib, mode=os.RTLD_NOW | os.RTLD_NOLOAD),
-                                   "fmi2_status_shim_refused")
-    except (OSError, ValueError):
+        return ctypes.c_int.in_dll(lib, "fmi2_status_shim_refused")
+    except ValueError:
         return None  # built without the shim (no compiler): pythonfmu's statuses
 
 
@@ -223,13 +217,18 @@ def patch_entry_points(cls):
 
 def install(slave, model_identifier):
     """In a slave's __init__: where it is hosted through its library, take the fixes."""
-    resources = slave.resources
-    slave._hosted = loaded_through_library(resources, model_identifier)
-    slave._refused_flag = refused_input_flag(resources, model_identifier)
-    guard_process_exit(resources, model_identifier)
+    lib = own_library(slave.resources, model_identifier)
+    slave._hosted = lib is not None
+    slave._refused_flag = refused_input_flag(lib)
+    if lib is None:
+        return
+    if _c_host():
+        guard_c_host_exit(slave.resources, model_identifier, "instantiate")
+    else:
+        guard_process_exit()
 
 
 def on_terminate(slave, model_identifier):
     """In a slave's terminate: a C host's exit handler again, after LLVM's latest statics."""
-    if sys.platform.startswith("linux") and slave.resources and not getattr(sys, "orig_argv", None):
+    if slave._hosted and _c_host():
         guard_c_host_exit(slave.resources, model_identifier, "terminate")

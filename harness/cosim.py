@@ -39,7 +39,6 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import sys
 import tempfile
 import time
 from ctypes import byref
@@ -285,20 +284,16 @@ def build_carriage(out_dir: str | Path) -> Path:
                                      canSerializeFMUstate=True,
                                      canHandleVariableCommunicationStepSize=True,
                                      needsExecutionTool=True))
-    if str(ROOT) not in sys.path:
-        sys.path.insert(0, str(ROOT))
-    import build_fmu
-    build_fmu.add_status_shim(path, "DropCarriage")
+    from .fmu_backend import build_fmu_module
+    build_fmu_module().add_status_shim(path, "DropCarriage")
     return path
 
 
 def build_absorber(out_dir: str | Path, n_layers: int = 100) -> Path:
     """Build the absorber with the coupling port F_ext and no per-layer outputs."""
-    if str(ROOT) not in sys.path:
-        sys.path.insert(0, str(ROOT))
-    import build_fmu
-    return build_fmu.build(Path(out_dir) / "BistableAbsorber.fmu", n_layers=n_layers, outputs=(),
-                           force_input=True)
+    from .fmu_backend import build_fmu_module
+    return build_fmu_module().build(Path(out_dir) / "BistableAbsorber.fmu", n_layers=n_layers,
+                                    outputs=(), force_input=True)
 
 
 def build_fmus(out_dir: str | Path, n_layers: int = 100) -> tuple[Path, Path]:

@@ -309,9 +309,8 @@ def ensure_sweep_fmu(path: str | Path | None = None) -> Path:
     """The sweep FMU (no per-layer outputs); built with build_fmu.build if it is missing."""
     path = Path(path) if path else SWEEP_FMU
     if not path.exists():
-        sys.path.insert(0, str(ROOT))
-        import build_fmu
-        build_fmu.build(path, outputs=())
+        from .fmu_backend import build_fmu_module
+        build_fmu_module().build(path, outputs=())
     return path
 
 
