@@ -7,6 +7,7 @@ import math
 import pytest
 
 from harness import sweep
+from harness.sweep import cell as sweep_cell
 from harness.sweep import CSV_COLUMNS, CellConfig, evaluate_cell, flag_reason, read_csv, run_sweep
 
 # easy cells: low velocity, far from the chaotic region; converge to ~1e-8 by rtol 1e-8
@@ -66,14 +67,14 @@ def test_flag_reasons():
 def test_sweep_csv_json_resume_and_failed_cell(tmp_path, monkeypatch):
     out = tmp_path / "s"
     cfg = CellConfig(backend="core", rtols=COARSE, ensemble=1)
-    real_pair = sweep.pair
+    real_pair = sweep_cell.pair
 
     def flaky(mr, vr, config, rtol):
         if abs(math.log10(mr) + 0.875) < 1e-9 and abs(math.log10(vr) + 0.875) < 1e-6:
             raise RuntimeError("injected failure")
         return real_pair(mr, vr, config, rtol)
 
-    monkeypatch.setattr(sweep, "pair", flaky)
+    monkeypatch.setattr(sweep_cell, "pair", flaky)
     rec = run_sweep(out, cfg, EASY_M, EASY_V, jobs=1, progress=False)
     rows = read_csv(out / "sweep.csv")
     assert len(rows) == 4
@@ -89,7 +90,7 @@ def test_sweep_csv_json_resume_and_failed_cell(tmp_path, monkeypatch):
     assert meta["timing"]["cells_this_run"] == 4
 
     # rerun: only the failed cell runs again
-    monkeypatch.setattr(sweep, "pair", real_pair)
+    monkeypatch.setattr(sweep_cell, "pair", real_pair)
     rec2 = run_sweep(out, cfg, EASY_M, EASY_V, jobs=1, progress=False)
     assert rec2["timing"]["cells_this_run"] == 1 and rec2["timing"]["cells_resumed"] == 3
     assert rec2["summary"]["n_failed"] == 0

@@ -1,0 +1,111 @@
+"""The `sweep` and `sweep-compare` commands."""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from .cell import (
+    DAMPING,
+    DEFAULT_ENSEMBLE,
+    DEFAULT_ENSEMBLE_STEP,
+    DEFAULT_RTOLS,
+    DEFAULT_SWEEP_BACKEND,
+    DEFAULT_TARGET,
+    GRIDS,
+    ODE45_RTOL,
+    ROOT,
+    SWEEP_BACKENDS,
+    SWEEP_FMU,
+    CellConfig,
+)
+from .compare import compare_sweeps, format_compare
+from .runner import format_summary, run_sweep
+
+
+# ---------------------------------------------------------------------------------------------
+# command line
+# ---------------------------------------------------------------------------------------------
+def _floats(text: str) -> tuple:
+    try:
+        return tuple(float(x) for x in text.replace(" ", "").split(",") if x)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
+
+
+def _cmd_sweep(args) -> int:
+    if args.grid not in GRIDS:
+        raise ValueError(f"grid = {args.grid!r} is invalid: use one of {sorted(GRIDS)}")
+    m_exp = args.log10_mass_ratios or GRIDS[args.grid]
+    v_exp = args.log10_velocity_ratios or GRIDS[args.grid]
+    if args.target <= 0:
+        raise ValueError(f"target = {args.target!r} is invalid: must be > 0")
+    config = CellConfig(backend=args.backend, eta=DAMPING[args.damping] if args.eta is None else args.eta,
+                        rtols=tuple(args.rtols or ((ODE45_RTOL,) if args.backend == "ode45"
+                                                   else DEFAULT_RTOLS)), target=args.target, ensemble=args.ensemble,
+                        ensemble_step=args.ensemble_step, fmu_path=args.fmu)
+    out = args.out or f"out/sweep_{args.damping}"
+    record = run_sweep(out, config, m_exp, v_exp, jobs=args.jobs, fresh=args.fresh,
+                       progress=not args.no_progress, label=f"{args.damping} {args.backend}")
+    text = format_summary(record)
+    print(text)
+    (Path(out) / "summary.txt").write_text(text + "\n")
+    print(f"wrote {Path(out) / 'sweep.csv'} and {Path(out) / 'sweep.json'}")
+    return 0 if record["summary"]["n_failed"] == 0 else 1
+
+
+def _cmd_compare(args) -> int:
+    cmp = compare_sweeps(args.a, args.b, tol=args.tol, quality_dir=args.quality)
+    text = format_compare(cmp)
+    print(text)
+    if args.json:
+        Path(args.json).write_text(json.dumps(cmp, indent=1))
+    return 0 if not cmp["disagree"] and cmp["n_common"] > 0 else 1
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "sweep", help="the paper's KE-ratio sweep (Fig. 2a / 4a) with convergence and robustness",
+        description=_package_doc(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--damping", choices=sorted(DAMPING), default="undamped",
+                   help="undamped (eta = 0) or damped (eta = 0.164 N s/m)")
+    p.add_argument("--eta", type=float, default=None, help="override eta [N s/m]")
+    p.add_argument("--backend", choices=SWEEP_BACKENDS, default=DEFAULT_SWEEP_BACKEND,
+                   help="fmu (default: the FMU through fmpy), core (numba core directly), "
+                        "reference (SciPy solve_ivp DOP853, slow) or ode45 (SciPy RK45 with "
+                        "atol 1e-6: MATLAB ode45's method and default tolerances)")
+    p.add_argument("--grid", default="paper", help=f"named grid: {', '.join(GRIDS)} (default paper, 15 x 15)")
+    p.add_argument("--log10-mass-ratios", type=_floats, default=None, metavar="LIST",
+                   help="explicit log10(M/M0) values, e.g. --log10-mass-ratios=-1,-0.875 (overrides --grid)")
+    p.add_argument("--log10-velocity-ratios", type=_floats, default=None, metavar="LIST",
+                   help="explicit log10(V/V0) values (overrides --grid)")
+    p.add_argument("--rtols", type=_floats, default=None, metavar="LIST",
+                   help="tolerance ladder, loosest first (default 1e-11,1e-12,1e-13; "
+                        "for --backend ode45: 1e-3 with atol 1e-6)")
+    p.add_argument("--target", type=float, default=DEFAULT_TARGET,
+                   help="convergence / robustness threshold (default 1e-3)")
+    p.add_argument("--ensemble", type=int, default=DEFAULT_ENSEMBLE,
+                   help="ensemble half-width K: V * (1 + k*step), k = -K..K (default 3; 0 = none)")
+    p.add_argument("--ensemble-step", type=float, default=DEFAULT_ENSEMBLE_STEP,
+                   help="relative V step of the ensemble (default 1e-9)")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--fmu", default=None, help=f"FMU for --backend fmu (default {SWEEP_FMU.relative_to(ROOT)}, built if missing)")
+    p.add_argument("--out", default=None, help="output folder (default out/sweep_DAMPING)")
+    p.add_argument("--fresh", action="store_true", help="discard an earlier sweep in --out instead of resuming")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sweep)
+
+    c = subparsers.add_parser("sweep-compare", help="compare two sweeps cell by cell")
+    c.add_argument("a", help="folder of the first sweep (its sweep.csv)")
+    c.add_argument("b", help="folder of the second sweep")
+    c.add_argument("--tol", type=float, default=DEFAULT_TARGET, help="agreement threshold (default 1e-3)")
+    c.add_argument("--quality", default=None,
+                   help="folder of a full sweep whose robustness column judges sensitive cells")
+    c.add_argument("--json", default=None, help="also write the comparison as JSON here")
+    c.set_defaults(func=_cmd_compare)
+
+
+
+def _package_doc() -> str:
+    from . import __doc__ as doc
+    return doc
