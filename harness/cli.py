@@ -11,7 +11,8 @@ import json
 import sys
 
 #: Modules of harness/ that contribute sub-commands (besides `point`, defined here).
-COMMAND_MODULES = ("sweep", "figures", "table", "bench", "sensitivity", "startup", "cosim")
+COMMAND_MODULES = ("sweep", "figures", "table", "bench", "sensitivity", "startup", "cosim",
+                   "precision_floor")
 
 
 def _cmd_point(args) -> int:

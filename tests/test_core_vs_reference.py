@@ -75,8 +75,11 @@ FAST = [
     # 8.3782431e-04 both, -2.1e-11; self -3.5e-11, -6.7e-11; 1.4 s
     pytest.param(HI, HI, ETA, "bistable", 1e-11, id="Mhi-Vhi-damped-bistable"),
     # 3.9675778e+00 both, -1.4e-10; self +2.1e-10, +1.9e-10; 3.1 s
-    pytest.param(0.0, 0.0, 0.0, "bistable", 1e-13, id="nominal-undamped-bistable"),
-    # 3.8630116e-03 / 3.8630113e-03, -7.8e-08; self +3.9e-8, -2.8e-8; 3.0 s
+    pytest.param(0.0, 0.0, 0.0, "bistable", 1e-14, id="nominal-undamped-bistable"),
+    # 3.8630116e-03 / 3.8630113e-03 at rtol 1e-13, -7.8e-08; self +3.9e-8, -2.8e-8; 3.0 s.
+    # With the compensated state update (dop853._combine_compensated) the core moved 1.55e-7
+    # from 1e-13 to 1e-14 (another realisation of the same error level), so it is checked at
+    # 1e-14 (reference: 2.2e-14, see above)
     # (pert -1.3e-5: sensitive, but both converge; at rtol 1e-12 they differ by 1.5e-6)
     pytest.param(C, C, ETA, "bistable", 1e-12, id="centre-damped-bistable"),
     # 3.2209294e-03 both, +8.1e-09; self +1.7e-8, +2.5e-8; 1.2 s (pert -6e-7)

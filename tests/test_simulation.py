@@ -182,3 +182,16 @@ def test_clipped_steps_at_many_communication_points_neither_hang_nor_drift():
     assert math.isfinite(clipped.sv[1])  # the next step size
     assert clipped.ke_max[4] == pytest.approx(free.ke_max[4], rel=1e-7)
     assert clipped.energy_error_max < 1e-8
+
+
+def test_impact_pair_keeps_the_damping_of_its_parameters():
+    # a damped parameter set gives the damped ratio unless eta is given explicitly (the old
+    # default eta_Ns_per_m=0.0 silently overrode params)
+    from bistable_absorber import DAMPED, UNDAMPED
+    from bistable_absorber.scene import impact_pair
+    M, V = UNDAMPED.M0_kg * 0.1, UNDAMPED.V0_m_per_s * 0.1
+    damped = impact_pair(M, V, rtol=1e-8, params=DAMPED)
+    explicit = impact_pair(M, V, eta_Ns_per_m=0.164, rtol=1e-8)
+    undamped = impact_pair(M, V, rtol=1e-8, params=UNDAMPED)
+    assert damped["eta"] == 0.164 and damped["ke_ratio"] == explicit["ke_ratio"]
+    assert abs(damped["ke_ratio"] - undamped["ke_ratio"]) > 1e-3 * abs(undamped["ke_ratio"])

@@ -103,6 +103,31 @@ def _combine(coef, K, s, x, h, out, acc):
 
 
 @njit(cache=True)
+def _combine_compensated(coef, K, s, x, xc, h, out, xc_out, acc):
+    """out + xc_out = (x + xc) + h * sum_{k<s} coef[k] K[k], the sum carried in two parts.
+
+    The state update adds increments far smaller than the state; rounding each sum to double
+    loses their low bits every step, and over ~10^5 steps that round-off, not the tolerance,
+    sets the precision floor (measured: rtol below 1e-15 stopped converging). Compensated
+    summation (Kahan, with Knuth's TwoSum so that no ordering of |x| and |dx| is assumed) keeps
+    the lost part in xc and adds it back in the next step."""
+    ns = x.size
+    for j in range(ns):
+        acc[j] = 0.0
+    for k in range(s):
+        c = coef[k]
+        if c != 0.0:
+            for j in range(ns):
+                acc[j] += c * K[k, j]
+    for j in range(ns):
+        dx = h * acc[j] + xc[j]
+        sj = x[j] + dx
+        bj = sj - x[j]
+        out[j] = sj
+        xc_out[j] = (x[j] - (sj - bj)) + (dx - bj)
+
+
+@njit(cache=True)
 def dense_coefficients(x, x_old, f, K, F, h, p, n, A, D):
     """Build the 7th-order interpolant of the last step [x_old -> x] into F (3 extra stages)."""
     ns = x.size
@@ -232,7 +257,7 @@ def _hermite_interior_peak(v0, v1, a0h, a1h):
 
 
 @njit(cache=True)
-def advance(t_target, x, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
+def advance(t_target, x, xc, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
             ke_max, t_at_max, ke_max_prev, t_at_max_prev, track_lo, track_hi,
             t_out, y_out, out_pos):
     """Step from sv[SV_T] until t_target (or t_stop) is reached; see the module docstring.
@@ -250,6 +275,7 @@ def advance(t_target, x, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
     e0 = sv[SV_E0]
     e_scale = e0 if e0 > 0.0 else 1.0
     x_new = np.empty(ns)
+    xc_new = np.empty(ns)
     xs = np.empty(ns)
     acc = np.empty(ns)
     acc3 = np.empty(ns)
@@ -281,7 +307,7 @@ def advance(t_target, x, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
             for s in range(1, N_STAGES):
                 _combine(A[s], K, s, x, h, xs, acc)
                 rhs(xs, p, n, K[s])
-            _combine(B, K, N_STAGES, x, h, x_new, acc)
+            _combine_compensated(B, K, N_STAGES, x, xc, h, x_new, xc_new, acc)
             rhs(x_new, p, n, K[N_STAGES])
             sv[SV_NFEV] += N_STAGES
             # --- error norm (5th and 3rd order estimates combined, as in DOP853)
@@ -341,6 +367,7 @@ def advance(t_target, x, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
         for j in range(ns):
             x_old[j] = x[j]
             x[j] = x_new[j]
+            xc[j] = xc_new[j]
             f[j] = K[N_STAGES, j]
         sv[SV_T_OLD] = t
         sv[SV_T] = t_new

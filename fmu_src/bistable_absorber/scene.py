@@ -106,16 +106,19 @@ def run_scene(mass_kg: float, velocity_m_per_s: float, material: str = "bistable
     return res
 
 
-def impact_pair(mass_kg: float, velocity_m_per_s: float, eta_Ns_per_m: float = 0.0,
+def impact_pair(mass_kg: float, velocity_m_per_s: float, eta_Ns_per_m: float | None = None,
                 rtol: float = DEFAULT_RTOL, params: ChainParameters = UNDAMPED, **kw) -> dict:
-    """Both materials at one impact condition; returns the metric and its diagnostics."""
-    runs = {mat: run_scene(mass_kg, velocity_m_per_s, mat, eta_Ns_per_m=eta_Ns_per_m, rtol=rtol,
-                           params=params, **kw)
+    """Both materials at one impact condition; returns the metric and its diagnostics.
+
+    eta_Ns_per_m, if given, overrides the damping of ``params`` (default: params' own)."""
+    if eta_Ns_per_m is not None:
+        params = params.with_(eta_Ns_per_m=float(eta_Ns_per_m))
+    runs = {mat: run_scene(mass_kg, velocity_m_per_s, mat, rtol=rtol, params=params, **kw)
             for mat in ("bistable", "linear")}
     b, lin = runs["bistable"], runs["linear"]
     ratio = lin.ke_mid_max_J / b.ke_mid_max_J if b.ke_mid_max_J > 0 else float("nan")
     return {
-        "M": float(mass_kg), "V": float(velocity_m_per_s), "eta": float(eta_Ns_per_m),
+        "M": float(mass_kg), "V": float(velocity_m_per_s), "eta": params.eta_Ns_per_m,
         "ke_mid_max_bistable": b.ke_mid_max_J, "ke_mid_max_linear": lin.ke_mid_max_J,
         "ke_ratio": ratio, "rtol": float(rtol),
         "energy_error": max(b.energy_error, lin.energy_error),

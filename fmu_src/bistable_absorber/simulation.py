@@ -44,6 +44,13 @@ def validate_impact(mass_kg, velocity_m_per_s) -> None:
             raise ValueError(f"{name} = {value!r} is invalid: must be {rng}")
 
 
+#: The tightest tolerance that still converges in double precision (the precision floor).
+#: Measured (docs/numerics.md, "Precision floor"): with the compensated state update, values
+#: keep converging down to rtol 1e-16 and wander at the ~5e-4 level below it; without it they
+#: wandered by ~1 % below 1e-15.
+RTOL_FLOOR = 1e-16
+
+
 def validate_rtol(rtol) -> None:
     try:
         r = float(rtol)
@@ -51,9 +58,9 @@ def validate_rtol(rtol) -> None:
         raise ValueError(f"tolerance rtol = {rtol!r} is invalid: must be in (0, 1)") from None
     if not (math.isfinite(r) and 0.0 < r < 1.0):
         raise ValueError(f"tolerance rtol = {rtol!r} is invalid: must be in (0, 1)")
-    if r < 1e-15:
-        raise ValueError(f"tolerance rtol = {rtol!r} is invalid: below 1e-15 double precision "
-                         "cannot follow; use a value in [1e-15, 1)")
+    if r < RTOL_FLOOR:
+        raise ValueError(f"tolerance rtol = {rtol!r} is invalid: below {RTOL_FLOOR:g} double "
+                         f"precision cannot follow; use a value in [{RTOL_FLOOR:g}, 1)")
 
 
 class ChainSimulation:
@@ -124,6 +131,7 @@ class ChainSimulation:
             self.x = np.array(x0, dtype=float, copy=True)
             if self.x.shape != (ns,):
                 raise ValueError(f"x0 has shape {self.x.shape}: expected ({ns},)")
+        self.xc = np.zeros(ns)  # the low-order part of x that double rounding lost (dop853)
         self.x_old = self.x.copy()
         self.f = np.empty(ns)
         rhs(self.x, self._p, n, self.f)
@@ -198,7 +206,7 @@ class ChainSimulation:
 
     def _advance(self, t_target: float) -> int:
         status = _dp.advance(
-            float(t_target), self.x, self.x_old, self.f, self.K, self.F, self._atol, self._p,
+            float(t_target), self.x, self.xc, self.x_old, self.f, self.K, self.F, self._atol, self._p,
             self.n, self.sv, _dp.A, _dp.B, _dp.E3, _dp.E5, _dp.D,
             self.ke_max, self.t_at_max, self.ke_max_prev, self.t_at_max_prev,
             self._lo, self._hi, self._t_out, self._y_out, self._out_pos)
@@ -265,7 +273,7 @@ class ChainSimulation:
         return self._t_out, self._y_out
 
     # -- complete state, for FMU get/set state -------------------------------------------
-    _STATE_ARRAYS = ("x", "x_old", "f", "K", "F", "sv", "_p", "ke_max", "t_at_max", "ke_max_prev",
+    _STATE_ARRAYS = ("x", "xc", "x_old", "f", "K", "F", "sv", "_p", "ke_max", "t_at_max", "ke_max_prev",
                      "t_at_max_prev", "_t_out", "_y_out", "_out_pos")
 
     def get_state(self) -> dict:
