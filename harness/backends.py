@@ -1,8 +1,10 @@
-"""One impact condition, both materials, through one of three backends.
+"""One impact condition, both materials, through one of four backends.
 
 core       the compiled DOP853 of bistable_absorber, called directly
 fmu        the FMU (dist/BistableAbsorber.fmu or a given path) driven through fmpy
 reference  scipy.integrate.solve_ivp on an independent right-hand side (harness/reference.py)
+ode45      MATLAB's ode45 algorithm (harness/ode45.py) on the reference's right-hand side, at
+           MATLAB's default tolerances unless told otherwise: what the paper's authors ran
 
 Every backend returns the same dict (see ``point``), so the sweep, the table and the tests
 can compare them cell by cell.
@@ -12,47 +14,86 @@ from __future__ import annotations
 import math
 import time
 
-from bistable_absorber import DAMPED, DEFAULT_RTOL, UNDAMPED
+from bistable_absorber import DEFAULT_READING, DEFAULT_RTOL, reading as chain_reading
 from bistable_absorber.scene import impact_pair
+from bistable_absorber.simulation import RTOL_FLOOR
 
-BACKENDS = ("core", "fmu", "reference")
+from .reference import MIN_RTOL
+
+BACKENDS = ("core", "fmu", "reference", "ode45")
 #: The fastest converged backend (measured: README, "Speed against error").
 DEFAULT_BACKEND = "core"
 #: The reference's default tolerance: DOP853 of solve_ivp at its practical limit.
 REFERENCE_RTOL = 1e-12
+#: MATLAB ode45's default tolerances.
+ODE45_RTOL, ODE45_ATOL = 1e-3, 1e-6
+#: The tightest rtol each backend honours (a tolerance ladder ends there): the core's precision
+#: floor (bistable_absorber.simulation.RTOL_FLOOR), solve_ivp's 100 machine epsilons.
+RTOL_FLOORS = {"core": RTOL_FLOOR, "fmu": RTOL_FLOOR, "reference": MIN_RTOL, "ode45": MIN_RTOL}
+#: Accepted M/M0 and V/V0 (closed ranges), checked first so that an error names the ratio the
+#: user gave. Across them every backend integrates (measured with the core at the corners of
+#: [1e-4, 1e4]^2: energy-balance error <= 3e-9, <= 3 s), and M, V stay inside the core's own
+#: limits (bistable_absorber.simulation.MASS_RANGE_KG, VELOCITY_MAX_M_PER_S) for every reading.
+#: Far outside, V^2 overflows (V/V0 = 1e300), the step size underflows (M/M0 = 1e-300) or the
+#: result is NaN (V/V0 = 1e-50). The paper's sweep spans 10^-1 .. 10^0.75. V = 0 is refused:
+#: nothing moves and the KE ratio is 0 / 0.
+MASS_RATIO_RANGE = (1e-4, 1e3)
+VELOCITY_RATIO_RANGE = (1e-4, 1e2)
 
 
-def chain_for(eta: float):
-    """The paper's chain with damping eta [N s/m]."""
-    return UNDAMPED.with_(eta_Ns_per_m=float(eta))
+def chain_for(eta: float, reading: str | None = None):
+    """The paper's chain (the named reading, default exact-roots) with damping eta [N s/m]."""
+    return chain_reading(reading or DEFAULT_READING, float(eta))
 
 
 def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: str = DEFAULT_BACKEND,
-          rtol: float | None = None, fmu_path=None) -> dict:
-    """KE ratio at M = mass_ratio M0, V = velocity_ratio V0 (M0, V0 from the exact roots)."""
+          rtol: float | None = None, fmu_path=None, reading: str | None = None,
+          atol: float | None = None) -> dict:
+    """KE ratio at M = mass_ratio M0, V = velocity_ratio V0 (M0, V0 of the reading).
+
+    atol: ode45's absolute tolerance (default 1e-6, MATLAB's); the other backends scale their
+    absolute tolerances with rtol.
+
+    Raises ValueError for a ratio outside MASS_RATIO_RANGE / VELOCITY_RATIO_RANGE and, with the
+    reference backend, for an rtol below what solve_ivp honours (reference.MIN_RTOL)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend = {backend!r} is invalid: use one of {BACKENDS}")
-    for name, value in (("mass_ratio", mass_ratio), ("velocity_ratio", velocity_ratio)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value)):
-            raise ValueError(f"{name} = {value!r} is invalid: must be a finite number")
-    params = chain_for(eta)
+    for name, value, (lo, hi), what in (("mass_ratio", mass_ratio, MASS_RATIO_RANGE, "M/M0"),
+                                        ("velocity_ratio", velocity_ratio, VELOCITY_RATIO_RANGE, "V/V0")):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
+            raise ValueError(f"{name} = {value!r} is invalid: {what} must be a number in "
+                             f"[{lo:g}, {hi:g}]")
+    if backend in ("reference", "ode45") and rtol is not None:
+        if isinstance(rtol, (int, float)) and rtol < MIN_RTOL:
+            raise ValueError(f"rtol = {rtol!r} is invalid for the {backend} backend: it "
+                             f"raises any rtol below 100 machine epsilons to {MIN_RTOL:.3g}; "
+                             f"use a value in [{MIN_RTOL:.3g}, 1)")
+    params = chain_for(eta, reading)
     M = mass_ratio * params.M0_kg
     V = velocity_ratio * params.V0_m_per_s
+    # the independent solvers take the chain as plain numbers (their physics is their own)
+    chain = dict(eta=eta, n_layers=params.n_layers, b1=params.b1_N_per_m, b2=params.b2_N_per_m2,
+                 b3=params.b3_N_per_m3, k_lin=params.k_lin_N_per_m, m=params.m_kg,
+                 K_c=params.K_c_N_per_m1p5)
     start = time.perf_counter()
     if backend == "core":
         rtol = DEFAULT_RTOL if rtol is None else rtol
-        res = impact_pair(M, V, eta_Ns_per_m=eta, rtol=rtol, params=params)
+        res = impact_pair(M, V, rtol=rtol, params=params)
     elif backend == "reference":
         from .reference import reference_ke_ratio
         rtol = REFERENCE_RTOL if rtol is None else rtol
-        res = reference_ke_ratio(M, V, eta=eta, n_layers=params.n_layers, b1=params.b1_N_per_m,
-                                 b2=params.b2_N_per_m2, b3=params.b3_N_per_m3,
-                                 k_lin=params.k_lin_N_per_m, m=params.m_kg,
-                                 K_c=params.K_c_N_per_m1p5, rtol=rtol)
+        res = reference_ke_ratio(M, V, rtol=rtol, **chain)
+    elif backend == "ode45":
+        from .ode45 import ode45_ke_ratio
+        rtol = ODE45_RTOL if rtol is None else rtol
+        res = ode45_ke_ratio(M, V, rtol=rtol, atol=ODE45_ATOL if atol is None else atol, **chain)
     else:
         from .fmu_backend import fmu_pair
         rtol = DEFAULT_RTOL if rtol is None else rtol
-        res = fmu_pair(M, V, eta=eta, rtol=rtol, fmu_path=fmu_path)
+        custom = params.m_kg != chain_for(0.0).m_kg
+        res = fmu_pair(M, V, eta=eta, rtol=rtol, fmu_path=fmu_path,
+                       layer_mass_kg=params.m_kg if custom else None,
+                       stop_time=params.T_s_s if custom else None)
     wall = time.perf_counter() - start
     return {
         "mass_ratio": mass_ratio, "velocity_ratio": velocity_ratio, "M": M, "V": V, "eta": eta,
@@ -61,4 +102,5 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
         "ke_ratio": res["ke_mid_max_linear"] / res["ke_mid_max_bistable"]
         if res["ke_mid_max_bistable"] > 0 else float("nan"),
         "rtol": rtol, "backend": backend, "wall_s": wall, "energy_error": res["energy_error"],
+        "reading": reading or DEFAULT_READING,
     }

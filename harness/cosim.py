@@ -47,6 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .io_checks import ensure_writable_dir
+
 ROOT = Path(__file__).resolve().parent.parent
 CARRIAGE_SRC = ROOT / "fmu_src" / "carriage" / "DropCarriage.py"
 METHODS = ("jacobi", "gauss-seidel")
@@ -795,13 +797,17 @@ def plot_histories(sc: Scenario, cosim_run: dict, ref: dict, path: str | Path) -
 # ------------------------------------------------------------------------------------------
 # The sub-command
 # ------------------------------------------------------------------------------------------
-def _fmus(args) -> tuple[Path, Path]:
-    if args.absorber_fmu and args.carriage_fmu:
-        return Path(args.absorber_fmu), Path(args.carriage_fmu)
-    build = Path(tempfile.mkdtemp(prefix="cosim_fmus_"))
-    absorber = Path(args.absorber_fmu) if args.absorber_fmu else build_absorber(build, args.n_layers)
-    carriage = Path(args.carriage_fmu) if args.carriage_fmu else build_carriage(build)
-    return absorber, carriage
+def _fmus(args, build_dir) -> tuple[Path, Path]:
+    """The FMUs given (checked first, to be FMU files), or built into build_dir."""
+    from .fmu_backend import check_fmu_file
+    absorber = carriage = None
+    if args.absorber_fmu:
+        absorber = check_fmu_file(args.absorber_fmu, "give one built with F_ext (`python "
+                                  "build_fmu.py --force-input`), or leave out --absorber-fmu")
+    if args.carriage_fmu:
+        carriage = check_fmu_file(args.carriage_fmu, "leave out --carriage-fmu to build one")
+    return (absorber or build_absorber(build_dir, args.n_layers),
+            carriage or build_carriage(build_dir))
 
 
 def _scenario(args) -> Scenario:
@@ -821,10 +827,12 @@ def _json_default(o):
 def _cmd_cosim(args) -> int:
     import warnings
     sc = _scenario(args)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    absorber, carriage = _fmus(args)
-    cosim = CoSimulation(absorber, carriage)
+    out = ensure_writable_dir(args.out)  # before computing, not after
+    with tempfile.TemporaryDirectory(prefix="cosim_fmus_") as build:
+        absorber, carriage = _fmus(args, build)
+        cosim = CoSimulation(absorber, carriage)  # extracts both: the .fmu files are done with
+    fmus = {"absorber": str(absorber) if args.absorber_fmu else "built for this run",
+            "carriage": str(carriage) if args.carriage_fmu else "built for this run"}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # overflow in rejected trial steps
         ref = None if args.no_reference else monolithic(sc, rtol=args.reference_rtol,
@@ -857,7 +865,7 @@ def _cmd_cosim(args) -> int:
                     carriage_max_step=args.carriage_max_step)
     summary = {k: v for k, v in res.items() if k != "series"}
     summary["scenario"] = asdict(sc)
-    summary["fmus"] = {"absorber": str(absorber), "carriage": str(carriage)}
+    summary["fmus"] = fmus
     if ref is not None:
         summary["reference"] = {k: ref[k] for k in ("peak_contact_force", "ke_mid_max", "rtol",
                                                     "wall_s", "contact_changes")}

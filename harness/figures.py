@@ -1,6 +1,10 @@
 """The paper's figures from our sweeps and histories.
 
-    python -m harness figures --out docs/figures [--sweeps out]
+    python -m harness figures [--sweeps out] [--out out/figures]
+    python -m harness figures --sweeps docs/sweeps --out docs/figures   # the committed figures
+
+Reads the sweeps from SWEEPS (default out, where `python -m harness sweep` writes them) and
+refuses, before writing anything, if either sweep.csv is missing.
 
 Fig. 2a / 4a  KE ratio over M/M0 and V/V0 (log axes), read from SWEEPS/sweep_undamped/sweep.csv
               and SWEEPS/sweep_damped/sweep.csv. White/blue threshold at ratio 1 (grey below,
@@ -26,7 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep import DAMPING, read_csv
+from .io_checks import ensure_writable_dir
+from .paper import DAMPING, PAPER_RATIO
+from .sweep import read_csv
 
 #: The paper's named impact conditions (log10 M/M0, log10 V/V0), per figure panel.
 NAMED = {
@@ -35,10 +41,6 @@ NAMED = {
     "damped": {"fig5a": (-1.0, 0.75, "5a worst"), "fig5b": (-0.25, 0.25, "5b best"),
                "fig5c": (0.75, 0.75, "5c poor")},
 }
-#: The paper's reported KE ratios at those points (MODEL.md).
-PAPER_RATIO = {("undamped", -1.0, 0.75): 0.0848, ("undamped", -0.625, 0.25): 4.44,
-               ("undamped", 0.75, 0.75): 0.246, ("damped", -0.25, 0.25): 34.58,
-               ("damped", -1.0, 0.75): 0.2073}
 MAP_FIG = {"undamped": "fig2", "damped": "fig4"}
 DETAIL_FIG = {"undamped": "fig3", "damped": "fig5"}
 
@@ -100,13 +102,15 @@ def ratio_colormap(log_min: float, log_max: float):
 
 
 def plot_ratio_map(rows: list[dict], damping: str, out: Path, formats=("png", "pdf"),
-                   name: str | None = None, title: str | None = None) -> list[Path]:
-    """Fig. 2a / 4a: KE ratio map with quality marks and named points."""
+                   name: str | None = None, title: str | None = None,
+                   column: str = "ke_ratio") -> list[Path]:
+    """Fig. 2a / 4a: KE ratio map with quality marks and named points (column: the one shown,
+    e.g. local_median for the median over the local distribution)."""
     plt = _plt()
     from matplotlib.patches import Patch
     from matplotlib.lines import Line2D
     ok = [r for r in rows if r.get("status", "ok") == "ok"]
-    lm, lv, z = _grid(rows, "ke_ratio")
+    lm, lv, z = _grid(rows, column)
     _, _, sens = _grid(rows, "sensitive")
     _, _, flag = _grid(rows, "flag")
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -157,7 +161,7 @@ def plot_ratio_map(rows: list[dict], damping: str, out: Path, formats=("png", "p
     ax.annotate("M0, V0", (1, 1), xytext=(8, -12), textcoords="offset points", color="tab:orange",
                 fontsize=8, fontweight="bold")
     if ok:
-        best = max((r for r in ok if math.isfinite(r["ke_ratio"])), key=lambda r: r["ke_ratio"])
+        best = max((r for r in ok if math.isfinite(r[column])), key=lambda r: r[column])
         ax.plot(best["mass_ratio"], best["velocity_ratio"], marker="*", color="gold", mec="k", ms=14)
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -175,9 +179,9 @@ def plot_ratio_map(rows: list[dict], damping: str, out: Path, formats=("png", "p
     n_flag = int(np.nansum(np.nan_to_num(flag) > 0))
     handles += [Line2D([], [], color="k", lw=1.2, label="ratio = 1"),
                 Patch(facecolor="white", edgecolor="0.35", hatch="////",
-                      label=f"ensemble spread > 1e-3 ({n_sens})"),
+                      label=f"sensitive: 1e-9 in V moves it > 1e-3 ({n_sens})"),
                 Patch(facecolor="none", edgecolor="tab:red", linewidth=1.6,
-                      label=f"flagged: convergence > 1e-3 ({n_flag})"),
+                      label=f"flagged: not converged ({n_flag})"),
                 Line2D([], [], ls="", marker="o", mfc="none", mec="tab:purple", ms=9, label="paper's named points"),
                 Line2D([], [], ls="", marker="*", color="gold", mec="k", ms=11, label="our best cell")]
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize=7,
@@ -186,6 +190,50 @@ def plot_ratio_map(rows: list[dict], damping: str, out: Path, formats=("png", "p
     eta = DAMPING[damping]
     ax.set_title(title or f"{letter}: KE ratio, {damping} (eta = {eta:g} N s/m), N = 100", fontsize=10)
     return _save(fig, out, name or f"{MAP_FIG[damping]}a_ke_ratio_{damping}", formats)
+
+
+def has_local(rows) -> bool:
+    """Whether a sweep carries the local distribution (sweep --uncertainty)."""
+    return any(math.isfinite(r.get("local_median", float("nan"))) for r in rows)
+
+
+def plot_local_maps(rows: list[dict], damping: str, out: Path, formats=("png", "pdf")) -> list[Path]:
+    """The median of each cell's local distribution (the KE ratio map a drop test with that
+    input uncertainty sees) and the width of its p10..p90 band, p90 / p10."""
+    plt = _plt()
+    u = next(r["local_uncertainty"] for r in rows if math.isfinite(r.get("local_median", math.nan)))
+    n = max(int(r.get("local_n", 0) or 0) for r in rows)
+    fig_no = MAP_FIG[damping]
+    paths = plot_ratio_map(rows, damping, out, formats, column="local_median",
+                           name=f"{fig_no}a_local_median_{damping}",
+                           title=f"median KE ratio over M, V within ±{u:.0%} ({n} samples per cell), "
+                                 f"{damping}")
+    lm, lv, p10 = _grid(rows, "local_p10")
+    _, _, p90 = _grid(rows, "local_p90")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        band = np.log10(p90 / p10)
+    xe, ye = 10.0 ** _edges(lm), 10.0 ** _edges(lv)
+    fig, ax = plt.subplots(figsize=(7.6, 6.2))
+    mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(band), cmap="magma_r", shading="flat",
+                         vmin=0.0, vmax=max(float(np.nanmax(band)), 1e-3))
+    for iv in range(lv.size):
+        for im in range(lm.size):
+            if np.isfinite(band[iv, im]):
+                v = 10 ** band[iv, im]
+                ax.text(10 ** lm[im], 10 ** lv[iv], f"{v:.2g}" if v < 10 else f"{v:.0f}",
+                        ha="center", va="center", fontsize=4.6,
+                        color="white" if band[iv, im] > 0.6 * np.nanmax(band) else "0.15")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(xe[0], xe[-1])
+    ax.set_ylim(ye[0], ye[-1])
+    ax.set_xlabel(r"impactor mass $M/M_0$")
+    ax.set_ylabel(r"impact velocity $V/V_0$")
+    cb = fig.colorbar(mesh, ax=ax, pad=0.02)
+    cb.set_label("log10(p90 / p10) of the KE ratio  [–]")
+    ax.set_title(f"spread of the KE ratio over M, V within ±{u:.0%}: p90 / p10 per cell, {damping}",
+                 fontsize=10)
+    return paths + _save(fig, out, f"{fig_no}a_local_band_{damping}", formats)
 
 
 def histories(log10_m: float, log10_v: float, damping: str, material: str, rtol: float = 1e-12,
@@ -261,22 +309,26 @@ def _ratio_at(rows, lm, lv):
 def make_figures(out: str | Path, sweeps: str | Path = "out", undamped_csv=None, damped_csv=None,
                  rtol: float = 1e-12, samples: int = 2401, formats=("png", "pdf"),
                  which=("maps", "nominal", "named"), log=print) -> list[Path]:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    """Write the figures to ``out``. Both sweeps' CSVs must exist (FileNotFoundError naming the
+    missing one and the command that makes it) and ``out`` must be writable (ValueError);
+    both are checked before anything is computed or written."""
     csvs = {"undamped": Path(undamped_csv) if undamped_csv else Path(sweeps) / "sweep_undamped" / "sweep.csv",
             "damped": Path(damped_csv) if damped_csv else Path(sweeps) / "sweep_damped" / "sweep.csv"}
-    rows = {}
     for damping, path in csvs.items():
-        if path.exists():
-            rows[damping] = read_csv(path)
-        else:
-            log(f"warning: {path} is missing: no Fig. {MAP_FIG[damping][3]}a map; run "
-                f"`python -m harness sweep --damping {damping}` first")
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"sweep results {path} do not exist: make them with `python -m harness sweep "
+                f"--damping {damping} --out {path.parent}`, or give --sweeps docs/sweeps (the "
+                "committed sweeps)")
+    out = ensure_writable_dir(out)
+    rows = {damping: read_csv(path) for damping, path in csvs.items()}
     paths: list[Path] = []
     for damping in ("undamped", "damped"):
         fig_no = MAP_FIG[damping]
         if "maps" in which and damping in rows:
             paths += plot_ratio_map(rows[damping], damping, out, formats)
+            if has_local(rows[damping]):
+                paths += plot_local_maps(rows[damping], damping, out, formats)
         if "nominal" in which:
             r = _ratio_at(rows.get(damping), 0.0, 0.0)
             note = (f"KE ratio {r['ke_ratio']:.4g}" if r else "")
@@ -310,11 +362,16 @@ def make_figures(out: str | Path, sweeps: str | Path = "out", undamped_csv=None,
 def _cmd_figures(args) -> int:
     formats = tuple(f.strip() for f in args.formats.split(",") if f.strip())
     bad = set(formats) - {"png", "pdf", "svg"}
-    if bad:
-        raise ValueError(f"formats {sorted(bad)} are unknown: use png, pdf, svg")
+    if bad or not formats:
+        raise ValueError(f"formats = {args.formats!r} is invalid: use a comma-separated subset "
+                         "of png, pdf, svg")
     if args.samples < 2:
         raise ValueError(f"samples = {args.samples!r} is invalid: must be >= 2")
-    which = tuple(w.strip() for w in args.which.split(","))
+    which = tuple(w.strip() for w in args.which.split(",") if w.strip())
+    bad = set(which) - {"maps", "nominal", "named"}
+    if bad or not which:
+        raise ValueError(f"which = {args.which!r} is invalid: use a comma-separated subset of "
+                         "maps, nominal, named")
     start = time.perf_counter()
     paths = make_figures(args.out, args.sweeps, args.undamped, args.damped, rtol=args.rtol,
                          samples=args.samples, formats=formats, which=which)
@@ -325,9 +382,11 @@ def _cmd_figures(args) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("figures", help="the paper's Fig. 2-5 from our sweeps and histories",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="docs/figures", help="output folder (default docs/figures)")
+    p.add_argument("--out", default="out/figures",
+                   help="output folder (default out/figures; the committed ones: docs/figures)")
     p.add_argument("--sweeps", default="out",
-                   help="folder holding sweep_undamped/ and sweep_damped/ (default out)")
+                   help="folder holding sweep_undamped/ and sweep_damped/ (default out, where "
+                        "`sweep` writes; the committed ones: docs/sweeps)")
     p.add_argument("--undamped", default=None, help="undamped sweep.csv (overrides --sweeps)")
     p.add_argument("--damped", default=None, help="damped sweep.csv (overrides --sweeps)")
     p.add_argument("--rtol", type=float, default=1e-12, help="tolerance of the history runs (default 1e-12)")

@@ -9,8 +9,11 @@ reused for every run, which also avoids loading the FMU's library twice.)
 """
 from __future__ import annotations
 
+import ast
 import math
+import re
 import shutil
+import zipfile
 from pathlib import Path
 
 from fmpy import extract, read_model_description
@@ -20,6 +23,7 @@ from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2Ca
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
 
 from bistable_absorber import UNDAMPED
+from bistable_absorber.simulation import IntegrationError
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_FMU = ROOT / "dist" / "BistableAbsorber.fmu"
@@ -27,16 +31,65 @@ MATERIAL_CODE = {"bistable": 0, "linear": 1}
 
 
 class FMUError(RuntimeError):
-    """An FMI call failed; the message carries the FMU's log."""
+    """An FMI call failed; the message carries the FMU's log (one line)."""
+
+    def __init__(self, message: str, function: str | None = None, status: int | None = None,
+                 log: str = ""):
+        super().__init__(message)
+        self.function, self.status, self.log = function, status, log
+
+
+class FMUInputError(FMUError, ValueError):
+    """The FMU refused a value it was given (fmi2Error from a set or setup call): a user error."""
+
+
+class FMUIntegrationError(FMUError, IntegrationError):
+    """The FMU's integrator could not complete a step (fmi2Discard from fmi2DoStep)."""
+
+
+#: FMI calls that hand the FMU values; fmi2Error from them means a value was refused.
+_INPUT_CALLS = ("fmi2SetupExperiment", "fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean",
+                "fmi2SetString")
+
+
+def log_text(message: str) -> str:
+    """One FMU log message as one line. pythonfmu logs an exception the slave raised as
+    "[setReal] PyObject_CallMethod\nValueError('text')": that becomes "text"."""
+    lines = [line.strip() for line in message.splitlines() if line.strip()]
+    if lines and "PyObject_CallMethod" in lines[0]:
+        lines = lines[1:]
+    text = " ".join(lines)
+    m = re.fullmatch(r"\w+\((.*)\)", text)
+    if m:
+        try:
+            inner = ast.literal_eval(m.group(1))
+        except (ValueError, SyntaxError):
+            inner = None
+        if isinstance(inner, str):
+            text = inner
+    return text
+
+
+def check_fmu_file(path, hint: str = "give a .fmu built by `python build_fmu.py`") -> Path:
+    """``path`` as a Path if it is an FMU file; FileNotFoundError or ValueError naming it and
+    what to do (``hint``) if not."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"FMU {path} does not exist: {hint}")
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"FMU {path} is not an FMU (not a zip archive): {hint}")
+    with zipfile.ZipFile(path) as zf:
+        if "modelDescription.xml" not in zf.namelist():
+            raise ValueError(f"FMU {path} is not an FMU (a zip archive without "
+                             f"modelDescription.xml): {hint}")
+    return path
 
 
 class AbsorberFMU:
     """One extracted, instantiated absorber FMU, reused for many runs."""
 
     def __init__(self, path: str | Path | None = None, instance_name: str = "absorber"):
-        self.path = Path(path or DEFAULT_FMU)
-        if not self.path.exists():
-            raise FileNotFoundError(f"{self.path} does not exist: build it with `python build_fmu.py`")
+        self.path = check_fmu_file(path or DEFAULT_FMU)
         self.md = read_model_description(str(self.path))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.unzipdir = extract(str(self.path))
@@ -72,9 +125,11 @@ class AbsorberFMU:
     # -- one run --------------------------------------------------------------------
     def run(self, mass_kg: float, velocity_m_per_s: float, material: str = "bistable",
             eta: float = 0.0, rtol: float | None = None, stop_time: float | None = None,
-            step_size: float | None = None, outputs=("KE_mid_max", "energy_error")) -> dict:
+            step_size: float | None = None, outputs=("KE_mid_max", "energy_error"),
+            layer_mass_kg: float | None = None) -> dict:
         """Initialise, step to stop_time (default T_s) with step_size (default: one step),
-        read the outputs, and fmi2Reset. Raises FMUError with the FMU's log on failure."""
+        read the outputs, and fmi2Reset. Raises FMUError with the FMU's log on failure.
+        layer_mass_kg sets the FMU's parameter m (default: the FMU's own, 0.011 kg)."""
         fmu, vr = self.fmu, self.vr
         if stop_time is None:
             stop_time = UNDAMPED.with_(n_layers=self.n_layers).T_s_s
@@ -84,6 +139,8 @@ class AbsorberFMU:
             fmu.setupExperiment(tolerance=rtol, startTime=0.0, stopTime=stop_time)
             fmu.setInteger([vr["material"]], [MATERIAL_CODE[material]])
             fmu.setReal([vr["eta"], vr["M"], vr["V"]], [eta, mass_kg, velocity_m_per_s])
+            if layer_mass_kg is not None:
+                fmu.setReal([vr["m"]], [layer_mass_kg])
             fmu.enterInitializationMode()
             fmu.exitInitializationMode()
             n_steps = max(1, int(math.ceil(stop_time / step_size - 1e-9)))
@@ -94,12 +151,19 @@ class AbsorberFMU:
                 t += h
             values = dict(zip(outputs, fmu.getReal([vr[name] for name in outputs])))
         except Exception as exc:
-            log = "; ".join(msg for _, msg in self.messages)
+            log = "; ".join(log_text(msg) for _, msg in self.messages)
             try:
                 fmu.reset()
             except Exception:
                 pass
-            raise FMUError(f"{exc}: {log}") from exc
+            function, status = getattr(exc, "function", None), getattr(exc, "status", None)
+            if status == 3 and function in _INPUT_CALLS:
+                raise FMUInputError(f"the FMU {self.path.name} refused a value ({function}): "
+                                    f"{log or exc}", function, status, log) from exc
+            if status == 2 and function == "fmi2DoStep":
+                raise FMUIntegrationError(f"the FMU {self.path.name} discarded a step: {log or exc}",
+                                          function, status, log) from exc
+            raise FMUError(f"{exc}: {log}", function, status, log) from exc
         fmu.reset()
         return values
 
@@ -128,10 +192,12 @@ def shared_fmu(fmu_path=None) -> AbsorberFMU:
 
 
 def fmu_pair(mass_kg: float, velocity_m_per_s: float, eta: float = 0.0, rtol: float = 1e-12,
-             fmu_path=None) -> dict:
+             fmu_path=None, layer_mass_kg: float | None = None,
+             stop_time: float | None = None) -> dict:
     """Both materials through the FMU; the same keys as bistable_absorber.scene.impact_pair."""
     fmu = shared_fmu(fmu_path)
-    runs = {mat: fmu.run(mass_kg, velocity_m_per_s, mat, eta=eta, rtol=rtol)
+    runs = {mat: fmu.run(mass_kg, velocity_m_per_s, mat, eta=eta, rtol=rtol,
+                         layer_mass_kg=layer_mass_kg, stop_time=stop_time)
             for mat in ("bistable", "linear")}
     b, lin = runs["bistable"]["KE_mid_max"], runs["linear"]["KE_mid_max"]
     return {"ke_mid_max_bistable": b, "ke_mid_max_linear": lin,

@@ -77,6 +77,8 @@ METHODS = ("RK23", "RK45", "DOP853", "Radau", "BDF", "LSODA")
 MATERIALS = ("bistable", "linear")
 POSITION_SCALE_M = 4.5e-3
 MAX_CONTACT_CHANGES = 100_000
+#: solve_ivp raises any smaller rtol to this, 100 machine epsilons (2.22e-14), with a warning.
+MIN_RTOL = 100 * float(np.finfo(float).eps)
 
 
 @dataclass
@@ -87,7 +89,7 @@ class ReferenceResult:
     energy_error: float       # max over accepted steps of |E - E0| / E0 (0.0 if E0 == 0)
     nfev: int
     wall_s: float
-    rtol: float
+    rtol: float               # the rtol solve_ivp used: max(requested, MIN_RTOL)
     method: str
     t: np.ndarray | None      # output times, if t_eval was given
     y: np.ndarray | None      # state at t: shape (2N+2 (+1 if eta > 0), len(t))
@@ -279,8 +281,8 @@ def simulate_reference(mass, velocity, *, material="bistable", eta=0.0, n_layers
         False integrates [0, duration] in one solve_ivp call, steps straddling the kink.
     redo_crossing_step: with split_at_contact, re-integrate the part of the crossing step up to
         the contact event (default) instead of taking the event state from its interpolant.
-    Note: scipy raises any rtol below 100 machine epsilons (2.2e-14) to that value (with a
-    warning); atol is not changed.
+    Note: scipy raises any rtol below 100 machine epsilons (MIN_RTOL, 2.2e-14) to that value
+    (with a warning), and the result reports that rtol; atol is not changed.
     """
     M = _check_real("mass", mass, lo=0.0, valid="finite, > 0 kg")
     V = _check_real("velocity", velocity, lo=0.0, lo_open=False, valid="finite, >= 0 m/s")
@@ -435,7 +437,7 @@ def simulate_reference(mass, velocity, *, material="bistable", eta=0.0, n_layers
     return ReferenceResult(
         ke_max=0.5 * m * peaks.vmax * peaks.vmax, t_at_max=peaks.tmax.copy(), layers=layers,
         energy_error=float(peaks.energy_error), nfev=nfev, wall_s=wall_s,
-        rtol=rtol, method=method,
+        rtol=max(rtol, MIN_RTOL), method=method,
         t=t_all if t_eval is not None else None, y=y_all if t_eval is not None else None,
         contact_changes=contact_changes, split_at_contact=bool(split_at_contact))
 

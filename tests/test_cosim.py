@@ -158,8 +158,11 @@ def test_discarded_steps_roll_back_exactly(fmus, tmp_path):
     assert plain["rollbacks"] == 0
     assert rolled["discards"] == rolled["rollbacks"] > 0
     assert rolled["steps"] == plain["steps"]
-    for q in ("peak_contact_force", "ke_mid_max", "t_ke_mid_max"):
+    for q in ("peak_contact_force", "ke_mid_max"):
         assert rolled[q] == pytest.approx(plain[q], rel=1e-12, abs=1e-18), q
+    # the time of a maximum is ill-conditioned (a flat top: a relative change e of the value
+    # moves it by ~sqrt(e)); measured 1.1e-10 apart with the compensated state update
+    assert rolled["t_ke_mid_max"] == pytest.approx(plain["t_ke_mid_max"], rel=1e-9)
 
 
 def test_force_change_control_rolls_back_and_halves(fmus, tmp_path, reference):

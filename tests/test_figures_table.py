@@ -74,17 +74,48 @@ def test_table_two_rows_coarse(tmp_path):
     cases = (("undamped", "best of sweep (Fig. 2a)", None, None, 20.9, ""),
              ("undamped", "test point", -1.0, -0.75, 1.0, ""))
     rows, meta = table.build_table(sweeps, backend="core", ensemble=1, jobs=1, cases=cases,
-                                   rtols=(1e-7, 1e-8), log=lambda *a: None)
+                                   rtols=(1e-7, 1e-8), samples=4, log=lambda *a: None)
     assert [r["case"] for r in rows] == ["best of sweep (Fig. 2a)", "test point"]
     best, pt = rows
     assert best["ours_source"].startswith("sweep") and pt["ours_source"].startswith("computed")
     assert best["rel_diff_ours"] == pytest.approx(best["ours"] / 20.9 - 1)
     for r in rows:
         assert math.isfinite(r["ode45"]) and math.isfinite(r["ode45_robustness"])
-        assert r["ours_convergence"] <= 1e-3
+        assert r["ours_convergence"] <= 1e-3 and r["ours_verdict"] == "converged"
+        # the distribution brackets the point value (a smooth, low-speed cell) ...
+        assert r["local_n"] == 4 and r["local_min"] <= r["local_median"] <= r["local_max"]
+        assert r["local_min"] < r["ours"] * 1.05 and r["local_max"] > r["ours"] * 0.95
+        # ... and the other reading gives another, converged value
+        assert math.isfinite(r["mass_ratio_reading"]) and r["mass_ratio_reading"] != r["ours"]
+    # the paper's 20.9 lies far above this low-speed cell's distribution; 1.0 below it
+    assert best["paper_percentile"] == 100.0 and pt["paper_percentile"] == 0.0
     md, cp = table.write_table(rows, meta, tmp_path / "docs")
     text = md.read_text()
-    assert "| undamped | test point |" in text and "RK45" in text
+    assert "| undamped | test point |" in text and "MATLAB's ode45" in text
     with open(cp) as fh:
         got = list(csv.DictReader(fh))
     assert len(got) == 2 and set(table.COLUMNS) == set(got[0])
+
+
+def test_local_maps_plot_the_median_and_the_band(tmp_path, monkeypatch):
+    rows = _synthetic_rows()
+    for r in rows:
+        r.update(local_uncertainty=0.01, local_n=8, local_median=2 * r["ke_ratio"],
+                 local_p10=r["ke_ratio"], local_p90=3 * r["ke_ratio"])
+    assert figures.has_local(rows) and not figures.has_local(_synthetic_rows())
+    meshes = []
+    import matplotlib.axes
+    real = matplotlib.axes.Axes.pcolormesh
+
+    def spy(self, *a, **kw):
+        m = real(self, *a, **kw)
+        meshes.append(m)
+        return m
+    monkeypatch.setattr(matplotlib.axes.Axes, "pcolormesh", spy)
+    paths = figures.plot_local_maps(rows, "damped", tmp_path, formats=("png",))
+    assert [p.name for p in paths] == ["fig4a_local_median_damped.png", "fig4a_local_band_damped.png"]
+    lm, lv, want = figures._grid(rows, "local_median")
+    maps = [m for m in meshes if np.ma.getdata(m.get_array()).size == want.size]  # not colour bars
+    median, band = (np.ma.getdata(m.get_array()).ravel() for m in maps)
+    assert np.allclose(median, np.log10(want).ravel())      # the median map shows the medians
+    assert np.allclose(band, np.log10(3.0))                  # p90 / p10 = 3 in every cell

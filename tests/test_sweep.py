@@ -8,7 +8,7 @@ import pytest
 
 from harness import sweep
 from harness.sweep import cell as sweep_cell
-from harness.sweep import CSV_COLUMNS, CellConfig, evaluate_cell, flag_reason, read_csv, run_sweep
+from harness.sweep import CSV_COLUMNS, CellConfig, evaluate_cell, read_csv, run_sweep
 
 # easy cells: low velocity, far from the chaotic region; converge to ~1e-8 by rtol 1e-8
 EASY_M = (-1.0, -0.875)
@@ -50,18 +50,6 @@ def test_cell_ladder_ensemble_and_columns():
     assert 0 <= row["robustness"] < 1e-3 and not row["sensitive"]
     assert row["ke_ratio"] == pytest.approx(row["ke_mid_max_linear"] / row["ke_mid_max_bistable"])
     assert row["ke_ratio"] == pytest.approx(1.40309, rel=1e-5)
-
-
-def test_flag_reasons():
-    base = {"rtol_ladder": "1e-11;1e-12;1e-13"}
-    assert flag_reason({**base, "convergence": 5e-4, "robustness": 0.3}, 1e-3) == ""
-    chaotic = flag_reason({**base, "convergence": 0.02, "robustness": 0.3}, 1e-3)
-    assert chaotic.startswith("chaotic: ensemble spread 0.3 exceeds 0.001")
-    slow = flag_reason({**base, "convergence": 0.02, "robustness": 1e-5}, 1e-3)
-    assert slow.startswith("not converged: successive tolerances differ by 0.02")
-    one = flag_reason({"rtol_ladder": "1e-12", "convergence": float("nan"),
-                       "robustness": float("nan")}, 1e-3)
-    assert one.startswith("convergence not estimated")
 
 
 def test_sweep_csv_json_resume_and_failed_cell(tmp_path, monkeypatch):

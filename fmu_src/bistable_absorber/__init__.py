@@ -1,7 +1,8 @@
 """Bistable-metamaterial impact absorber: the discrete element chain of the paper (MODEL.md)."""
-from .parameters import ChainParameters, DAMPED, MATERIALS, UNDAMPED
+from .parameters import (DAMPED, DEFAULT_READING, MATERIALS, READINGS, UNDAMPED, ChainParameters,
+                         reading)
 from .simulation import DEFAULT_RTOL, ChainSimulation, IntegrationError
 
 __version__ = "0.1.0"
-__all__ = ["ChainParameters", "ChainSimulation", "DAMPED", "DEFAULT_RTOL", "IntegrationError",
-           "MATERIALS", "UNDAMPED", "__version__"]
+__all__ = ["ChainParameters", "ChainSimulation", "DAMPED", "DEFAULT_READING", "DEFAULT_RTOL",
+           "IntegrationError", "MATERIALS", "READINGS", "UNDAMPED", "__version__", "reading"]

@@ -37,6 +37,9 @@ class ChainParameters:
         n_layers: number of layers N.
         eps_variant: "exact" (roots of the fitted polynomial) or "paper" (eps0 = -0.13,
             eps2 = -0.46) for the derived nominal quantities V0, PE, M0.
+        nominal_m_kg: the layer mass the nominal V0 = 2 a sqrt(b1/m) |eps0| is derived with
+            [kg]; None (default): m_kg. The "mass-ratio" reading (READINGS) derives V0, M0
+            with 0.011 kg and simulates 0.01132 kg layers.
     """
 
     b1_N_per_m: float = 2.257e4
@@ -49,6 +52,7 @@ class ChainParameters:
     eta_Ns_per_m: float = 0.0
     n_layers: int = 100
     eps_variant: str = "exact"
+    nominal_m_kg: float | None = None
 
     def __post_init__(self):
         if math.isnan(self.k_lin_N_per_m):
@@ -75,6 +79,11 @@ class ChainParameters:
             raise ValueError(f"eta_Ns_per_m = {self.eta_Ns_per_m!r} is invalid: must be >= 0")
         if int(self.n_layers) != self.n_layers or self.n_layers < 2:
             raise ValueError(f"n_layers = {self.n_layers!r} is invalid: must be an integer >= 2")
+        if self.nominal_m_kg is not None:
+            _check_finite("nominal_m_kg", self.nominal_m_kg)
+            if self.nominal_m_kg <= 0:
+                raise ValueError(f"nominal_m_kg = {self.nominal_m_kg!r} is invalid: must be "
+                                 "a finite number > 0, or None (use m_kg)")
         if self.eps_variant not in ("exact", "paper"):
             raise ValueError(f"eps_variant = {self.eps_variant!r} is invalid: use 'exact' or 'paper'")
 
@@ -128,8 +137,9 @@ class ChainParameters:
 
     @property
     def V0_m_per_s(self) -> float:
-        """Nominal impact velocity V0 = 2 c0 |eps0| (eq. 6) [m/s]."""
-        return 2.0 * self.c0_m_per_s * abs(self.eps0)
+        """Nominal impact velocity V0 = 2 c0 |eps0| (eq. 6), c0 with nominal_m_kg [m/s]."""
+        m = self.m_kg if self.nominal_m_kg is None else self.nominal_m_kg
+        return 2.0 * self.a_m * math.sqrt(self.b1_N_per_m / m) * abs(self.eps0)
 
     @property
     def PE_J(self) -> float:
@@ -162,7 +172,7 @@ class ChainParameters:
             "u0_m": self.u0_m, "u2_m": self.u2_m, "eps0": self.eps0, "eps2": self.eps2,
             "c0_m_per_s": self.c0_m_per_s, "V0_m_per_s": self.V0_m_per_s, "PE_J": self.PE_J,
             "M0_kg": self.M0_kg, "tau_l_s": self.tau_l_s, "T_s_s": self.T_s_s,
-            "eps_variant": self.eps_variant,
+            "eps_variant": self.eps_variant, "nominal_m_kg": self.nominal_m_kg,
         }
 
 
@@ -178,3 +188,23 @@ def _check_finite(name: str, value) -> None:
 #: The paper's undamped and damped chains (N = 100).
 UNDAMPED = ChainParameters()
 DAMPED = ChainParameters(eta_Ns_per_m=0.164)
+
+
+#: Readings of the paper (docs/model.md, "Readings"): the parameter sets that differ in how
+#: the paper's inconsistent numbers are resolved. Each is undamped; use .with_(eta_Ns_per_m=...).
+#: "exact-roots" (default): V0, M0 from the fitted polynomial's exact roots, m = 0.011 kg.
+#: "mass-ratio": honours the paper's mass ratios M/m = 1.5 at M/M0 = 10^-1 and 87 at 10^0.75
+#:   (M0/m = 15.45): rounded eps0 = -0.13, eps2 = -0.46 give V0 = 3.7243 m/s, M0 = 0.17487 kg
+#:   (with m = 0.011 kg), and the chain is simulated with m = 0.01132 kg.
+READINGS = {
+    "exact-roots": UNDAMPED,
+    "mass-ratio": ChainParameters(eps_variant="paper", m_kg=0.01132, nominal_m_kg=0.011),
+}
+DEFAULT_READING = "exact-roots"
+
+
+def reading(name: str = DEFAULT_READING, eta_Ns_per_m: float = 0.0) -> ChainParameters:
+    """The named reading's chain with damping eta [N s/m]."""
+    if name not in READINGS:
+        raise ValueError(f"reading = {name!r} is invalid: use one of {sorted(READINGS)}")
+    return READINGS[name].with_(eta_Ns_per_m=float(eta_Ns_per_m))

@@ -1,43 +1,46 @@
-"""One sweep cell: its configuration, the tolerance ladder and the ensemble; the row schema."""
+"""One sweep cell: its configuration, its certified value (harness/certify.py), the row schema."""
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from pathlib import Path
 
 import numpy as np
+from bistable_absorber import DEFAULT_READING
+
+from ..certify import (DEFAULT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP, DEFAULT_LADDER, DEFAULT_TARGET,
+                       certify, local_distribution, sample_seed)
+from ..certify import relative as _relative  # noqa: F401  (re-exported for compare)
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 #: The FMU a sweep uses by default: built without per-layer outputs (built on first use).
 SWEEP_FMU = ROOT / "dist" / "BistableAbsorber_sweep.fmu"
 SWEEP_BACKENDS = ("fmu", "core", "reference", "ode45")
-#: "ode45": SciPy's RK45 (the Dormand-Prince 5(4) pair of MATLAB's ode45) in harness.reference
-#: with a scalar atol, at MATLAB's default tolerances: rtol 1e-3, atol 1e-6.
-ODE45_RTOL, ODE45_ATOL = 1e-3, 1e-6
+#: "ode45": MATLAB's ode45 (harness/ode45.py) at its default tolerances, rtol 1e-3, atol 1e-6.
+from ..backends import ODE45_ATOL, ODE45_RTOL  # noqa: E402,F401  (ODE45_RTOL: the command)
 DEFAULT_SWEEP_BACKEND = "fmu"
-DAMPING = {"undamped": 0.0, "damped": 0.164}
-#: The paper's grid: 0.125-decade steps from 10^-1 to 10^0.75 on both axes (MODEL.md).
-PAPER_EXPONENTS = tuple(-1.0 + 0.125 * k for k in range(15))
+from ..paper import DAMPING, PAPER_EXPONENTS  # noqa: E402,F401  (re-exported)
 GRIDS = {"paper": PAPER_EXPONENTS, "quarter": PAPER_EXPONENTS[::2]}
-DEFAULT_RTOLS = (1e-11, 1e-12, 1e-13)
-DEFAULT_TARGET = 1e-3
-DEFAULT_ENSEMBLE = 3          # k = -3..3: 7 impacts
-DEFAULT_ENSEMBLE_STEP = 1e-9  # V scaled by 1 + k * step
+DEFAULT_RTOLS = DEFAULT_LADDER
+DEFAULT_SAMPLES = 16
 
 #: The columns the issue asks for, in its order; the quality and bookkeeping columns follow.
 CSV_COLUMNS = ("log10_mass_ratio", "log10_velocity_ratio", "mass_ratio", "velocity_ratio", "eta",
                "ke_mid_max_bistable", "ke_mid_max_linear", "ke_ratio", "energy_error",
                "convergence")
+LOCAL_COLUMNS = ("local_uncertainty", "local_n", "local_median", "local_p10", "local_p90",
+                 "local_min", "local_max", "local_n_converged")
 EXTRA_COLUMNS = ("robustness", "ensemble_mean", "ensemble_std", "ensemble_min", "ensemble_max",
-                 "ensemble_n", "rtol", "rtol_ladder", "ke_ratio_ladder", "converged", "sensitive",
-                 "flag", "status", "error", "backend", "n_pairs", "wall_s")
+                 "ensemble_n", "rtol", "rtol_ladder", "ke_ratio_ladder", "robustness_ladder",
+                 "converged", "sensitive", "verdict", "flag", "evidence") + LOCAL_COLUMNS + (
+                 "status", "error", "backend", "reading", "n_pairs", "wall_s")
 ALL_COLUMNS = CSV_COLUMNS + EXTRA_COLUMNS
 FLOAT_COLUMNS = ("log10_mass_ratio", "log10_velocity_ratio", "mass_ratio", "velocity_ratio", "eta",
                  "ke_mid_max_bistable", "ke_mid_max_linear", "ke_ratio", "energy_error",
                  "convergence", "robustness", "ensemble_mean", "ensemble_std", "ensemble_min",
-                 "ensemble_max", "rtol", "wall_s")
-INT_COLUMNS = ("ensemble_n", "n_pairs")
+                 "ensemble_max", "rtol", "wall_s", "local_uncertainty", "local_median",
+                 "local_p10", "local_p90", "local_min", "local_max")
+INT_COLUMNS = ("ensemble_n", "n_pairs", "local_n", "local_n_converged")
 BOOL_COLUMNS = ("converged", "sensitive")
 
 
@@ -54,81 +57,74 @@ class CellConfig:
     target: float = DEFAULT_TARGET
     ensemble: int = DEFAULT_ENSEMBLE
     ensemble_step: float = DEFAULT_ENSEMBLE_STEP
+    uncertainty: float = 0.0      # > 0: the local distribution over M, V * (1 +- uncertainty)
+    samples: int = DEFAULT_SAMPLES
+    reading: str = DEFAULT_READING
     fmu_path: str | None = None
 
     def key(self) -> dict:
         d = dataclasses.asdict(self)
         d["rtols"] = [float(r) for r in self.rtols]
         d.pop("fmu_path")
+        if not self.uncertainty:
+            d.pop("samples")
         if self.backend == "ode45":
             d["atol"] = ODE45_ATOL
-            d["method"] = "RK45"
-            d["split_at_contact"] = False
+            d["method"] = "MATLAB ode45 (harness/ode45.py), Refine 4, max over output points"
         return d
 
 
-def _relative(a: float, b: float) -> float:
-    """|a - b| / |a| (inf where a is 0 and b is not, nan where either is nan)."""
-    if not (math.isfinite(a) and math.isfinite(b)):
-        return float("nan")
-    if a == b:
-        return 0.0
-    return abs(a - b) / abs(a) if a != 0 else float("inf")
-
-
 def evaluate_cell(log10_m: float, log10_v: float, config: CellConfig) -> dict:
-    """One grid cell: the tolerance ladder, then the ensemble at the final tolerance.
+    """One grid cell, certified (harness/certify.py): the tolerance ladder, the ensemble and
+    its verdict, and with config.uncertainty the local distribution.
 
     Never raises: a failure is returned as a row with status "failed" and the error text."""
     start = time.perf_counter()
     mr, vr = 10.0 ** log10_m, 10.0 ** log10_v
     row = {c: float("nan") for c in FLOAT_COLUMNS}
     row.update(log10_mass_ratio=log10_m, log10_velocity_ratio=log10_v, mass_ratio=mr,
-               velocity_ratio=vr, eta=config.eta, backend=config.backend, status="failed",
-               error="", flag="", rtol_ladder="", ke_ratio_ladder="", converged=False,
-               sensitive=False, ensemble_n=0, n_pairs=0)
-    n_pairs = 0
+               velocity_ratio=vr, eta=config.eta, backend=config.backend, reading=config.reading,
+               status="failed", error="", flag="", evidence="", verdict="failed", rtol_ladder="",
+               ke_ratio_ladder="", robustness_ladder="", converged=False, sensitive=False,
+               ensemble_n=0, n_pairs=0, local_n=0, local_n_converged=0)
+    calls = [0]
+
+    def run(m_scale: float, v_scale: float, rtol: float) -> dict:
+        calls[0] += 1
+        return pair(mr * m_scale, vr * v_scale, config, rtol)
+
     try:
-        ladder = []
-        conv = float("nan")
-        for rtol in config.rtols:
-            res = pair(mr, vr, config, rtol)
-            n_pairs += 1
-            ladder.append((rtol, res))
-            if len(ladder) >= 2:
-                conv = _relative(res["ke_ratio"], ladder[-2][1]["ke_ratio"])
-                if conv <= config.target:
-                    break
-        rtol, final = ladder[-1]
+        cert = certify(run, config.rtols, config.target, config.ensemble, config.ensemble_step)
+        lad = cert.ladder
+        final = lad.results[-1]
         row.update({k: final[k] for k in ("ke_mid_max_bistable", "ke_mid_max_linear", "ke_ratio",
                                            "energy_error")})
-        row["rtol"] = rtol
-        row["convergence"] = conv
-        row["converged"] = bool(conv <= config.target)
-        row["rtol_ladder"] = ";".join(f"{r:g}" for r, _ in ladder)
-        row["ke_ratio_ladder"] = ";".join(repr(float(x["ke_ratio"])) for _, x in ladder)
-        members = [final["ke_ratio"]]
-        for k in range(-config.ensemble, config.ensemble + 1):
-            if k == 0:
-                continue
-            res = pair(mr, vr * (1.0 + k * config.ensemble_step), config, rtol)
-            n_pairs += 1
-            members.append(res["ke_ratio"])
-        ens = np.asarray(members, dtype=float)
-        row["ensemble_n"] = int(ens.size)
-        row["ensemble_mean"] = float(ens.mean())
-        row["ensemble_std"] = float(ens.std(ddof=1)) if ens.size > 1 else float("nan")
-        row["ensemble_min"] = float(ens.min())
-        row["ensemble_max"] = float(ens.max())
-        row["robustness"] = (float((ens.max() - ens.min()) / abs(ens.mean()))
-                             if ens.size > 1 else float("nan"))
-        row["sensitive"] = bool(ens.size > 1 and row["robustness"] > config.target)
-        row["flag"] = flag_reason(row, config.target)
+        row.update(rtol=lad.rtol, convergence=lad.convergence, converged=lad.converged,
+                   rtol_ladder=";".join(f"{r:g}" for r in lad.rtols),
+                   ke_ratio_ladder=";".join(repr(v) for v in lad.values),
+                   robustness_ladder=";".join(f"{r:g}:{s!r}" for r, s in cert.spreads),
+                   verdict=cert.verdict, sensitive=cert.sensitive, evidence=cert.evidence,
+                   flag="" if cert.verdict in ("converged", "sensitive") else cert.evidence)
+        if cert.members:
+            ens = np.asarray(cert.members, dtype=float)
+            row.update(ensemble_n=int(ens.size), ensemble_mean=float(ens.mean()),
+                       ensemble_std=float(ens.std(ddof=1)) if ens.size > 1 else float("nan"),
+                       ensemble_min=float(ens.min()), ensemble_max=float(ens.max()),
+                       robustness=cert.robustness)
+        if config.uncertainty:
+            # each sample climbs from one rung above where the cell itself converged
+            first = max(0, list(config.rtols).index(lad.rtol) - 1) if lad.rtol in config.rtols else 0
+            loc = local_distribution(run, config.uncertainty, config.samples,
+                                     config.rtols[first:], config.target,
+                                     seed=sample_seed(log10_m, log10_v, config.eta))
+            row.update({f"local_{k}": loc[k] for k in ("uncertainty", "n", "median", "p10", "p90",
+                                                       "min", "max", "n_converged")})
+            row["local_values"] = loc["values"]   # for callers (the paper table), not the CSV
         row["status"] = "ok"
     except Exception as exc:  # a failed cell is recorded; the sweep goes on
         row["error"] = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
         row["flag"] = "failed: " + row["error"]
-    row["n_pairs"] = n_pairs
+    row["n_pairs"] = calls[0]
     row["wall_s"] = time.perf_counter() - start
     return row
 
@@ -136,36 +132,8 @@ def evaluate_cell(log10_m: float, log10_v: float, config: CellConfig) -> dict:
 def pair(mass_ratio: float, velocity_ratio: float, config: CellConfig, rtol: float) -> dict:
     """Both materials at one impact condition through the sweep's backend."""
     from ..backends import point
-    if config.backend != "ode45":
-        kw = {"fmu_path": config.fmu_path} if config.backend == "fmu" else {}
-        return point(mass_ratio, velocity_ratio, eta=config.eta, backend=config.backend, rtol=rtol,
-                     **kw)
-    from bistable_absorber import UNDAMPED
-
-    from ..reference import reference_ke_ratio
-    p = UNDAMPED.with_(eta_Ns_per_m=config.eta)
-    M, V = mass_ratio * p.M0_kg, velocity_ratio * p.V0_m_per_s
-    res = reference_ke_ratio(M, V, eta=config.eta, n_layers=p.n_layers, b1=p.b1_N_per_m,
-                             b2=p.b2_N_per_m2, b3=p.b3_N_per_m3, k_lin=p.k_lin_N_per_m, m=p.m_kg,
-                             K_c=p.K_c_N_per_m1p5, rtol=rtol, atol=ODE45_ATOL, method="RK45",
-                             # MATLAB's ode45 integrates straight through the contact's kink
-                             split_at_contact=False)
-    return {"ke_mid_max_bistable": res["ke_mid_max_bistable"],
-            "ke_mid_max_linear": res["ke_mid_max_linear"], "ke_ratio": res["ke_ratio"],
-            "energy_error": res["energy_error"], "rtol": rtol}
-
-
-def flag_reason(row: dict, target: float) -> str:
-    """Why a cell's convergence is not <= target ("" if it is)."""
-    conv, rob = row["convergence"], row["robustness"]
-    if isinstance(conv, float) and math.isfinite(conv) and conv <= target:
-        return ""
-    if not (isinstance(conv, float) and math.isfinite(conv)):
-        return "convergence not estimated: one tolerance only (give two or more --rtols)"
-    where = f"rtol {row['rtol_ladder'].replace(';', ', ')}"
-    if isinstance(rob, float) and math.isfinite(rob) and rob > target:
-        return (f"chaotic: ensemble spread {rob:.2g} exceeds {target:g} "
-                f"(successive tolerances differ by {conv:.2g}; {where})")
-    return f"not converged: successive tolerances differ by {conv:.2g} ({where}; end of ladder)"
-
-
+    kw = {"fmu_path": config.fmu_path} if config.backend == "fmu" else {}
+    if config.backend == "ode45":
+        kw["atol"] = ODE45_ATOL
+    return point(mass_ratio, velocity_ratio, eta=config.eta, backend=config.backend, rtol=rtol,
+                 reading=config.reading, **kw)

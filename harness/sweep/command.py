@@ -3,9 +3,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
+from bistable_absorber import DEFAULT_READING, READINGS
+
 from .cell import (
+    DEFAULT_SAMPLES,
     DAMPING,
     DEFAULT_ENSEMBLE,
     DEFAULT_ENSEMBLE_STEP,
@@ -20,7 +24,8 @@ from .cell import (
     CellConfig,
 )
 from .compare import compare_sweeps, format_compare
-from .runner import format_summary, run_sweep
+from .runner import MIN_RTOL, SweepInterrupted, format_summary, run_sweep
+from .store import ensure_sweep_fmu, write_text
 
 
 # ---------------------------------------------------------------------------------------------
@@ -28,9 +33,12 @@ from .runner import format_summary, run_sweep
 # ---------------------------------------------------------------------------------------------
 def _floats(text: str) -> tuple:
     try:
-        return tuple(float(x) for x in text.replace(" ", "").split(",") if x)
+        values = tuple(float(x) for x in text.replace(" ", "").split(",") if x)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
+        values = ()
+    if not values:  # an empty list would fall back to the default grid or ladder unnoticed
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers")
+    return values
 
 
 def _cmd_sweep(args) -> int:
@@ -38,18 +46,30 @@ def _cmd_sweep(args) -> int:
         raise ValueError(f"grid = {args.grid!r} is invalid: use one of {sorted(GRIDS)}")
     m_exp = args.log10_mass_ratios or GRIDS[args.grid]
     v_exp = args.log10_velocity_ratios or GRIDS[args.grid]
-    if args.target <= 0:
-        raise ValueError(f"target = {args.target!r} is invalid: must be > 0")
+    # the default ladder stops where the backend stops honouring rtol (reference: 2.2e-14)
+    default_rtols = ((ODE45_RTOL,) if args.backend == "ode45"
+                     else tuple(r for r in DEFAULT_RTOLS if r >= MIN_RTOL[args.backend]))
     config = CellConfig(backend=args.backend, eta=DAMPING[args.damping] if args.eta is None else args.eta,
-                        rtols=tuple(args.rtols or ((ODE45_RTOL,) if args.backend == "ode45"
-                                                   else DEFAULT_RTOLS)), target=args.target, ensemble=args.ensemble,
-                        ensemble_step=args.ensemble_step, fmu_path=args.fmu)
+                        rtols=tuple(args.rtols or default_rtols), target=args.target, ensemble=args.ensemble,
+                        ensemble_step=args.ensemble_step, uncertainty=args.uncertainty or 0.0,
+                        samples=args.samples, reading=args.reading, fmu_path=args.fmu)
+    if args.fmu:  # a named FMU must exist, whatever the backend (only the default is built)
+        ensure_sweep_fmu(args.fmu)
     out = args.out or f"out/sweep_{args.damping}"
-    record = run_sweep(out, config, m_exp, v_exp, jobs=args.jobs, fresh=args.fresh,
-                       progress=not args.no_progress, label=f"{args.damping} {args.backend}")
+    # (run_sweep checks the configuration, the grid, --jobs and --out before computing)
+    try:
+        record = run_sweep(out, config, m_exp, v_exp, jobs=args.jobs, fresh=args.fresh,
+                           progress=not args.no_progress, label=f"{args.damping} {args.backend}")
+    except SweepInterrupted as stop:
+        write_text(Path(out) / "summary.txt", format_summary(stop.record) + "\n")
+        t = stop.record["timing"]
+        print(f"interrupted: {t['cells_left']} of {stop.record['grid']['n_cells']} cells left; "
+              f"the finished ones are in {Path(out) / 'sweep.csv'}; run the same command again "
+              "to resume", file=sys.stderr)
+        return 130
     text = format_summary(record)
     print(text)
-    (Path(out) / "summary.txt").write_text(text + "\n")
+    write_text(Path(out) / "summary.txt", text + "\n")
     print(f"wrote {Path(out) / 'sweep.csv'} and {Path(out) / 'sweep.json'}")
     return 0 if record["summary"]["n_failed"] == 0 else 1
 
@@ -80,14 +100,23 @@ def register(subparsers) -> None:
     p.add_argument("--log10-velocity-ratios", type=_floats, default=None, metavar="LIST",
                    help="explicit log10(V/V0) values (overrides --grid)")
     p.add_argument("--rtols", type=_floats, default=None, metavar="LIST",
-                   help="tolerance ladder, loosest first (default 1e-11,1e-12,1e-13; "
-                        "for --backend ode45: 1e-3 with atol 1e-6)")
+                   help=f"tolerance ladder, loosest first, strictly decreasing (default "
+                        f"{','.join(f'{r:g}' for r in DEFAULT_RTOLS)}, for --backend reference "
+                        f"down to {MIN_RTOL['reference']:.3g} only; for --backend ode45: 1e-3 "
+                        "with atol 1e-6)")
     p.add_argument("--target", type=float, default=DEFAULT_TARGET,
                    help="convergence / robustness threshold (default 1e-3)")
     p.add_argument("--ensemble", type=int, default=DEFAULT_ENSEMBLE,
                    help="ensemble half-width K: V * (1 + k*step), k = -K..K (default 3; 0 = none)")
     p.add_argument("--ensemble-step", type=float, default=DEFAULT_ENSEMBLE_STEP,
                    help="relative V step of the ensemble (default 1e-9)")
+    p.add_argument("--uncertainty", type=float, default=None, metavar="U",
+                   help="also the local distribution of every cell: M and V sampled within +-U "
+                        "(relative, e.g. 0.01), each sample converged (columns local_*)")
+    p.add_argument("--samples", type=int, default=DEFAULT_SAMPLES,
+                   help=f"samples per cell for --uncertainty (default {DEFAULT_SAMPLES})")
+    p.add_argument("--reading", choices=sorted(READINGS), default=DEFAULT_READING,
+                   help=f"the paper's parameter reading (default {DEFAULT_READING})")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--fmu", default=None, help=f"FMU for --backend fmu (default {SWEEP_FMU.relative_to(ROOT)}, built if missing)")
     p.add_argument("--out", default=None, help="output folder (default out/sweep_DAMPING)")

@@ -1,14 +1,13 @@
 """Comparing two sweeps cell by cell."""
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from .cell import DEFAULT_TARGET, _relative
-from .store import _cell_key, read_csv
+from .store import _cell_key, read_csv, read_json
 
 
 # ---------------------------------------------------------------------------------------------
@@ -49,8 +48,8 @@ def compare_sweeps(a_dir, b_dir, tol: float = DEFAULT_TARGET, quality_dir=None) 
                       "quality_flag": qrow.get("flag", "") if q else ""})
     diffs = np.array([c["rel_diff"] for c in cells], dtype=float)
     fin = diffs[np.isfinite(diffs)]
-    ja = json.loads((Path(a_dir) / "sweep.json").read_text()) if (Path(a_dir) / "sweep.json").exists() else {}
-    jb = json.loads((Path(b_dir) / "sweep.json").read_text()) if (Path(b_dir) / "sweep.json").exists() else {}
+    ja, jb = (read_json(Path(d) / "sweep.json", advice="rerun that sweep with --fresh")
+              if (Path(d) / "sweep.json").exists() else {} for d in (a_dir, b_dir))
     return {
         "a": str(a_dir), "b": str(b_dir), "tol": tol, "quality": str(quality_dir) if quality_dir else None,
         "n_common": len(common), "only_a": len(set(a) - set(b)), "only_b": len(set(b) - set(a)),

@@ -1,20 +1,26 @@
 """sweep.csv and sweep.json: reading, writing, versions and the sweep FMU."""
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
+import json
+import math
 import os
 import platform
+import secrets
 import subprocess
 from pathlib import Path
 
-from .cell import ALL_COLUMNS, BOOL_COLUMNS, FLOAT_COLUMNS, INT_COLUMNS, ROOT, SWEEP_FMU
+from .cell import ALL_COLUMNS, BOOL_COLUMNS, CSV_COLUMNS, FLOAT_COLUMNS, INT_COLUMNS, ROOT, SWEEP_FMU
 
 
 # ---------------------------------------------------------------------------------------------
 # CSV / JSON
 # ---------------------------------------------------------------------------------------------
 def _fmt(value) -> str:
+    if value is None:  # a field missing from a damaged row read back raw
+        return ""
     if isinstance(value, bool):
         return "1" if value else "0"
     if isinstance(value, float):
@@ -42,20 +48,94 @@ def _parse(row: dict) -> dict:
     return out
 
 
+def row_problems(raw: dict) -> list[str]:
+    """The columns of a row as read from sweep.csv that do not parse: a row cut short by a crash
+    (its missing fields read as None) or edited by hand. (_parse alone would read them as NaN,
+    0 or False.) An empty field is a column an older sweep did not record, except in the
+    columns every sweep has written (CSV_COLUMNS)."""
+    def bad(c, text):
+        if text is None or (text == "" and c in CSV_COLUMNS):
+            return True
+        if text == "":
+            return False
+        try:
+            if c in FLOAT_COLUMNS:
+                float(text)
+            elif c in INT_COLUMNS:
+                int(text)
+            else:
+                return text.strip().lower() not in ("0", "1", "true", "false")
+        except ValueError:
+            return True
+        return False
+
+    out = [c for c in FLOAT_COLUMNS + INT_COLUMNS + BOOL_COLUMNS if c in raw and bad(c, raw[c])]
+    if raw.get("status") not in ("ok", "failed"):
+        out.append("status")
+    if None in raw:  # more fields than the header
+        out.append("extra fields")
+    return out
+
+
 def read_csv(path: str | Path) -> list[dict]:
     """Rows of a sweep.csv with numbers parsed (missing quality columns are left out)."""
     with open(path, newline="") as fh:
         return [_parse(r) for r in csv.DictReader(fh)]
 
 
+def read_raw_csv(path: Path) -> list[dict]:
+    """Rows of a sweep.csv as text, as they are in the file (see row_problems)."""
+    try:
+        with open(path, newline="") as fh:
+            return list(csv.DictReader(fh))
+    except (csv.Error, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path} is not a readable CSV ({exc}): use --fresh to start over or "
+                         "another --out") from None
+
+
+def _write_atomic(path: Path, write) -> None:
+    """write(fh) into a temporary file beside path, then rename it over path: a reader or a crash
+    sees the old file or the new one, never a part. The temporary name is unique, so two
+    writers never share one."""
+    # (not mkstemp: its files are mode 0600 whatever the umask, and sweep.csv is for sharing)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(tmp, "x", newline="") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
 def write_csv(path: Path, rows: list[dict]) -> None:
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as fh:
+    def write(fh):
         w = csv.writer(fh)
         w.writerow(ALL_COLUMNS)
         for r in rows:
             w.writerow([_fmt(r.get(c, "")) for c in ALL_COLUMNS])
-    os.replace(tmp, path)
+    _write_atomic(Path(path), write)
+
+
+def write_text(path: Path, text: str) -> None:
+    """path's new content, written atomically (sweep.json, summary.txt)."""
+    _write_atomic(Path(path), lambda fh: fh.write(text))
+
+
+def write_json(path: Path, record: dict) -> None:
+    write_text(path, json.dumps(record, indent=1, default=str))
+
+
+def read_json(path: Path, advice: str = "use --fresh to start over or another --out") -> dict:
+    """sweep.json as a dict; a damaged file is a one-line ValueError naming it."""
+    try:
+        data = json.loads(Path(path).read_text())
+        if not isinstance(data, dict):
+            raise ValueError("not a JSON object")
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path} is damaged ({exc}): {advice}") from None
+    return data
 
 
 def _append_csv(path: Path, row: dict) -> None:
@@ -66,6 +146,44 @@ def _append_csv(path: Path, row: dict) -> None:
 
 def _cell_key(log10_m: float, log10_v: float) -> tuple:
     return (round(float(log10_m), 9), round(float(log10_v), 9))
+
+
+def row_key(row: dict) -> tuple | None:
+    """The cell of a row (parsed or raw), None where its grid columns do not parse."""
+    try:
+        key = _cell_key(row["log10_mass_ratio"], row["log10_velocity_ratio"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return key if all(math.isfinite(x) for x in key) else None
+
+
+# ---------------------------------------------------------------------------------------------
+# one sweep at a time in a folder
+# ---------------------------------------------------------------------------------------------
+@contextlib.contextmanager
+def sweep_lock(out: Path):
+    """Hold DIR/.sweep.lock while a sweep runs: a second sweep into DIR refuses (ValueError)
+    instead of racing the first on sweep.csv. The kernel drops an flock when its holder dies, so
+    a killed sweep leaves no stale lock. The file is never deleted: unlinking a lock file lets
+    a third process lock a new file while the second still holds the old one."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    with open(Path(out) / ".sweep.lock", "a+") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            pid = fh.read().strip() or "unknown"
+            raise ValueError(f"{out} is in use by another sweep (pid {pid}): wait for it to "
+                             "finish or use another --out") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+        yield
 
 
 def versions() -> dict:
@@ -101,8 +219,16 @@ def _fmu_info(path) -> dict:
 
 
 def ensure_sweep_fmu(path: str | Path | None = None) -> Path:
-    """The sweep FMU (no per-layer outputs); built with build_fmu.build if it is missing."""
-    path = Path(path) if path else SWEEP_FMU
+    """The sweep FMU (no per-layer outputs): a named one must exist; the default one is built
+    with build_fmu.build if it is missing."""
+    if path:
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"--fmu {path} does not exist: build it with `python build_fmu.py "
+                             f"--outputs none --out {path}`, or omit --fmu to use the default "
+                             f"({SWEEP_FMU.relative_to(ROOT)}, built if missing)")
+        return path
+    path = SWEEP_FMU
     if not path.exists():
         from ..fmu_backend import build_fmu_module
         build_fmu_module().build(path, outputs=())

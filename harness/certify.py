@@ -1,0 +1,282 @@
+"""Certifying a KE ratio: converged in the tolerance, sensitive only by evidence, and its local
+distribution over a stated input uncertainty. One owner for the rules that `point`, the sweep
+and the paper table apply.
+
+A *run* is any ``run(m_scale, v_scale, rtol) -> dict`` with a ``"ke_ratio"`` key: both materials
+at M = m_scale M_cell, V = v_scale V_cell, at tolerance rtol (see ``harness.backends.point``).
+
+The rules (docs/numerics.md, "Certifying a value"):
+
+ladder       rtol climbs a ladder (default 1e-11 .. 1e-16, the core's precision floor) until
+             two successive values agree: |r_k - r_{k-1}| / |r_k| <= target. That difference
+             is the value's *convergence* estimate; ``rtol`` is the tolerance it needed.
+ensemble     V scaled by 1 + k step (k = -K..K, step 1e-9): physically identical impacts. Their
+             relative spread (max - min) / |mean| is measured at the final tolerance. A spread
+             above the target is only believed when it is a property of the impact: measured
+             again one decade tighter, it must stay within a factor 2. A spread that shrinks
+             (or grows) by more is each member's own integration error: the ladder climbs on.
+verdict      "converged"   the value converged and its ensemble spread is <= target;
+             "sensitive"   the value converged, and its spread is > target and
+                           tolerance-independent: a single value is one sample (use the local
+                           distribution);
+             "chaotic"     the value does not converge down to the floor, and its spread is
+                           tolerance-independent: the ensemble, not the value, is the result;
+             "unresolved"  not converged at the end of the ladder, and no tolerance-independent
+                           spread explains it (tighter than the floor would be needed);
+local        M and V sampled independently and uniformly within +-uncertainty (relative),
+             each sample converged on its own ladder: median, p10, p90, min, max, n.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import zlib
+from typing import Callable
+
+import numpy as np
+
+#: The tolerance ladder, loosest first, down to the core's precision floor
+#: (bistable_absorber.simulation.RTOL_FLOOR; measured by `python -m harness precision-floor`).
+DEFAULT_LADDER = (1e-11, 1e-12, 1e-13, 1e-14, 1e-15, 1e-16)
+DEFAULT_TARGET = 1e-3
+DEFAULT_ENSEMBLE = 3           # k = -3..3: 7 impacts
+DEFAULT_ENSEMBLE_STEP = 1e-9   # V scaled by 1 + k * step
+#: A spread is tolerance-independent when one decade tighter moves it by less than this factor.
+STABLE_FACTOR = 2.0
+DEFAULT_SAMPLES = 32
+VERDICTS = ("converged", "sensitive", "chaotic", "unresolved")
+
+Run = Callable[[float, float, float], dict]
+
+
+def relative(a: float, b: float) -> float:
+    """|a - b| / |a| (inf where a is 0 and b is not, nan where either is nan)."""
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return float("nan")
+    if a == b:
+        return 0.0
+    return abs(a - b) / abs(a) if a != 0 else float("inf")
+
+
+def spread(values) -> float:
+    """(max - min) / |mean| of the values (nan for fewer than two, or any non-finite)."""
+    v = np.asarray(values, dtype=float)
+    if v.size < 2 or not np.all(np.isfinite(v)):
+        return float("nan")
+    mean = float(v.mean())
+    return float((v.max() - v.min()) / abs(mean)) if mean != 0 else float("inf")
+
+
+# ---------------------------------------------------------------------------------------------
+# the ladder
+# ---------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class Ladder:
+    """The rungs climbed so far: rtols[k] gave results[k]."""
+
+    target: float
+    rtols: list = dataclasses.field(default_factory=list)
+    results: list = dataclasses.field(default_factory=list)
+
+    def add(self, rtol: float, result: dict) -> None:
+        self.rtols.append(float(rtol))
+        self.results.append(result)
+
+    @property
+    def values(self) -> list[float]:
+        return [float(r["ke_ratio"]) for r in self.results]
+
+    @property
+    def value(self) -> float:
+        return self.values[-1]
+
+    @property
+    def rtol(self) -> float:
+        return self.rtols[-1]
+
+    @property
+    def convergence(self) -> float:
+        """Relative change over the last rung (nan with one rung)."""
+        v = self.values
+        return relative(v[-1], v[-2]) if len(v) >= 2 else float("nan")
+
+    @property
+    def converged(self) -> bool:
+        c = self.convergence
+        return math.isfinite(c) and c <= self.target
+
+
+def climb(run_at: Callable[[float], dict], rtols, target: float = DEFAULT_TARGET,
+          ladder: Ladder | None = None) -> Ladder:
+    """Run rtols in order until two successive values agree to target (or the rtols end)."""
+    ladder = ladder or Ladder(target)
+    for rtol in rtols:
+        ladder.add(rtol, run_at(rtol))
+        if ladder.converged:
+            break
+    return ladder
+
+
+# ---------------------------------------------------------------------------------------------
+# the verdict
+# ---------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class Certificate:
+    """A KE ratio with its evidence: the ladder, the ensembles and the verdict."""
+
+    ladder: Ladder
+    verdict: str
+    evidence: str
+    members: list = dataclasses.field(default_factory=list)   # the final ensemble's KE ratios
+    spreads: list = dataclasses.field(default_factory=list)   # (rtol, spread) per ensemble
+
+    @property
+    def robustness(self) -> float:
+        return self.spreads[-1][1] if self.spreads else float("nan")
+
+    @property
+    def sensitive(self) -> bool:
+        return self.verdict in ("sensitive", "chaotic")
+
+
+def _ensemble(run: Run, rtol: float, centre: float, half_width: int, step: float) -> list[float]:
+    members = [centre]
+    for k in range(-half_width, half_width + 1):
+        if k:
+            members.append(float(run(1.0, 1.0 + k * step, rtol)["ke_ratio"]))
+    return members
+
+
+def _stable(previous: float, current: float) -> bool:
+    if not (math.isfinite(previous) and math.isfinite(current)) or previous <= 0:
+        return False
+    return 1.0 / STABLE_FACTOR <= current / previous <= STABLE_FACTOR
+
+
+def _fmt_spreads(spreads) -> str:
+    return ", ".join(f"{s:.2g} at rtol {r:g}" for r, s in spreads)
+
+
+def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
+            ensemble: int = DEFAULT_ENSEMBLE, ensemble_step: float = DEFAULT_ENSEMBLE_STEP
+            ) -> Certificate:
+    """Climb the ladder, then judge the ensemble spread as the module docstring says."""
+    rtols = [float(r) for r in rtols]
+    ladder = climb(lambda r: run(1.0, 1.0, r), rtols, target)
+    where = len(ladder.rtols)           # rungs of `rtols` used so far
+    spreads: list = []
+    members: list = []
+    if ensemble > 0:
+        while True:
+            members = _ensemble(run, ladder.rtol, ladder.value, ensemble, ensemble_step)
+            spreads.append((ladder.rtol, spread(members)))
+            s = spreads[-1][1]
+            if math.isfinite(s) and s <= target:
+                break                                   # nothing to explain
+            if len(spreads) >= 2 and _stable(spreads[-2][1], s):
+                break                                   # tolerance-independent: physical
+            if where >= len(rtols):                     # at the floor: no tighter rung, so
+                if len(spreads) == 1 and len(ladder.rtols) >= 2:   # compare one rung looser
+                    looser = _ensemble(run, ladder.rtols[-2], ladder.values[-2], ensemble,
+                                       ensemble_step)
+                    spreads.insert(0, (ladder.rtols[-2], spread(looser)))
+                break
+            ladder.add(rtols[where], run(1.0, 1.0, rtols[where]))  # one decade tighter
+            where += 1
+            if not ladder.converged:                    # the value moved too: keep climbing
+                ladder = climb(lambda r: run(1.0, 1.0, r), rtols[where:], target, ladder)
+                where = len(ladder.rtols)
+    return _judge(ladder, spreads, members, target)
+
+
+def _judge(ladder: Ladder, spreads: list, members: list, target: float) -> Certificate:
+    conv = ladder.convergence
+    rungs = ", ".join(f"{r:g}" for r in ladder.rtols)
+    if not math.isfinite(conv):
+        if len(ladder.rtols) < 2:
+            why = "one tolerance only (give two or more rtols to estimate convergence)"
+        else:
+            why = f"the KE ratio is not finite ({ladder.values[-1]!r})"
+        return Certificate(ladder, "unresolved", f"convergence not estimated: {why}",
+                           members, spreads)
+    s = spreads[-1][1] if spreads else float("nan")
+    physical = len(spreads) >= 2 and _stable(spreads[-2][1], s) and s > target
+    if ladder.converged:
+        if not spreads or s <= target:
+            return Certificate(ladder, "converged", "", members, spreads)
+        if physical:
+            return Certificate(ladder, "sensitive",
+                               f"sensitive: ensemble spread {s:.2g} > {target:g}, "
+                               f"tolerance-independent ({_fmt_spreads(spreads[-2:])}); the value "
+                               f"converged to {conv:.2g} at rtol {ladder.rtol:g}",
+                               members, spreads)
+        return Certificate(ladder, "unresolved",
+                           f"unresolved: the value converged to {conv:.2g} at rtol {ladder.rtol:g} "
+                           f"but the ensemble spread still changes with the tolerance "
+                           f"({_fmt_spreads(spreads)}) at the end of the ladder",
+                           members, spreads)
+    if physical:
+        return Certificate(ladder, "chaotic",
+                           f"chaotic: successive tolerances differ by {conv:.2g} down to rtol "
+                           f"{ladder.rtol:g}, and the ensemble spread is tolerance-independent "
+                           f"({_fmt_spreads(spreads[-2:])}): the ensemble is the result",
+                           members, spreads)
+    detail = f"; ensemble spread {_fmt_spreads(spreads)}" if spreads else ""
+    return Certificate(ladder, "unresolved",
+                       f"unresolved: successive tolerances differ by {conv:.2g} at the end of the "
+                       f"ladder (rtol {rungs}){detail}", members, spreads)
+
+
+# ---------------------------------------------------------------------------------------------
+# the local distribution
+# ---------------------------------------------------------------------------------------------
+def sample_seed(*coordinates: float) -> int:
+    """A reproducible seed for a cell (the same cell always draws the same samples)."""
+    return zlib.crc32(",".join(repr(float(c)) for c in coordinates).encode())
+
+
+def local_distribution(run: Run, uncertainty: float, samples: int = DEFAULT_SAMPLES,
+                       rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET, seed: int = 0,
+                       progress=None) -> dict:
+    """KE ratio over M (1 + U a), V (1 + U b), a and b uniform in [-1, 1], each sample on its
+    own ladder. Returns uncertainty, n, median, p10, p90, min, max, n_converged, values."""
+    if not (math.isfinite(uncertainty) and 0 < uncertainty < 1):
+        raise ValueError(f"uncertainty = {uncertainty!r} is invalid: give a relative "
+                         "uncertainty in (0, 1), e.g. 0.01 for +-1 %")
+    if int(samples) != samples or samples < 2:
+        raise ValueError(f"samples = {samples!r} is invalid: give an integer >= 2")
+    rng = np.random.default_rng(seed)
+    scales = 1.0 + uncertainty * rng.uniform(-1.0, 1.0, size=(int(samples), 2))
+    values, n_conv, worst = [], 0, 0.0
+    for m_scale, v_scale in scales:
+        lad = climb(lambda r, a=m_scale, b=v_scale: run(float(a), float(b), r), rtols, target)
+        values.append(lad.value)
+        n_conv += lad.converged
+        if math.isfinite(lad.convergence):
+            worst = max(worst, lad.convergence)
+        if progress is not None:
+            progress()
+    return summarize_samples(values, uncertainty) | {"n_converged": n_conv,
+                                                     "max_convergence": worst}
+
+
+def summarize_samples(values, uncertainty: float | None = None) -> dict:
+    """median, p10, p90, min, max and n of the finite values (numpy's linear percentiles)."""
+    v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
+    out = {"uncertainty": uncertainty, "n": int(v.size), "n_nonfinite": len(values) - int(v.size)}
+    if v.size:
+        out.update(median=float(np.median(v)), p10=float(np.percentile(v, 10)),
+                   p90=float(np.percentile(v, 90)), min=float(v.min()), max=float(v.max()))
+    else:
+        out.update(median=float("nan"), p10=float("nan"), p90=float("nan"), min=float("nan"),
+                   max=float("nan"))
+    out["values"] = [float(x) for x in values]
+    return out
+
+
+def percentile_of(value: float, values) -> float:
+    """Where value lies in the sample, in percent: (#below + #equal / 2) / n * 100."""
+    v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
+    if v.size == 0 or not math.isfinite(value):
+        return float("nan")
+    return float((np.sum(v < value) + 0.5 * np.sum(v == value)) / v.size * 100.0)
