@@ -13,16 +13,17 @@ def test_default_tolerance_is_converged_to_1e_4_at_nominal():
     assert abs(a["ke_ratio"] - b["ke_ratio"]) / b["ke_ratio"] < 1e-4
 
 
-def test_damped_best_cell_is_chaotic_and_the_default_value_lies_in_its_ensemble():
-    """At (10^-0.25, 10^0.25) damped no tolerance converges the ratio to 1e-4 in double
-    precision: a 1e-9 change of V moves it by percent. The default-tolerance value and the
-    100x tighter one must both fall inside the ensemble of physically identical impacts."""
-    p = DAMPED
+def test_damped_best_cell_converges_on_the_ladder_and_its_spread_shrinks():
+    """Fig. 5b (10^-0.25, 10^0.25, damped) was once called chaotic: its 1e-9 ensemble spread at
+    rtol 1e-12 (4.7e-2) was read as physics. It is integration error: the spread falls >2x per
+    decade, and the value converges to 1e-3 by rtol 1e-15 (measured 33.695 at 1e-14, 33.7105
+    at 1e-15; sweeps: harness/certify.py climbs there by itself)."""
     mr, vr = 10 ** -0.25, 10 ** 0.25
-    ens = ensemble(mr, vr, 0.164)
-    assert ens["spread"] > 1e-3  # the measured character of this cell (2.6e-2 here)
-    lo, hi = min(ens["values"]), max(ens["values"])
-    width = hi - lo
-    for rtol in (DEFAULT_RTOL, DEFAULT_RTOL / 100):
-        r = impact_pair(mr * p.M0_kg, vr * p.V0_m_per_s, 0.164, rtol=rtol, params=p)["ke_ratio"]
-        assert lo - width <= r <= hi + width
+    loose = ensemble(mr, vr, 0.164, rtol=1e-12)["spread"]
+    tight = ensemble(mr, vr, 0.164, rtol=1e-14)["spread"]
+    assert loose > 4 * tight                      # two decades: shrinks, not tolerance-independent
+    p = DAMPED
+    r14, r15 = (impact_pair(mr * p.M0_kg, vr * p.V0_m_per_s, rtol=r, params=p)["ke_ratio"]
+                for r in (1e-14, 1e-15))
+    assert abs(r15 - r14) / r15 < 1e-3
+    assert abs(r15 - 33.71) / 33.71 < 2e-3       # not the 33.51 that rtol 1e-13 gave
