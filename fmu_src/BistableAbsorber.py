@@ -7,7 +7,10 @@ which the FMU bundles in its resources.
 When inputs are read: M and V are read once, at fmi2ExitInitializationMode (the instant of
 impact). A later fmi2SetReal that changes either is rejected: the value in use is kept, and
 a warning is logged naming the value that was refused. Parameters (fixed) likewise may only
-change before initialisation ends. fmi2Reset brings back a fresh instance.
+change before initialisation ends. fmi2Reset brings back a fresh instance. FMI 2.0's call
+order, communication time and value references are checked in front of this class
+(pythonfmu_fixes.fmi2_checked); a saved state is checked against this instance before it is
+restored (_checked_state, ChainSimulation.check_state).
 
 Communication steps: the integrator chooses its own steps and never clips them at
 communication points; values at a communication point come from the 7th-order dense output
@@ -18,6 +21,7 @@ import hashlib
 import io
 import json
 import math
+import numbers
 import os
 import shutil
 import sys
@@ -96,23 +100,23 @@ if locals() is not globals():
     # executes the file's text again in the imported module's namespace (its "findClass"
     # looks for the Fmi2Slave subclass among the new names).  An exception in that second
     # run is not handled there and crashes the host (segfault in PySlaveInstance's
-    # constructor).  So this run only reuses what the import made, touching no file, and
-    # removes the module from sys.modules: otherwise the next instance -- typically a new
-    # extraction of the FMU, with the previous folder already deleted -- would get this
-    # stale module (whose __file__ and bundle no longer exist) instead of its own file.
+    # constructor).  So this run only reuses what the import made, touching no file; it
+    # ends with pythonfmu_fixes.finish_second_run (the module leaves sys.modules, so that
+    # the next instance imports its own file; what pythonfmu leaks is balanced).
     _core = globals().get("_core") or _load_core()
     _fixes = globals().get("_fixes") or _load_fixes()
-    if getattr(sys.modules.get(__name__), "__dict__", None) is globals():
-        del sys.modules[__name__]
 else:
     _core = _load_core()
     _fixes = _load_fixes()
+    #: one class per content of this file and its core (pythonfmu_fixes.slave_class)
+    _SLAVE_KEY = _fixes.content_key(__file__, _core.__name__, _fixes.__name__)
 _params_mod = sys.modules[_core.__name__ + ".parameters"]
 _sim_mod = sys.modules[_core.__name__ + ".simulation"]
 ChainParameters = _params_mod.ChainParameters
 ChainSimulation = _sim_mod.ChainSimulation
 IntegrationError = _sim_mod.IntegrationError
 DEFAULT_RTOL = _sim_mod.DEFAULT_RTOL
+state_size = sys.modules[_core.__name__ + ".equations"].state_size
 
 MATERIAL_CODES = {0: "bistable", 1: "linear"}
 
@@ -125,6 +129,34 @@ UNIT_DEFINITIONS = {
     "N/m3": {"kg": 1, "m": -2, "s": -2}, "N/m1.5": {},
     "N.s/m": {"kg": 1, "s": -1}, "1": {},
 }
+
+
+def _check_value(name, value):
+    """``value`` for parameter or input ``name`` (material: int, else float) if it is valid;
+    ValueError naming the value and the valid range otherwise.  The rule for fmi2Set* and
+    for a restored state alike."""
+    if name == "material":
+        if (isinstance(value, bool) or not isinstance(value, numbers.Real)
+                or value not in MATERIAL_CODES):
+            raise ValueError(f"material = {value!r} is invalid: use 0 (bistable) or 1 (linear)")
+        return int(value)
+    what = "input F_ext [N]" if name == "F_ext" else f"parameter {name}"
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{what} = {value!r} is invalid: must be a finite number")
+    value = float(value)
+    if name == "M":
+        _sim_mod.validate_impact(value, 0.0)
+    elif name == "V":
+        _sim_mod.validate_impact(1.0, value)
+    elif not math.isfinite(value):
+        raise ValueError(f"{what} = {value!r} is invalid: must be a finite number")
+    elif name == "tolerance":
+        _sim_mod.validate_rtol(value)
+    elif name == "eta" and value < 0:
+        raise ValueError(f"eta = {value!r} is invalid: must be >= 0")
+    elif name not in ("b2", "eta", "F_ext") and value <= 0:
+        raise ValueError(f"parameter {name} = {value!r} is invalid: must be > 0")
+    return value
 
 
 def _load_scene(resources):
@@ -263,49 +295,35 @@ class BistableAbsorber(Fmi2Slave):
     # -- setters ------------------------------------------------------------------------
     def _set_param(self, name, value):
         if self._sim is not None:
-            if value != getattr(self, name):
+            # the tolerance in use is the run's (fmi2SetupExperiment's unless `tolerance` was set)
+            in_use = self._sim.rtol if name == "tolerance" else getattr(self, name)
+            if value != in_use:
                 raise ValueError(f"parameter {name} cannot change after initialisation "
-                                 f"(in use: {getattr(self, name)!r}, refused: {value!r}); "
+                                 f"(in use: {in_use!r}, refused: {value!r}); "
                                  "use fmi2Reset to start over")
             return
-        if name == "material" and value not in MATERIAL_CODES:
-            raise ValueError(f"material = {value!r} is invalid: use 0 (bistable) or 1 (linear)")
-        if name != "material":
-            if not math.isfinite(value):
-                raise ValueError(f"parameter {name} = {value!r} is invalid: must be a finite number")
-            if name == "tolerance":
-                _sim_mod.validate_rtol(value)
-                self._tolerance_set = True
-            elif name == "eta" and value < 0:
-                raise ValueError(f"eta = {value!r} is invalid: must be >= 0")
-            elif name not in ("b2", "eta") and value <= 0:
-                raise ValueError(f"parameter {name} = {value!r} is invalid: must be > 0")
-        setattr(self, name, value)
+        setattr(self, name, _check_value(name, value))
+        if name == "tolerance":
+            self._tolerance_set = True
 
     def _set_input(self, name, value):
         value = float(value)
         if self._sim is None:
-            if name == "M":
-                _sim_mod.validate_impact(value, 0.0)
-            else:
-                _sim_mod.validate_impact(1.0, value)
-            setattr(self, name, value)
+            setattr(self, name, _check_value(name, value))
         elif value != getattr(self, name):
             self.log(f"input {name} = {value!r} refused: {name} is read once, at the instant of "
                      f"impact (initialisation); the run keeps {name} = {getattr(self, name)!r}. "
                      "Use fmi2Reset to start a new impact.", Fmi2Status.warning)
 
     def _set_force(self, value):
-        value = float(value)
-        if not math.isfinite(value):
-            raise ValueError(f"input F_ext = {value!r} is invalid: must be a finite number [N]")
-        self.F_ext = value
+        self.F_ext = _check_value("F_ext", value)
 
     # -- lifecycle ----------------------------------------------------------------------
-    def _chain(self):
-        return ChainParameters(b1_N_per_m=self.b1, b2_N_per_m2=self.b2, b3_N_per_m3=self.b3,
-                               k_lin_N_per_m=self.k_lin, m_kg=self.m, K_c_N_per_m1p5=self.K_c,
-                               a_m=self.a, eta_Ns_per_m=self.eta, n_layers=self.n_layers)
+    def _chain(self, values=None):
+        v = values or {k: getattr(self, k) for k in self._PARAMS}
+        return ChainParameters(b1_N_per_m=v["b1"], b2_N_per_m2=v["b2"], b3_N_per_m3=v["b3"],
+                               k_lin_N_per_m=v["k_lin"], m_kg=v["m"], K_c_N_per_m1p5=v["K_c"],
+                               a_m=v["a"], eta_Ns_per_m=v["eta"], n_layers=self.n_layers)
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         for name, value in (("startTime", start_time), ("stopTime", stop_time)):
@@ -319,36 +337,37 @@ class BistableAbsorber(Fmi2Slave):
 
     def exit_initialization_mode(self):
         # A ValueError here names the bad value; pythonfmu logs it, and the status shim turns
-        # its fmi2Fatal into fmi2Error (pythonfmu_fixes.refused_input_flag).
+        # its fmi2Fatal into fmi2Error (pythonfmu_fixes.refused_input_flag).  So does any
+        # numerical failure in setting up the run: the instance stays in initialization mode.
         rtol = self.tolerance
         if not self._tolerance_set and self._setup["tolerance"] is not None:
             rtol = float(self._setup["tolerance"])
         stop = self._setup["stop"]
         t_stop = math.inf if stop is None else float(stop) - self._setup["start"]
-        self._t_start = self._setup["start"]
-        self._make_sim(rtol, t_stop)
+        try:
+            sim = self._make_sim(rtol, t_stop)
+        except (ArithmeticError, ValueError) as exc:
+            raise ValueError(f"fmi2ExitInitializationMode: the run cannot start "
+                             f"({type(exc).__name__}: {exc})") from None
+        self._sim, self._t_start = sim, self._setup["start"]
         self._mark_outputs(0.0)
 
-    def _make_sim(self, rtol, t_stop):
-        self._sim = ChainSimulation(self._chain(), MATERIAL_CODES[self.material], self.M, self.V,
-                                    rtol=rtol, t_stop_s=t_stop,
-                                    track="all" if self.scene["ke_max_per_layer"] else "mid")
+    def _make_sim(self, rtol, t_stop, values=None):
+        v = values or {k: getattr(self, k) for k in self._PARAMS}
+        sim = ChainSimulation(self._chain(v), MATERIAL_CODES[v["material"]], v["M"], v["V"],
+                              rtol=rtol, t_stop_s=t_stop,
+                              track="all" if self.scene["ke_max_per_layer"] else "mid")
         # an input that changes at communication points needs steps that end there
-        self._sim.clip_steps = bool(self.scene["force_input"])
+        sim.clip_steps = bool(self.scene["force_input"])
+        return sim
 
     def do_step(self, current_time, step_size):
+        # the call order, the time and the step size are checked before (fmi2_checked)
         sim = self._sim
-        if sim is None:
-            self.log("fmi2DoStep called before initialisation", Fmi2Status.error)
-            return False
         t_target = current_time + step_size - self._t_start
-        if not (math.isfinite(t_target) and step_size >= 0):
-            self.log(f"fmi2DoStep: communication step {step_size!r} at t = {current_time!r} is invalid",
-                     Fmi2Status.error)
-            return False
         if t_target > sim.t_stop * (1 + 1e-12) + 1e-300:
             self.log(f"fmi2DoStep: t = {current_time + step_size!r} is past stopTime "
-                     f"({sim.t_stop + self._t_start!r})", Fmi2Status.error)
+                     f"({sim.t_stop + self._t_start!r}): step discarded", Fmi2Status.discard)
             return False
         try:
             if self.scene["force_input"]:
@@ -394,7 +413,7 @@ class BistableAbsorber(Fmi2Slave):
             self._update_outputs(self._t_now)
         if self._out is None:  # before initialisation: the instant of impact
             n = self.n_layers
-            x = np.zeros(2 * n + 3)
+            x = np.zeros(state_size(n))
             x[2 * n + 1] = -self.V
             ke = np.zeros(n + 1)
             ke[n] = 0.5 * self.M * self.V ** 2
@@ -442,7 +461,7 @@ class BistableAbsorber(Fmi2Slave):
 
     def _get_fmu_state(self):
         sim = self._sim
-        return {"params": {k: getattr(self, k) for k in self._PARAMS},
+        return {"n_layers": self.n_layers, "params": {k: getattr(self, k) for k in self._PARAMS},
                 "tolerance_set": self._tolerance_set, "setup": dict(self._setup),
                 "t_start": self._t_start,
                 "rtol": None if sim is None else sim.rtol,
@@ -451,31 +470,34 @@ class BistableAbsorber(Fmi2Slave):
                 "sim": None if sim is None else sim.get_state()}
 
     def _set_fmu_state(self, state):
-        if "invalid" in state:
-            raise ValueError(state["invalid"])
-        for k, v in state["params"].items():
+        # everything is checked (against this instance's N, layout and ranges) before
+        # anything changes: a refused state leaves the instance as it was
+        values, rest, sim, t_now = _checked_state(self, state)
+        for k, v in values.items():
             setattr(self, k, v)
-        self._tolerance_set = bool(state["tolerance_set"])
-        self._setup = dict(state["setup"])
-        self._t_start = float(state["t_start"])
-        if state["sim"] is None:
-            self._sim, self._out = None, None
-            return
-        self._make_sim(float(state["rtol"]), float(state["t_stop"]))
-        self._sim.set_state(state["sim"])
-        self._mark_outputs(float(state["t_now"]))
+        self._tolerance_set, self._setup, self._t_start = rest
+        self._sim, self._out = sim, None
+        if sim is not None:
+            self._mark_outputs(t_now)
 
     @staticmethod
     def _fmu_state_to_bytes(state):
         """Serialise without pickle: arrays to .npz, the small rest to JSON."""
-        if "invalid" in state:  # a state that failed to deserialize: stays invalid (and no raise
-            return b""          # on the class, see _fmu_state_from_bytes)
-        buf = io.BytesIO()
-        arrays = {} if state["sim"] is None else {f"sim.{k}": v for k, v in state["sim"].items()}
-        meta = {k: v for k, v in state.items() if k != "sim"}
-        meta["has_sim"] = state["sim"] is not None
-        np.savez(buf, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
-        return buf.getvalue()
+        # never raise on the class (see _fmu_state_from_bytes): a state that failed to
+        # deserialize (or any other that cannot be written) gives b"", which stays invalid
+        try:
+            if "invalid" in state:
+                return b""
+            buf = io.BytesIO()
+            sim = state["sim"]
+            arrays = {} if sim is None else {f"sim.{k}": v for k, v in sim.items()}
+            meta = {k: v for k, v in state.items() if k != "sim"}
+            meta["has_sim"] = sim is not None
+            np.savez(buf, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+                     **arrays)
+            return buf.getvalue()
+        except Exception:
+            return b""
 
     @staticmethod
     def _fmu_state_from_bytes(data):
@@ -494,4 +516,68 @@ class BistableAbsorber(Fmi2Slave):
                                f"({len(data)} bytes): {type(exc).__name__}: {exc}"}
 
 
-_fixes.patch_entry_points(BistableAbsorber)
+def _checked_state(slave, state):
+    """What fmi2SetFMUstate restores from ``state`` (a _get_fmu_state dict, perhaps from
+    bytes of unknown origin): (parameter values, (tolerance_set, setup, t_start), the
+    simulation or None, t_now).  Every key, value, size and range is checked against
+    ``slave`` (its N, its scene) with the rules of fmi2Set*; ValueError names the first thing
+    wrong.  The FMI part ("fmi2") was checked by pythonfmu_fixes.fmi2_checked."""
+    def bad(what):
+        return ValueError(f"fmi2SetFMUstate: {what}; the instance is unchanged")
+
+    keys = {"n_layers", "params", "tolerance_set", "setup", "t_start", "rtol", "t_stop",
+            "t_now", "sim", "fmi2"}
+    if set(state) != keys:
+        raise bad(f"not a state of this FMU (missing {sorted(keys - set(state))}, unknown "
+                  f"{sorted(set(state) - keys)})")
+    if state["n_layers"] != slave.n_layers:
+        raise bad(f"the state is of an FMU with N = {state['n_layers']!r} layers; this one has "
+                  f"N = {slave.n_layers}")
+    params = state["params"]
+    if not isinstance(params, dict) or set(params) != set(slave._PARAMS):
+        raise bad(f"the saved parameters are not this FMU's {list(slave._PARAMS)}")
+    try:
+        values = {k: _check_value(k, params[k]) for k in slave._PARAMS}
+        setup = state["setup"]
+        if not isinstance(setup, dict) or set(setup) != {"start", "stop", "tolerance"}:
+            raise ValueError(f"saved experiment setup {setup!r} is invalid")
+        start = _fixes.finite_value(setup["start"], "saved startTime")
+        stop, tol = setup["stop"], setup["tolerance"]
+        if stop is not None and not _fixes.finite_value(stop, "saved stopTime") > start:
+            raise ValueError(f"saved stopTime {stop!r} is not > startTime {start!r}")
+        if tol is not None:
+            _sim_mod.validate_rtol(tol)
+        if not isinstance(state["tolerance_set"], bool):
+            raise ValueError(f"saved tolerance_set {state['tolerance_set']!r} is not a bool")
+        setup = {"start": start, "stop": None if stop is None else float(stop),
+                 "tolerance": None if tol is None else float(tol)}
+        rest = (state["tolerance_set"], setup,
+                _fixes.finite_value(state["t_start"], "saved t_start"))
+        started = state["fmi2"]["state"] in _fixes.INITIALISED_STATES
+        if started != (state["sim"] is not None):
+            raise ValueError(f"FMI state {state['fmi2']['state']!r} does not fit a state "
+                             f"{'without' if started else 'with'} a running simulation")
+        if not started:
+            if any(state[k] is not None for k in ("rtol", "t_stop", "t_now")):
+                raise ValueError("rtol, t_stop and t_now must be empty before initialisation")
+            return values, rest, None, None
+        _sim_mod.validate_rtol(state["rtol"])
+        t_now = _fixes.finite_value(state["t_now"], "saved t_now")
+        t_stop = state["t_stop"]  # inf: no stop time; ChainSimulation checks the rest
+        if isinstance(t_stop, bool) or not isinstance(t_stop, numbers.Real):
+            raise ValueError(f"saved t_stop = {t_stop!r} is not a number")
+        t_stop = float(t_stop)
+        sim = slave._make_sim(float(state["rtol"]), t_stop, values)
+        sim.set_state(state["sim"])  # ChainSimulation.check_state: sizes, dtypes, values
+    except (ArithmeticError, ValueError, TypeError) as exc:
+        raise bad(str(exc)) from None
+    t_old, t = sim.t_old, sim.t
+    if not t_old - 1e-15 * max(1.0, t) <= t_now <= t:
+        raise bad(f"saved t_now = {t_now!r} is outside the integrator's last step "
+                  f"[{t_old!r}, {t!r}]")
+    return values, rest, sim, t_now
+
+
+BistableAbsorber = _fixes.slave_class(BistableAbsorber, _SLAVE_KEY)
+if locals() is not globals():
+    _fixes.finish_second_run(globals(), locals(), "BistableAbsorber")

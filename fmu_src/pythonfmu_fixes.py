@@ -8,13 +8,21 @@ tests/test_chost_absorber.py, tests/test_fmu.py):
 * refused_input_flag: with the status shim (fmu_src/status_shim) a refused value gives
   fmi2Error instead of pythonfmu's fmi2Fatal;
 * guard_process_exit / guard_c_host_exit: pythonfmu's library crashed Python and C hosts at
-  exit.
+  exit;
+* slave_class / finish_second_run: pythonfmu's library kept every instantiation's slave class
+  (and through it the whole module) alive, and released the module's namespace once too often;
+* fmi2_checked: FMI 2.0's Co-Simulation state machine, communication times and value
+  references, which pythonfmu leaves to the slave (tests/test_fmu_hostile.py).
 
-A slave calls ``install(self, MODEL_IDENTIFIER)`` in __init__, ``on_terminate`` in terminate,
-and ``patch_entry_points(SlaveClass)`` once after its class.  Everything is Linux-only and
-does nothing where the instance was not created through the FMU's own library.
+A slave calls ``install(self, MODEL_IDENTIFIER)`` in __init__ and ``on_terminate`` in
+terminate; its file ends with ``Cls = slave_class(Cls, key)`` and, in pythonfmu's second run
+of the file, ``finish_second_run(globals(), locals(), "Cls")``.  The exit and reference-count
+guards are Linux-only and do nothing where the instance was not created through the FMU's own
+library.
 """
 import functools
+import hashlib
+import math
 import os
 import sys
 from pathlib import Path
@@ -208,11 +216,234 @@ def balanced_on_error(method):
 
 
 def patch_entry_points(cls):
-    """Wrap every method pythonfmu's library calls with balanced_on_error (inherited ones too:
-    their errors count the same)."""
+    """Wrap every method pythonfmu's library calls with fmi2_checked and balanced_on_error
+    (inherited ones too: their errors count the same)."""
+    cls._fmi2_state, cls._fmi2_start, cls._fmi2_time = INSTANTIATED, 0.0, 0.0
     for name in ENTRY_POINTS:
-        setattr(cls, name, balanced_on_error(getattr(cls, name)))
+        method = getattr(cls, name)
+        if not getattr(method, "_balanced_on_error", False):
+            setattr(cls, name, balanced_on_error(fmi2_checked(name, method)))
     return cls
+
+
+# -- FMI 2.0 Co-Simulation: call order, communication time, value references ---------------
+# pythonfmu 0.7 passes every call to the slave whatever the state of the instance, and a
+# slave method can only return (fmi2OK, or fmi2Discard for a do_step that returns False) or
+# raise (fmi2Fatal; fmi2Error for a ValueError with the status shim).  So a doStep going back
+# in time, skipping a gap, or coming after fmi2Terminate returned fmi2OK, and a setReal on an
+# output or an unknown value reference was fmi2Fatal (TypeError, KeyError).  fmi2_checked
+# implements FMI 2.0's state machine (section 4.2.4) in front of the slave's methods; a call
+# it refuses raises ValueError (fmi2Error, logged) and changes nothing.
+
+INSTANTIATED, INITIALIZATION_MODE, STEP_COMPLETE, STEP_FAILED, TERMINATED = (
+    "instantiated", "initializationMode", "stepComplete", "stepFailed", "terminated")
+STATES = (INSTANTIATED, INITIALIZATION_MODE, STEP_COMPLETE, STEP_FAILED, TERMINATED)
+#: the states after fmi2ExitInitializationMode (the slave has begun its run)
+INITIALISED_STATES = (STEP_COMPLETE, STEP_FAILED, TERMINATED)
+_SETTABLE = (INSTANTIATED, INITIALIZATION_MODE, STEP_COMPLETE)
+
+#: slave method -> (FMI function, the states in which FMI 2.0 allows it, None: any)
+CALLS = {
+    "setup_experiment": ("fmi2SetupExperiment", (INSTANTIATED,)),
+    "enter_initialization_mode": ("fmi2EnterInitializationMode", (INSTANTIATED,)),
+    "exit_initialization_mode": ("fmi2ExitInitializationMode", (INITIALIZATION_MODE,)),
+    "do_step": ("fmi2DoStep", (STEP_COMPLETE,)),  # after fmi2Discard: fmi2SetFMUstate first
+    "terminate": ("fmi2Terminate", (STEP_COMPLETE, STEP_FAILED)),
+    "set_real": ("fmi2SetReal", _SETTABLE), "set_integer": ("fmi2SetInteger", _SETTABLE),
+    "set_boolean": ("fmi2SetBoolean", _SETTABLE), "set_string": ("fmi2SetString", _SETTABLE),
+    # getters in any state (FMI 2.0 has none in "instantiated"; hosts read N and start values)
+    "get_real": ("fmi2GetReal", None), "get_integer": ("fmi2GetInteger", None),
+    "get_boolean": ("fmi2GetBoolean", None), "get_string": ("fmi2GetString", None),
+    "_get_fmu_state": ("fmi2GetFMUstate", None), "_set_fmu_state": ("fmi2SetFMUstate", None),
+}
+#: the state a successful call leads to (do_step: STEP_FAILED where it returns False)
+_AFTER = {"enter_initialization_mode": INITIALIZATION_MODE,
+          "exit_initialization_mode": STEP_COMPLETE, "do_step": STEP_COMPLETE,
+          "terminate": TERMINATED}
+
+
+def same_time(t, now):
+    """Whether a currentCommunicationPoint t is the FMU's time ``now`` (float round-off: the
+    master sums its steps in its own order)."""
+    return abs(t - now) <= 1e-12 * max(1.0, abs(now))
+
+
+def finite_value(value, what):
+    """float(value) if it is a finite number (not a bool); ValueError naming ``what``."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} = {value!r} is invalid: must be a finite number") from None
+    if isinstance(value, bool) or not math.isfinite(v):
+        raise ValueError(f"{what} = {value!r} is invalid: must be a finite number")
+    return v
+
+
+def _check_references(slave, name, vrs):
+    """Refuse an unknown value reference, one of another type, and a setter on a variable that
+    cannot be set (pythonfmu: KeyError or TypeError, fmi2Fatal)."""
+    from pythonfmu.enums import Fmi2Causality, Fmi2Variability
+    fmi_name = CALLS[name][0]
+    kind = name.split("_")[1].capitalize()  # Real, Integer, Boolean, String
+    for vr in vrs:
+        var = slave.vars.get(vr)
+        if var is None:
+            raise ValueError(f"{fmi_name}: value reference {vr!r} is unknown: this FMU's value "
+                             f"references are 0..{len(slave.vars) - 1}")
+        if type(var).__name__ != kind:
+            raise ValueError(f"{fmi_name}: value reference {vr} is {var.name!r}, a "
+                             f"{type(var).__name__} variable, not {kind}")
+        if name.startswith("set_") and (
+                var.causality not in (Fmi2Causality.parameter, Fmi2Causality.input)
+                or var.variability == Fmi2Variability.constant or var.setter is None):
+            what = ("a constant" if var.variability == Fmi2Variability.constant
+                    else f"of causality {var.causality.name}")
+            raise ValueError(f"{fmi_name}: {var.name!r} (value reference {vr}) is {what} and "
+                             "cannot be set: only parameters and inputs can")
+
+
+def _check_step(slave, current_time, step_size):
+    now = slave._fmi2_time
+    t = finite_value(current_time, "fmi2DoStep: currentCommunicationPoint")
+    h = finite_value(step_size, "fmi2DoStep: communicationStepSize")
+    if h <= 0:
+        raise ValueError(f"fmi2DoStep: communicationStepSize = {step_size!r} is invalid: must "
+                         "be > 0")
+    if not same_time(t, now):
+        raise ValueError(f"fmi2DoStep: currentCommunicationPoint = {t!r} is not the FMU's "
+                         f"current time {now!r} ({'back in time' if t < now else 'a gap'}); "
+                         "to repeat a step, restore a state saved there with fmi2SetFMUstate")
+
+
+def _saved_lifecycle(state):
+    """The lifecycle part of a saved state (see fmi2_checked), validated."""
+    if not isinstance(state, dict):
+        raise ValueError(f"fmi2SetFMUstate: not a state of this FMU (a {type(state).__name__})")
+    if "invalid" in state:
+        raise ValueError(str(state["invalid"]))
+    saved = state.get("fmi2")
+    if not isinstance(saved, dict) or set(saved) != {"state", "start", "time"}:
+        raise ValueError("fmi2SetFMUstate: the state has no valid 'fmi2' part (state, start, "
+                         "time): not a state of this FMU")
+    if saved["state"] not in STATES:
+        raise ValueError(f"fmi2SetFMUstate: saved FMI state {saved['state']!r} is invalid: "
+                         f"one of {', '.join(STATES)}")
+    return (saved["state"], finite_value(saved["start"], "fmi2SetFMUstate: saved start time"),
+            finite_value(saved["time"], "fmi2SetFMUstate: saved time"))
+
+
+def fmi2_checked(name, method):
+    """``method`` (the slave's ``name``) behind FMI 2.0's Co-Simulation rules (see above).
+
+    The instance's FMI state (``_fmi2_state``), start time and current communication time
+    (``_fmi2_start``, ``_fmi2_time``) live on the instance; fmi2Reset makes a new instance
+    (pythonfmu), so it starts again in "instantiated".  They are part of the saved FMU state
+    (key "fmi2"): fmi2SetFMUstate brings them back with the rest."""
+    fmi_name, allowed = CALLS[name]
+
+    @functools.wraps(method)
+    def checked(self, *args, **kwargs):
+        state = self._fmi2_state
+        if allowed is not None and state not in allowed:
+            raise ValueError(f"{fmi_name} is not allowed in FMI state {state!r} (FMI 2.0: only "
+                             f"in {' or '.join(repr(s) for s in allowed)})"
+                             + ("; after fmi2Discard, restore a saved state with "
+                                "fmi2SetFMUstate or use fmi2Reset" if state == STEP_FAILED
+                                else "; use fmi2Reset to start over"))
+        if name == "do_step":
+            _check_step(self, *args)
+        elif name == "setup_experiment":
+            finite_value(args[0] if args else kwargs["start_time"],
+                         "fmi2SetupExperiment: startTime")
+        elif name.startswith(("set_", "get_")):
+            _check_references(self, name, args[0])
+        elif name == "_set_fmu_state":
+            saved = _saved_lifecycle(args[0])
+        try:
+            result = method(self, *args, **kwargs)
+        except ArithmeticError as exc:  # overflow, division by zero: a value problem, fmi2Error
+            raise ValueError(f"{fmi_name}: numerical failure ({type(exc).__name__}: "
+                             f"{exc})") from None
+        except (KeyError, TypeError, AttributeError, IndexError) as exc:
+            if name != "_set_fmu_state":
+                raise
+            raise ValueError(f"fmi2SetFMUstate: not a state of this FMU ({type(exc).__name__}: "
+                             f"{exc})") from None
+        if name == "setup_experiment":
+            self._fmi2_start = float(args[0] if args else kwargs["start_time"])
+        elif name == "exit_initialization_mode":
+            self._fmi2_time = self._fmi2_start
+        elif name == "do_step":
+            if not result:
+                self._fmi2_state = STEP_FAILED
+                return result
+            self._fmi2_time = float(args[0]) + float(args[1])
+        elif name == "_get_fmu_state":
+            result["fmi2"] = {"state": self._fmi2_state, "start": self._fmi2_start,
+                              "time": self._fmi2_time}
+        elif name == "_set_fmu_state":
+            self._fmi2_state, self._fmi2_start, self._fmi2_time = saved
+        if name in _AFTER:
+            self._fmi2_state = _AFTER[name]
+        return result
+    return checked
+
+
+# -- one slave class per content, however often pythonfmu runs the file ---------------------
+def content_key(path, *extra):
+    """A key for a slave file's content (and whatever else it depends on, e.g. its core)."""
+    digest = hashlib.sha256(Path(path).read_bytes())
+    for item in extra:
+        digest.update(str(item).encode())
+    return digest.hexdigest()[:16]
+
+
+def slave_class(cls, key):
+    """The slave class for this content: the first one made in this process (patched with
+    patch_entry_points), whichever run of the file asks.
+
+    Root cause of a leak of ~170 kB per fmi2Instantiate (measured: 1,000 instantiate+free
+    cycles in one fmpy process grew the resident memory by 169 MB, 73 functions and 2 classes
+    more per cycle, beyond gc's reach; now 2-3 MB, tests/test_fmu_hostile.py): pythonfmu
+    0.7's fmi2Instantiate imports the slave module, executes the file's
+    text a second time (globals: the module's namespace, locals: a new dict), and looks for
+    the Fmi2Slave subclass among the new locals by listing each class's __mro__
+    (PySequence_List) -- a list it never releases.  So every class that second run defined
+    stayed alive, and through its methods' __globals__ the whole module of that
+    instantiation.  With this function each run binds the one class instead, so the leaked
+    list holds an object that lives anyway; the classes the runs define are garbage.
+    """
+    registry = _registered.setdefault("classes", {})
+    if key not in registry:
+        registry[key] = patch_entry_points(cls)
+    return registry[key]
+
+
+def finish_second_run(module_globals, run_locals, class_name):
+    """The end of pythonfmu 0.7's second run of a slave file (``locals() is not globals()``).
+
+    * pythonfmu releases the module's namespace (from PyModule_GetDict, a borrowed reference)
+      after the run: measured, one reference fewer after every fmi2Instantiate.  The missing
+      one is taken here, so the namespace lives as long as its module (and its functions);
+    * only the slave class is left in the run's locals: pythonfmu leaks a list (and the
+      reprs) of the __mro__ of every class it finds there, imported ones too;
+    * pythonfmu inserts the resources folder at the front of sys.path on every
+      fmi2Instantiate: a repeated entry is removed (it kept growing, one per instance);
+    * the module leaves sys.modules: the next instance, typically a new extraction of the
+      FMU with this folder already deleted, imports its own file (slave_class shares the class
+      where the content is the same).
+    """
+    import ctypes
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(module_globals))
+    cls = run_locals[class_name]
+    run_locals.clear()
+    run_locals[class_name] = cls
+    if sys.path and sys.path.count(sys.path[0]) > 1:
+        first = sys.path[0]
+        sys.path[1:] = [p for p in sys.path[1:] if p != first]
+    name = module_globals.get("__name__")
+    if getattr(sys.modules.get(name), "__dict__", None) is module_globals:
+        del sys.modules[name]
 
 
 def install(slave, model_identifier):

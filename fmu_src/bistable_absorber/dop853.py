@@ -380,6 +380,8 @@ def advance(t_target, x, xc, x_old, f, K, F, atol, p, n, sv, A, B, E3, E5, D,
         # --- energy balance
         ek, es, ec, ed, ew = energy_terms(x, p, n)
         e_err = abs(ek + es + ec + ed - ew - e0) / e_scale
+        if not math.isfinite(e_err):
+            return NOT_FINITE  # overflowed energies: no "0 error" (NaN compares False below)
         sv[SV_EERR_LAST] = e_err
         if e_err > sv[SV_EERR_MAX]:
             sv[SV_EERR_MAX] = e_err

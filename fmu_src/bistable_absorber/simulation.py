@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from . import dop853 as _dp
-from .equations import P_FEXT, energy_terms, parameter_vector, rhs, state_size
+from .equations import N_PARAMS, P_FEXT, energy_terms, parameter_vector, rhs, state_size
 from .parameters import MATERIALS, ChainParameters
 
 #: Default relative tolerance of the integrator (see README, "Tolerance policy").
@@ -22,8 +22,15 @@ DEFAULT_MAX_STEPS = 20_000_000
 _STATUS_TEXT = {
     _dp.STEP_TOO_SMALL: "the step size fell below 10 ulp of t (the solution may be singular)",
     _dp.TOO_MANY_STEPS: "the step count exceeded max_steps",
-    _dp.NOT_FINITE: "the state became non-finite (NaN or inf)",
+    _dp.NOT_FINITE: "the state or its energy balance became non-finite (NaN or inf)",
 }
+
+#: Physically meaningful impactor masses [kg] and speeds [m/s]: from far below the layer mass
+#: (0.011 kg) to ~5,000 M0, and up to ~280 V0 (70 times the chain's sound speed c0, far past
+#: where a layer model means anything). Beyond them the initial energy or the first step can
+#: overflow (V = 1e300 did, at initialisation).
+MASS_RANGE_KG = (1e-6, 1e3)
+VELOCITY_MAX_M_PER_S = 1e3
 
 
 class IntegrationError(RuntimeError):
@@ -32,9 +39,12 @@ class IntegrationError(RuntimeError):
 
 def validate_impact(mass_kg, velocity_m_per_s) -> None:
     """Raise ValueError naming a bad impactor mass or velocity and the valid range."""
+    (m_lo, m_hi), v_hi = MASS_RANGE_KG, VELOCITY_MAX_M_PER_S
     for name, value, ok, rng in (
-        ("impactor mass M [kg]", mass_kg, lambda v: v > 0, "a finite number > 0"),
-        ("impact velocity V [m/s]", velocity_m_per_s, lambda v: v >= 0, "a finite number >= 0"),
+        ("impactor mass M [kg]", mass_kg, lambda v: m_lo <= v <= m_hi,
+         f"a finite number > 0, in [{m_lo:g}, {m_hi:g}]"),
+        ("impact velocity V [m/s]", velocity_m_per_s, lambda v: 0 <= v <= v_hi,
+         f"a finite number >= 0, in [0, {v_hi:g}]"),
     ):
         try:
             v = float(value)
@@ -146,6 +156,14 @@ class ChainSimulation:
         self.sv[_dp.SV_H_NEXT] = _dp.initial_step(self.x, self.f, self._atol, self.rtol,
                                                   self._p, n, self.t_stop)
         self.sv[_dp.SV_NFEV] = 2
+        h0, e0 = float(self.sv[_dp.SV_H_NEXT]), float(self.sv[_dp.SV_E0])
+        if not (np.all(np.isfinite(self.f)) and math.isfinite(e0) and math.isfinite(h0)
+                and h0 >= 0):
+            raise ValueError(
+                f"the initial state is not finite ({self.material}, M = {self.mass!r} kg, "
+                f"V = {self.velocity!r} m/s): initial energy {e0!r} J, first step {h0!r} s, "
+                f"derivatives {'finite' if np.all(np.isfinite(self.f)) else 'not finite'}; "
+                "the parameters overflow")
         masses = np.full(n + 1, self.params.m_kg)
         masses[n] = self.mass
         self.ke_max = np.zeros(n + 1)
@@ -174,6 +192,11 @@ class ChainSimulation:
     def t(self) -> float:
         """The integrator's time (the end of its last step) [s]."""
         return float(self.sv[_dp.SV_T])
+
+    @property
+    def t_old(self) -> float:
+        """The start of the integrator's last step [s] (dense output covers [t_old, t])."""
+        return float(self.sv[_dp.SV_T_OLD])
 
     def set_external_force(self, force_N: float) -> None:
         """Set F_ext on the impactor from now on (held constant until changed).
@@ -281,6 +304,77 @@ class ChainSimulation:
         return {name: getattr(self, name).copy() for name in self._STATE_ARRAYS}
 
     def set_state(self, state: dict) -> None:
-        """Restore a get_state() copy (it stays reusable)."""
+        """Restore a get_state() copy (it stays reusable); a state that does not fit this
+        simulation is refused (ValueError, see check_state) and nothing changes."""
+        for name, value in self.check_state(state).items():
+            setattr(self, name, value)
+
+    def check_state(self, state) -> dict:
+        """Validate a get_state() dict against this simulation; return C-contiguous copies.
+
+        The compiled integrator indexes its arrays with sizes from N and trusts them: a state
+        of another N wrote past the arrays (heap corruption).  So every array must have this
+        simulation's shape (2N+4 state components, N+1 bodies, the integrator's stages),
+        dtype and finite values, the integrator's scalars must be consistent (times in order
+        within [0, t_stop], counters >= 0, positive step sizes), and the parameter vector
+        must be this simulation's (the external force aside).  Raises ValueError naming the
+        first problem."""
+        if not isinstance(state, dict):
+            raise ValueError(f"the integrator state is a {type(state).__name__}, not a dict")
+        missing = [k for k in self._STATE_ARRAYS if k not in state]
+        unknown = sorted(set(state) - set(self._STATE_ARRAYS))
+        if missing or unknown:
+            raise ValueError(f"the integrator state has missing arrays {missing} and unknown "
+                             f"ones {unknown}")
+        n, ns = self.n, state_size(self.n)
+        n_out = np.shape(state["_t_out"])
+        n_out = n_out if len(n_out) == 1 else (-1,)  # output times: one axis
+        shapes = {"x": (ns,), "xc": (ns,), "x_old": (ns,), "f": (ns,),
+                  "K": (_dp.N_STAGES_EXTENDED, ns), "F": (_dp.INTERPOLATOR_POWER, ns), "sv": (_dp.N_SV,), "_p": (N_PARAMS,),
+                  "ke_max": (n + 1,), "t_at_max": (n + 1,), "ke_max_prev": (n + 1,),
+                  "t_at_max_prev": (n + 1,), "_t_out": n_out, "_y_out": n_out + (ns,),
+                  "_out_pos": (1,)}
+        out = {}
         for name in self._STATE_ARRAYS:
-            setattr(self, name, np.array(state[name], dtype=getattr(self, name).dtype, copy=True))
+            a = state[name]
+            dtype = np.dtype(np.int64 if name == "_out_pos" else np.float64)
+            if not isinstance(a, np.ndarray) or a.dtype != dtype:
+                raise ValueError(f"integrator array {name} is "
+                                 f"{getattr(a, 'dtype', type(a).__name__)}: expected {dtype}")
+            if a.shape != shapes[name]:
+                raise ValueError(f"integrator array {name} has shape {a.shape}: expected "
+                                 f"{shapes[name]} for N = {n} layers")
+            if name not in ("sv", "_y_out", "_out_pos") and not np.all(np.isfinite(a)):
+                raise ValueError(f"integrator array {name} holds non-finite values")
+            out[name] = np.array(a, dtype=dtype, order="C", copy=True)
+        sv = out["sv"]
+        t, t_old, t_stop = sv[_dp.SV_T], sv[_dp.SV_T_OLD], sv[_dp.SV_T_STOP]
+        if not np.all(np.isfinite(np.delete(sv, _dp.SV_T_STOP))):
+            raise ValueError("integrator scalars sv hold non-finite values")
+        counters = [sv[k] for k in (_dp.SV_NFEV, _dp.SV_NACC, _dp.SV_NREJ, _dp.SV_NCROSS)]
+        problems = [
+            (t_stop != self.t_stop, f"stop time {t_stop!r} is not this run's {self.t_stop!r}"),
+            (sv[_dp.SV_RTOL] != self.rtol,
+             f"rtol {sv[_dp.SV_RTOL]!r} is not this run's {self.rtol!r}"),
+            (sv[_dp.SV_MAX_STEPS] != self.max_steps, "the step budget is not this run's"),
+            (not 0.0 <= t_old <= t <= t_stop, f"times t_old = {t_old!r}, t = {t!r} are not in "
+                                              f"order within [0, {t_stop!r}]"),
+            (not sv[_dp.SV_H_NEXT] >= 0, f"next step size {sv[_dp.SV_H_NEXT]!r} is negative"),
+            (not (sv[_dp.SV_H_LAST] > 0 or (sv[_dp.SV_H_LAST] == 0 and sv[_dp.SV_NACC] == 0)),
+             f"last step size {sv[_dp.SV_H_LAST]!r} is invalid"),
+            (any(c < 0 or c != int(c) for c in counters), "step counters are not integers >= 0"),
+            (sv[_dp.SV_DENSE_OK] not in (0.0, 1.0), "the dense-output flag is not 0 or 1"),
+            (not (sv[_dp.SV_EERR_MAX] >= 0 and sv[_dp.SV_EERR_LAST] >= 0),
+             "energy errors are negative"),
+            (np.any(out["ke_max"] < 0) or np.any(out["ke_max_prev"] < 0), "KE maxima are negative"),
+            (not np.array_equal(np.delete(out["_p"], P_FEXT), np.delete(self._p, P_FEXT)),
+             "the parameter vector is not this run's (chain, impactor mass, material)"),
+            (not 0 <= out["_out_pos"][0] <= n_out[0], "the output position is out of range"),
+            (n_out[0] and (np.any(np.diff(out["_t_out"]) < 0) or out["_t_out"][0] < 0
+                           or out["_t_out"][-1] > t_stop),
+             "output times are not ascending within [0, t_stop]"),
+        ]
+        for bad, what in problems:
+            if bad:
+                raise ValueError(f"the integrator state is invalid: {what}")
+        return out

@@ -82,8 +82,21 @@ def _load_fixes():
 
 
 # pythonfmu 0.7 executes this file a second time in the imported module's namespace: reuse
+# what the import made (see fmu_src/BistableAbsorber.py and pythonfmu_fixes.finish_second_run)
 _fixes = globals().get("_fixes") or _load_fixes()
+if locals() is globals():
+    _SLAVE_KEY = _fixes.content_key(__file__, _fixes.__name__)
 MODEL_IDENTIFIER = "DropCarriage"
+
+
+def _check_param(name, value):
+    """float(value) if it is valid for parameter ``name``; ValueError naming it otherwise."""
+    value = _fixes.finite_value(value, f"parameter {name}")
+    if name in ("Mc", "k_s") and value <= 0:
+        raise ValueError(f"parameter {name} = {value!r} is invalid: must be > 0")
+    if name in ("c_s", "g", "M_striker", "V", "max_step_size") and value < 0:
+        raise ValueError(f"parameter {name} = {value!r} is invalid: must be >= 0")
+    return value
 
 
 class DropCarriage(Fmi2Slave):
@@ -169,21 +182,12 @@ class DropCarriage(Fmi2Slave):
                 raise ValueError(f"parameter {name} cannot change after initialisation "
                                  f"(in use: {getattr(self, name)!r}, refused: {value!r})")
             return
-        if not math.isfinite(value):
-            raise ValueError(f"parameter {name} = {value!r} is invalid: must be a finite number")
-        if name in ("Mc", "k_s") and value <= 0:
-            raise ValueError(f"parameter {name} = {value!r} is invalid: must be > 0")
-        if name in ("c_s", "g", "M_striker", "V", "max_step_size") and value < 0:
-            raise ValueError(f"parameter {name} = {value!r} is invalid: must be >= 0")
-        setattr(self, name, value)
+        setattr(self, name, _check_param(name, value))
         if name == "V" and not self._initialised:
             self.v_striker = -value
 
     def _set_input(self, name, value):
-        value = float(value)
-        if not math.isfinite(value):
-            raise ValueError(f"input {name} = {value!r} is invalid: must be a finite number")
-        setattr(self, name, value)
+        setattr(self, name, _fixes.finite_value(value, f"input {name}"))
 
     # -- lifecycle ------------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
@@ -194,12 +198,7 @@ class DropCarriage(Fmi2Slave):
         self._initialised = True
 
     def do_step(self, current_time, step_size):
-        if not self._initialised:
-            self.log("fmi2DoStep called before initialisation", Fmi2Status.error)
-            return False
-        if not (math.isfinite(step_size) and step_size >= 0):
-            self.log(f"fmi2DoStep: communication step {step_size!r} is invalid", Fmi2Status.error)
-            return False
+        # the call order, the time and the step size are checked before (fmi2_checked)
         if self.max_step_size > 0 and step_size > self.max_step_size * (1 + 1e-12):
             self.log(f"fmi2DoStep: step {step_size!r} s at t = {current_time!r} is longer than "
                      f"max_step_size = {self.max_step_size!r} s: discarded, retry a shorter step",
@@ -252,18 +251,33 @@ class DropCarriage(Fmi2Slave):
                 "y": self._y, "v": self._v, "t": self._t, "start": self._start}
 
     def _set_fmu_state(self, state):
-        if "invalid" in state:
-            raise ValueError(state["invalid"])
-        for k, v in state["params"].items():
-            setattr(self, k, float(v))
-        self.y_striker, self.v_striker = (float(x) for x in state["inputs"])
-        self._initialised = bool(state["initialised"])
-        self._y, self._v, self._t = float(state["y"]), float(state["v"]), float(state["t"])
-        self._start = float(state["start"])
+        # checked before anything changes (fmi2_checked has checked the "invalid" and "fmi2"
+        # parts): ValueError names what is wrong
+        keys = {"params", "inputs", "initialised", "y", "v", "t", "start", "fmi2"}
+        if set(state) != keys or not isinstance(state["params"], dict) or \
+                set(state["params"]) != set(self._PARAMS) or len(state["inputs"]) != 2:
+            raise ValueError("fmi2SetFMUstate: not a state of this FMU (its keys, parameters "
+                             "or inputs differ)")
+        params = {k: _check_param(k, v) for k, v in state["params"].items()}
+        inputs = [_fixes.finite_value(x, "saved input") for x in state["inputs"]]
+        y, v, t, start = (_fixes.finite_value(state[k], f"saved {k}")
+                          for k in ("y", "v", "t", "start"))
+        initialised = state["fmi2"]["state"] in _fixes.INITIALISED_STATES
+        if state["initialised"] is not initialised:
+            raise ValueError(f"fmi2SetFMUstate: saved initialised = {state['initialised']!r} "
+                             f"does not fit FMI state {state['fmi2']['state']!r}")
+        for k, x in params.items():
+            setattr(self, k, x)
+        self.y_striker, self.v_striker = inputs
+        self._initialised = initialised
+        self._y, self._v, self._t, self._start = y, v, t, start
 
     @staticmethod
     def _fmu_state_to_bytes(state):
-        return json.dumps(state).encode("utf-8")  # floats round-trip exactly through repr
+        try:  # floats round-trip exactly through repr; never raise on the class (see below)
+            return json.dumps(state).encode("utf-8")
+        except (TypeError, ValueError):
+            return b""
 
     @staticmethod
     def _fmu_state_from_bytes(data):
@@ -273,4 +287,6 @@ class DropCarriage(Fmi2Slave):
             return {"invalid": f"fmi2DeSerializeFMUstate: not a state of this FMU: {exc}"}
 
 
-_fixes.patch_entry_points(DropCarriage)
+DropCarriage = _fixes.slave_class(DropCarriage, _SLAVE_KEY)
+if locals() is not globals():
+    _fixes.finish_second_run(globals(), locals(), "DropCarriage")
