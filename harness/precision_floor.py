@@ -8,6 +8,11 @@ cell, and the nominal impact) from rtol 1e-13 down to 3e-17, below the core's fl
 and prints each value, its change from the previous rtol, the energy-balance error and the
 right-hand-side count. Above the floor successive values approach each other; below it they
 wander at the level that round-off leaves.
+
+The same measurement on the core before the compensated state update (commit b9e240c):
+
+    git worktree add /tmp/before b9e240c
+    PYTHONPATH=/tmp/before/fmu_src python -m harness precision-floor
 """
 from __future__ import annotations
 
@@ -33,7 +38,9 @@ def measure_floor(cells=FLOOR_CELLS, rtols=FLOOR_RTOLS, progress=print) -> list[
             prev = None
             for rtol in rtols:
                 start = time.perf_counter()
-                r = impact_pair(10 ** lm * p.M0_kg, 10 ** lv * p.V0_m_per_s, rtol=rtol, params=p)
+                # eta given explicitly: older cores (before ee96820) let its default override params
+                r = impact_pair(10 ** lm * p.M0_kg, 10 ** lv * p.V0_m_per_s, eta_Ns_per_m=eta,
+                                rtol=rtol, params=p)
                 row = {"log10_mass_ratio": lm, "log10_velocity_ratio": lv, "eta": eta,
                        "rtol": rtol, "ke_ratio": r["ke_ratio"],
                        "rel_change": abs(r["ke_ratio"] - prev) / abs(r["ke_ratio"]) if prev else None,
