@@ -111,3 +111,23 @@ def test_cli_rejects_bad_arguments(tmp_path, capsys):
     assert "rtols" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli_main(["sweep", "--log10-mass-ratios", "x"])
+
+
+def test_summary_counts_verdicts_tolerances_and_local_distributions():
+    from harness.sweep import format_summary, summarize
+    base = {"status": "ok", "ke_ratio": 2.0, "convergence": 1e-5, "converged": True,
+            "robustness": 1e-6, "energy_error": 1e-10, "flag": "", "ensemble_mean": 2.0,
+            "log10_velocity_ratio": 0.0, "local_uncertainty": 0.01, "local_n": 4,
+            "local_n_converged": 4, "local_median": 2.0, "local_p10": 1.9, "local_p90": 2.1}
+    rows = [dict(base, log10_mass_ratio=0.0, verdict="converged", rtol=1e-12),
+            dict(base, log10_mass_ratio=0.125, verdict="sensitive", rtol=1e-14, sensitive=True,
+                 local_median=3.0, local_p10=1.0, local_p90=5.0, local_n_converged=3)]
+    s = summarize(rows)
+    assert s["verdicts"] == {"converged": 1, "sensitive": 1}
+    assert s["rtol_needed"] == {"1e-12": 1, "1e-14": 1}
+    assert s["local"]["n_samples_unconverged"] == 1
+    assert s["local"]["widest_band"]["log10_mass_ratio"] == 0.125
+    text = format_summary({"summary": s, "config": {"backend": "core", "eta": 0.0,
+                                                    "rtols": [1e-12], "ensemble": 0,
+                                                    "ensemble_step": 1e-9}})
+    assert "verdicts: converged 1, sensitive 1" in text and "rtol 1e-14: 1" in text

@@ -4,18 +4,21 @@
     python -m harness sweep --damping damped --out out/sweep_damped
     python -m harness sweep-compare out/cmp_fmu_undamped out/cmp_ref_undamped
 
-Every cell runs both materials and gets two quality numbers:
+Every cell runs both materials and is certified (harness/certify.py has the rules):
 
-convergence  the estimated relative error of ke_ratio: |r_k - r_{k-1}| / |r_k| for the last two
-             tolerances of a ladder (default rtol 1e-11, 1e-12, 1e-13). A cell is refined until
-             two successive values agree to the target (1e-3); a cell that reaches the end of
-             the ladder without agreeing is *flagged*, with the reason.
-robustness   the relative spread (max - min) / |mean| of ke_ratio over an ensemble of
-             physically identical impacts, V scaled by 1 + k*1e-9 (k = -3..3), at the final
-             tolerance. A cell whose spread exceeds the target is *sensitive* (hatched on the
-             maps): its point value is one sample of a distribution, and the ensemble mean and
-             spread are what one can rely on. Where such a cell also fails the convergence test
-             the reason reads "chaotic: ...": tolerance refinement cannot converge it.
+convergence  |r_k - r_{k-1}| / |r_k| for the last two tolerances of the ladder (default rtol
+             1e-11 .. 1e-16, the core's precision floor); a cell climbs until two successive
+             values agree to the target (1e-3), and `rtol` records the tolerance it needed.
+robustness   the relative spread (max - min) / |mean| of ke_ratio over physically identical
+             impacts, V scaled by 1 + k*1e-9 (k = -3..3). A spread above the target is
+             measured again one decade tighter: if it shrinks (or grows) by more than 2x it is
+             integration error and the cell climbs on; if it stays, it is the impact's own.
+verdict      converged; sensitive (converged, with a tolerance-independent spread: hatched on
+             the maps, its point value is one sample); chaotic (not converged at the floor,
+             tolerance-independent spread); unresolved (neither). The last two are *flagged*,
+             with the numbers in the `evidence` column.
+local        with --uncertainty U: each cell's KE ratio over M, V sampled within +-U (16
+             samples, each converged): median, p10, p90, min, max (columns local_*).
 
 The sweep writes DIR/sweep.csv (one row per cell, appended as cells finish, so an interrupted
 or partly failed sweep resumes: cells already done are kept, failed ones are retried) and

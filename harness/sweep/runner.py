@@ -417,6 +417,13 @@ def evaluate_failed(cell, config: CellConfig, exc: Exception) -> dict:
     return row
 
 
+def _count(values) -> dict:
+    out: dict = {}
+    for v in values:
+        out[v] = out.get(v, 0) + 1
+    return out
+
+
 def summarize(rows: list[dict], target: float = DEFAULT_TARGET) -> dict:
     """Counts and extremes of a sweep's rows."""
     ok = [r for r in rows if r.get("status") == "ok"]
@@ -448,7 +455,20 @@ def summarize(rows: list[dict], target: float = DEFAULT_TARGET) -> dict:
                               default=None),
         "max_energy_error": max((r["energy_error"] for r in ok), default=None),
         "n_bistable_better": sum(1 for r in finite if r["ke_ratio"] > 1),
+        "verdicts": _count(r.get("verdict", "") for r in ok),
+        "rtol_needed": {f"{k:g}": v for k, v in sorted(
+            _count(r["rtol"] for r in ok if math.isfinite(r["rtol"])).items(), reverse=True)},
     }
+    loc = [r for r in ok if math.isfinite(r.get("local_median", float("nan")))]
+    if loc:
+        out["local"] = {"uncertainty": loc[0]["local_uncertainty"], "n_cells": len(loc),
+                        "samples_per_cell": max(int(r["local_n"]) for r in loc),
+                        "n_samples_unconverged": sum(int(r["local_n"]) - int(r["local_n_converged"])
+                                                     for r in loc),
+                        "best_median": cell(max(loc, key=lambda r: r["local_median"]),
+                                            "local_median"),
+                        "widest_band": cell(max(loc, key=lambda r: r["local_p90"] / r["local_p10"]),
+                                            "local_median")}
     if finite:
         out["best"] = cell(max(finite, key=lambda r: r["ke_ratio"]))
         out["worst"] = cell(min(finite, key=lambda r: r["ke_ratio"]))
@@ -474,6 +494,18 @@ def format_summary(record: dict) -> str:
                      "grid (from earlier sweeps)")
     lines.append(f"  convergence <= {s['target']:g}: {s['n_converged']} cells; flagged: "
                  f"{s['n_flagged']} ({', '.join(f'{k} {v}' for k, v in s['flag_reasons'].items()) or 'none'})")
+    if s.get("verdicts"):
+        lines.append("  verdicts: " + ", ".join(f"{k} {v}" for k, v in s["verdicts"].items())
+                     + "; tolerance needed: " + ", ".join(f"rtol {k}: {v}"
+                                                          for k, v in s["rtol_needed"].items()))
+    if s.get("local"):
+        lo = s["local"]
+        b, w = lo["best_median"], lo["widest_band"]
+        lines.append(f"  local distribution over M, V within +-{lo['uncertainty']:g} "
+                     f"({lo['samples_per_cell']} samples per cell, {lo['n_samples_unconverged']} "
+                     f"samples unconverged): best median {b['ke_ratio']:.4g} at "
+                     f"(10^{b['log10_mass_ratio']:g}, 10^{b['log10_velocity_ratio']:g}); widest "
+                     f"p10-p90 band at (10^{w['log10_mass_ratio']:g}, 10^{w['log10_velocity_ratio']:g})")
     for lm, lv, reason in s["flagged_cells"][:30]:
         lines.append(f"    flagged (10^{lm:g}, 10^{lv:g}): {reason}")
     if len(s["flagged_cells"]) > 30:
