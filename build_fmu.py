@@ -1,9 +1,20 @@
-"""Build the absorber FMU: ``python build_fmu.py [--n-layers N] [--outputs ke,strain,ke_max] [--out PATH]``.
+"""Build an FMU from a model folder of fmu_src/models/: ``python build_fmu.py [--model NAME] [--out PATH]``.
 
-The default is the paper's scene: N = 100 layers with the kinetic energy of every layer as an
-output (``dist/BistableAbsorber.fmu``). A scene models only what it needs: a sweep FMU can
-drop the per-layer outputs (``--outputs none``) and keep the scalar ones (KE at N/2, its
-running maximum, impactor motion, contact force, energies, energy-balance error).
+Every model is one folder, fmu_src/models/<NAME>/, holding its slave <NAME>.py (a subclass of
+fmu_base.SlaveBase) and a README.md.  The FMU bundles the slave with the shared pieces beside
+the model folders: fmu_src/fmu_base.py, fmu_src/pythonfmu_fixes.py and, as the FMU's Linux
+binary, the status shim compiled from fmu_src/status_shim/ (refused input gives fmi2Error).
+
+The default is the absorber in the paper's scene: N = 100 layers with the kinetic energy of
+every layer as an output (dist/BistableAbsorber.fmu).  A scene models only what it needs: a
+sweep FMU can drop the per-layer outputs (--outputs none) and keep the scalar ones (KE at N/2,
+its running maximum, impactor motion, contact force, energies, energy-balance error).
+
+    python build_fmu.py                                     # dist/BistableAbsorber.fmu
+    python build_fmu.py --outputs none --out dist/BistableAbsorber_sweep.fmu
+    python build_fmu.py --model DropCarriage --out dist/DropCarriage.fmu
+
+From Python: ``build(out, model="BistableAbsorber", **options)`` returns the FMU's path.
 """
 from __future__ import annotations
 
@@ -11,52 +22,146 @@ import argparse
 import json
 import sys
 import tempfile
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent
 SRC = ROOT / "fmu_src"
+MODELS_DIR = SRC / "models"
+#: bundled into every FMU, beside the slave file in resources/
+SHARED = ("fmu_base.py", "pythonfmu_fixes.py")
+SHIM_SOURCE = SRC / "status_shim" / "fmi2_status_shim.c"
+DEFAULT_MODEL = "BistableAbsorber"
+MODEL_IDENTIFIER = DEFAULT_MODEL  # the default of add_status_shim (callers pass their own)
+#: the FMI model options of every FMU (what SlaveBase implements)
+FMI_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True,
+               "canHandleVariableCommunicationStepSize": True, "needsExecutionTool": True}
 PER_LAYER = {"ke": "ke_per_layer", "strain": "strain_per_layer", "ke_max": "ke_max_per_layer"}
 
 
-def build(out: str | Path = ROOT / "dist" / "BistableAbsorber.fmu", n_layers: int = 100,
-          outputs=("ke",), force_input: bool = False, warm: bool = True,
-          status_shim: bool = True) -> Path:
-    """Build the FMU and return its path.
+@dataclass(frozen=True)
+class ModelBuild:
+    """What the build of one model needs beyond its folder and the shared pieces."""
+    #: folders or files of fmu_src/ the slave loads (bundled beside it)
+    bundle: tuple = ()
+    #: build options and their defaults (build(**options), the command line)
+    options: dict = field(default_factory=dict)
+    #: options -> the options checked (ValueError naming a bad one) and normalised
+    check: object = None
+    #: options -> {file name: text}: build-time settings written into the FMU's resources
+    resources: object = None
+    #: an output read by the warm-up run, for a model with compiled code to cache (else None)
+    warm_output: str | None = None
+    #: options -> a few words for the progress messages
+    summary: object = None
 
-    ``outputs``: per-layer output groups to include; ``force_input``: add the coupling port
-    F_ext (an external force on the impactor, read every communication step); ``warm``: run
-    the FMU once in a separate process so that numba's compilation (tens of seconds, once
-    per version of the core and per user) happens now and not in the first simulation;
-    ``status_shim``: put fmu_src/status_shim in front of pythonfmu's Linux library, so that
-    refused input gives fmi2Error rather than pythonfmu's fmi2Fatal (needs gcc; without it
-    the FMU is built without the shim and says so)."""
-    from pythonfmu import FmuBuilder
-    if int(n_layers) != n_layers or n_layers < 2:
+
+def _absorber_resources(n_layers, outputs, force_input):
+    """scene.json, read by the slave at instantiation: N and which outputs exist."""
+    scene = {"n_layers": int(n_layers), "force_input": bool(force_input),
+             **{flag: (key in outputs) for key, flag in PER_LAYER.items()}}
+    return {"scene.json": json.dumps(scene, indent=1)}
+
+
+def _absorber_options(n_layers, outputs, force_input):
+    if isinstance(outputs, str):
+        outputs = parse_outputs(outputs)
+    if isinstance(n_layers, bool) or int(n_layers) != n_layers or n_layers < 2:
         raise ValueError(f"n_layers = {n_layers!r} is invalid: must be an integer >= 2")
     bad = set(outputs) - set(PER_LAYER)
     if bad:
         raise ValueError(f"per-layer outputs {sorted(bad)} are unknown: choose from {sorted(PER_LAYER)}")
-    scene = {"n_layers": int(n_layers), "force_input": bool(force_input),
-             **{flag: (key in outputs) for key, flag in PER_LAYER.items()}}
-    out = Path(out)
+    return {"n_layers": int(n_layers), "outputs": tuple(outputs), "force_input": bool(force_input)}
+
+
+def _absorber_summary(n_layers, outputs, force_input):
+    return (f"N = {n_layers}, per-layer outputs {','.join(outputs) or 'none'}"
+            f"{', input F_ext' if force_input else ''}")
+
+
+MODELS = {
+    "BistableAbsorber": ModelBuild(
+        bundle=("bistable_absorber",),
+        options={"n_layers": 100, "outputs": ("ke",), "force_input": False},
+        check=_absorber_options, resources=_absorber_resources, warm_output="KE_mid_max", summary=_absorber_summary),
+    "DropCarriage": ModelBuild(),
+}
+
+
+def parse_outputs(text: str) -> tuple:
+    """``--outputs`` text: comma-separated group names, or "none" / "" for none."""
+    return () if text.strip() in ("", "none") else tuple(s.strip() for s in text.split(","))
+
+
+def available_models() -> list[str]:
+    """The model folders of fmu_src/models/ (a folder <NAME>/ holding <NAME>.py)."""
+    return sorted(p.name for p in MODELS_DIR.iterdir() if (p / f"{p.name}.py").is_file())
+
+
+def model_build(model: str) -> ModelBuild:
+    """The build description of ``model``; ValueError naming the models there are."""
+    if not isinstance(model, str) or not (MODELS_DIR / model / f"{model}.py").is_file():
+        raise ValueError(f"model {model!r} is unknown: fmu_src/models/ has "
+                         f"{', '.join(available_models())}")
+    return MODELS.get(model, ModelBuild())
+
+
+def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bool = True,
+          status_shim: bool = True, verbose: bool = False, **options) -> Path:
+    """Build the FMU of ``model`` (a folder of fmu_src/models/) and return its path.
+
+    ``out``: the .fmu file to write (default dist/<model>.fmu).  ``options``: the model's own
+    (the absorber's: ``n_layers`` = 100, ``outputs`` = ("ke",) per-layer output groups from
+    ke, strain, ke_max, ``force_input`` = False to add the coupling port F_ext, an external
+    force on the impactor read every communication step); an option the model does not have
+    is a ValueError.  ``warm``: run the FMU once in a separate process so that numba's
+    compilation (tens of seconds, once per version of the core and per user) happens now and
+    not in the first simulation (models with compiled code only).  ``status_shim``: put
+    fmu_src/status_shim in front of pythonfmu's Linux library, so that refused input gives
+    fmi2Error rather than pythonfmu's fmi2Fatal (needs gcc; without it the FMU is built
+    without the shim and says so).  ``verbose``: progress messages on stderr."""
+    spec = model_build(model)
+    unknown = set(options) - set(spec.options)
+    if unknown:
+        raise ValueError(f"option(s) {sorted(unknown)} do not apply to {model} (its options: "
+                         f"{', '.join(spec.options) or 'none'})")
+    options = {**spec.options, **options}
+    if spec.check:
+        options = spec.check(**options)
+    out = Path(ROOT / "dist" / f"{model}.fmu" if out is None else out)
+    if out.suffix != ".fmu":
+        raise ValueError(f"out = {str(out)!r} is invalid: the FMU's path must end in .fmu")
+    t0 = time.perf_counter()
+
+    def say(msg):
+        if verbose:
+            print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    from pythonfmu import FmuBuilder
+    say(f"building {model}{f' ({spec.summary(**options)})' if spec.summary else ''} -> {out}")
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        scene_file = Path(tmp) / "scene.json"
-        scene_file.write_text(json.dumps(scene, indent=1))
-        path = FmuBuilder.build_FMU(
-            SRC / "BistableAbsorber.py", dest=out,
-            project_files=[SRC / "bistable_absorber", SRC / "pythonfmu_fixes.py", scene_file],
-            canGetAndSetFMUstate=True, canSerializeFMUstate=True,
-            canHandleVariableCommunicationStepSize=True, needsExecutionTool=True)
+        extra = []
+        for name, text in (spec.resources(**options) if spec.resources else {}).items():
+            (Path(tmp) / name).write_text(text)
+            extra.append(Path(tmp) / name)
+        bundled = [*SHARED, *spec.bundle]
+        say(f"writing sources: {model}.py with {', '.join(bundled + [p.name for p in extra])}; "
+            "pythonfmu instantiates the slave for modelDescription.xml")
+        path = Path(FmuBuilder.build_FMU(
+            MODELS_DIR / model / f"{model}.py", dest=out,
+            project_files=[SRC / name for name in bundled] + extra, **FMI_OPTIONS))
     if status_shim:
-        add_status_shim(path)
-    if warm:
-        warm_up(path)
-    return Path(path)
-
-
-MODEL_IDENTIFIER = "BistableAbsorber"
-SHIM_SOURCE = SRC / "status_shim" / "fmi2_status_shim.c"
+        say(f"compiling the status shim ({SHIM_SOURCE.relative_to(ROOT)}, gcc) as "
+            f"binaries/linux64/{model}.so")
+        add_status_shim(path, model)
+    if warm and spec.warm_output:
+        say("warming the numba cache: one short run in a child process (compiles the core once "
+            "per version and user, tens of seconds; then ~1 s)")
+        warm_up(path, spec.warm_output)
+    say(f"done: {path}")
+    return path
 
 
 def add_status_shim(fmu_path, model_identifier: str = MODEL_IDENTIFIER) -> bool:
@@ -97,31 +202,56 @@ def add_status_shim(fmu_path, model_identifier: str = MODEL_IDENTIFIER) -> bool:
     return True
 
 
-def warm_up(fmu_path) -> None:
+def warm_up(fmu_path, output: str = "KE_mid_max") -> None:
     """Instantiate the FMU and run a few steps in a child process (fills the compile cache)."""
     import subprocess
     code = ("import fmpy, sys; fmpy.simulate_fmu(sys.argv[1], stop_time=1e-4, output_interval=1e-4, "
-            "output=['KE_mid_max'])")
-    subprocess.run([sys.executable, "-c", code, str(fmu_path)], check=True)
+            "output=[sys.argv[2]])")
+    subprocess.run([sys.executable, "-c", code, str(fmu_path), output], check=True)
 
 
 def main(argv=None) -> int:
+    absorber = MODELS["BistableAbsorber"].options
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--n-layers", type=int, default=100, help="number of layers N (>= 2; default 100)")
-    ap.add_argument("--outputs", default="ke",
-                    help="comma-separated per-layer outputs: ke, strain, ke_max, or none (default ke)")
-    ap.add_argument("--force-input", action="store_true",
-                    help="add the coupling port: input F_ext [N], an external force on the impactor")
+    ap.add_argument("--model", default=DEFAULT_MODEL, metavar="NAME",
+                    help=f"the model folder fmu_src/models/NAME/ to build: "
+                         f"{', '.join(available_models())} (default {DEFAULT_MODEL})")
+    ap.add_argument("--out", metavar="PATH",
+                    help="the FMU file to write, ending in .fmu (default dist/NAME.fmu, e.g. "
+                         "dist/BistableAbsorber.fmu)")
     ap.add_argument("--no-warm", action="store_true",
-                    help="skip the warm-up run that fills the compilation cache")
+                    help="skip the warm-up run (models with compiled code: BistableAbsorber) that "
+                         "fills numba's compilation cache, so that the first simulation does not "
+                         "compile (default: warm up)")
     ap.add_argument("--no-status-shim", action="store_true",
-                    help="leave pythonfmu's library alone (refused input then gives fmi2Fatal)")
-    ap.add_argument("--out", default=str(ROOT / "dist" / "BistableAbsorber.fmu"), help="FMU path")
+                    help="leave pythonfmu's library alone: refused input then gives fmi2Fatal "
+                         "instead of fmi2Error (default: compile the shim with gcc; without gcc "
+                         "the FMU is built without it, with a warning)")
+    ap.add_argument("--quiet", action="store_true",
+                    help="no progress messages (default: progress on stderr, the FMU's path on stdout)")
+    group = ap.add_argument_group("BistableAbsorber options (the absorber's scene, fixed at build time)")
+    group.add_argument("--n-layers", type=int, metavar="N",
+                       help=f"number of layers N, an integer >= 2 (default {absorber['n_layers']})")
+    group.add_argument("--outputs", metavar="LIST",
+                       help="per-layer outputs, comma-separated from ke (KE[n]), strain (strain[n]), "
+                            "ke_max (KE_max[n]), or none (default "
+                            f"{','.join(absorber['outputs'])})")
+    group.add_argument("--force-input", action="store_true", default=None,
+                       help="add the coupling port: input F_ext [N], an external force on the "
+                            "impactor read every communication step (default: no port)")
     args = ap.parse_args(argv)
-    groups = () if args.outputs.strip() in ("", "none") else tuple(s.strip() for s in args.outputs.split(","))
+    given = {"n_layers": args.n_layers,
+             "outputs": None if args.outputs is None else parse_outputs(args.outputs),
+             "force_input": args.force_input}
+    options = {k: v for k, v in given.items() if v is not None}
     try:
-        path = build(args.out, args.n_layers, groups, force_input=args.force_input,
-                     warm=not args.no_warm, status_shim=not args.no_status_shim)
+        spec = model_build(args.model)
+        wrong = [f"--{k.replace('_', '-')}" for k in options if k not in spec.options]
+        if wrong:
+            raise ValueError(f"{', '.join(wrong)} {'does' if len(wrong) == 1 else 'do'} not apply "
+                             f"to {args.model}")
+        path = build(args.out, args.model, warm=not args.no_warm,
+                     status_shim=not args.no_status_shim, verbose=not args.quiet, **options)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

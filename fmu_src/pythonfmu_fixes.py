@@ -14,11 +14,12 @@ tests/test_chost_absorber.py, tests/test_fmu.py):
 * fmi2_checked: FMI 2.0's Co-Simulation state machine, communication times and value
   references, which pythonfmu leaves to the slave (tests/test_fmu_hostile.py).
 
-A slave calls ``install(self, MODEL_IDENTIFIER)`` in __init__ and ``on_terminate`` in
-terminate; its file ends with ``Cls = slave_class(Cls, key)`` and, in pythonfmu's second run
-of the file, ``finish_second_run(globals(), locals(), "Cls")``.  The exit and reference-count
-guards are Linux-only and do nothing where the instance was not created through the FMU's own
-library.
+fmu_base.SlaveBase (fmu_src/fmu_base.py) applies them to every slave of fmu_src/models/: it
+calls ``install(self, model_identifier)`` in __init__ and ``on_terminate`` in terminate, and a
+slave file ends with ``fmu_base.end_of_slave_file``, i.e. ``slave_class(Cls, key)`` and, in
+pythonfmu's second run of the file, ``finish_second_run(globals(), locals(), "Cls")``.  The
+exit and reference-count guards are Linux-only and do nothing where the instance was not
+created through the FMU's own library.
 """
 import functools
 import hashlib

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from harness import cli, cosim, figures, table
+from harness import cli, figures, table
+from harness.cosim import command as cosim_command
 from harness.io_checks import ensure_writable_dir
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -171,7 +172,7 @@ def test_table_checks_out_before_computing(tmp_path, monkeypatch, capsys):
 
 
 def test_cosim_checks_out_before_computing(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(cosim, "_fmus", _never)
+    monkeypatch.setattr(cosim_command, "_fmus", _never)
     out = tmp_path / "file"
     out.write_text("x")
     rc, line = _main(capsys, "cosim", "--out", out)
@@ -185,7 +186,7 @@ def test_cosim_removes_its_fmu_build_folder(tmp_path, monkeypatch, capsys):
         seen.append(Path(build_dir))
         assert Path(build_dir).is_dir()
         raise ValueError("stop here")
-    monkeypatch.setattr(cosim, "build_absorber", build_absorber)
+    monkeypatch.setattr(cosim_command, "build_absorber", build_absorber)
     rc, line = _main(capsys, "cosim", "--out", tmp_path / "out")
     assert rc == 2 and line == "error: stop here"
     assert seen and not seen[0].exists()

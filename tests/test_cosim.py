@@ -5,7 +5,6 @@ timeout: a fault in the FMU's integrator then fails a test instead of hanging th
 and each FMU library is loaded once per process.
 """
 import json
-import math
 import subprocess
 import sys
 import warnings
@@ -17,6 +16,7 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from harness import cosim
+from harness.host import Fmi2Status, shared_host
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGET = 1e-3
@@ -71,7 +71,7 @@ def test_ports_units_and_causality(fmus):
 
 def test_carriage_is_exact_discards_long_steps_and_restores_state(fmus):
     from scipy.linalg import expm
-    c = cosim.slave(fmus[1], "carriage")
+    c = shared_host(fmus[1], "carriage")
     Mc, k, cs, g, M, V = 0.15, 2e4, 4.0, 9.81, 0.05, 5.0
     c.start(0.0, 1.0, reals={"Mc": Mc, "k_s": k, "c_s": cs, "g": g, "M_striker": M, "V": V,
                              "max_step_size": 1e-3})
@@ -82,20 +82,20 @@ def test_carriage_is_exact_discards_long_steps_and_restores_state(fmus):
     z, t = np.array([0.0, -V, 1.0]), 0.0
     A = np.array([[0, 1, 0], [-k / Mc, -cs / Mc, (k * ys + cs * vs) / Mc - g], [0, 0, 0]])
     for h in (1e-6, 3e-4, 1e-3, 7e-5):
-        assert c.do_step(t, h)
+        assert c.do_step(t, h) == Fmi2Status.OK
         z, t = expm(A * h) @ z, t + h
         yc, vc = c.get("y_carriage", "v_carriage")
         assert yc == pytest.approx(z[0], rel=1e-12, abs=1e-15)
         assert vc == pytest.approx(z[1], rel=1e-12)
         assert c.get("F_striker")[0] == pytest.approx(k * (z[0] - ys) + cs * (z[1] - vs) - M * g,
                                                       rel=1e-11)
-    assert not c.do_step(t, 2e-3)                # longer than max_step_size: fmi2Discard
+    assert c.do_step(t, 2e-3) == Fmi2Status.Discard  # longer than max_step_size
     assert any("discarded" in m for _, m in c.messages)
     end = c.get("y_carriage", "v_carriage")
     blob = c.fmu.serializeFMUstate(c.get_state())
     c.set_state(state)                           # back to t = 0, replay: bit-identical
     for tt, h in ((0.0, 1e-6), (1e-6, 3e-4), (3.01e-4, 1e-3), (1.301e-3, 7e-5)):
-        assert c.do_step(tt, h)
+        assert c.do_step(tt, h) == Fmi2Status.OK
     assert c.get("y_carriage", "v_carriage") == end
     c.set_state(state)
     c.set_state(c.fmu.deSerializeFMUstate(blob))  # serialised state round trip
@@ -105,15 +105,15 @@ def test_carriage_is_exact_discards_long_steps_and_restores_state(fmus):
 
 def test_carriage_refuses_a_bad_parameter_with_fmi2error_and_stays_usable(fmus):
     from fmpy.fmi1 import FMICallException
-    c = cosim.slave(fmus[1], "carriage-bad-input")
+    c = shared_host(fmus[1], "carriage-bad-input")
     c.fmu.reset()  # the harness may hand out an instance already in use
     c.messages.clear()
     with pytest.raises(FMICallException) as err:
         c.fmu.setReal([c.vr["Mc"]], [-1.0])
-    assert err.value.status == 3  # fmi2Error, through the status shim
-    assert any(status == 3 and "Mc" in m and "invalid" in m for status, m in c.messages), c.messages
+    assert err.value.status == Fmi2Status.Error  # through the status shim
+    assert any(status == Fmi2Status.Error and "Mc" in m and "invalid" in m for status, m in c.messages), c.messages
     c.start(0.0, 1.0, reals={"Mc": 0.15})
-    assert c.do_step(0.0, 1e-4)
+    assert c.do_step(0.0, 1e-4) == Fmi2Status.OK
 
 
 def test_monolithic_reference_conserves_energy_and_is_converged():

@@ -327,3 +327,48 @@ def test_status_shim_is_the_linux_binary_and_is_skipped_without_a_compiler(tmp_p
     names = zipfile.ZipFile(plain).namelist()
     assert "binaries/linux64/BistableAbsorber_pythonfmu.so" not in names
     assert validate_fmu(str(plain)) == []  # still a valid FMU, fmi2Fatal on refusals
+
+
+def test_build_builds_any_model_folder_and_refuses_what_does_not_apply(tmp_path):
+    import zipfile
+
+    import build_fmu
+    assert {"BistableAbsorber", "DropCarriage"} <= set(build_fmu.available_models())
+    for model in build_fmu.available_models():  # the same layout for every model
+        assert (build_fmu.MODELS_DIR / model / "README.md").is_file(), model
+    path = build_fmu.build(tmp_path / "c.fmu", model="DropCarriage")
+    assert validate_fmu(str(path)) == []
+    assert read_model_description(str(path)).coSimulation.modelIdentifier == "DropCarriage"
+    names = zipfile.ZipFile(path).namelist()
+    assert {"resources/DropCarriage.py", "resources/fmu_base.py", "resources/pythonfmu_fixes.py",
+            "binaries/linux64/DropCarriage.so", "binaries/linux64/DropCarriage_pythonfmu.so"} <= set(names)
+    assert not any("bistable_absorber" in n for n in names)  # only what the model loads
+    with pytest.raises(ValueError, match="unknown: fmu_src/models/ has BistableAbsorber"):
+        build_fmu.build(tmp_path / "x.fmu", model="NoSuchModel")
+    with pytest.raises(ValueError, match=r"\['n_layers'\] do not apply to DropCarriage"):
+        build_fmu.build(tmp_path / "x.fmu", model="DropCarriage", n_layers=5)
+    with pytest.raises(ValueError, match="must end in .fmu"):
+        build_fmu.build(tmp_path / "DropCarriage", model="DropCarriage")
+
+
+def test_build_command_line_help_progress_and_errors(tmp_path, capsys):
+    import build_fmu
+    with pytest.raises(SystemExit):
+        build_fmu.main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for option, default in (("--model", "default BistableAbsorber"), ("--out", "default dist/NAME.fmu"),
+                            ("--n-layers", "default 100"), ("--outputs", "default ke)"),
+                            ("--force-input", "default: no port"), ("--no-warm", "default: warm up"),
+                            ("--no-status-shim", "default: compile the shim"),
+                            ("--quiet", "default: progress on stderr")):
+        assert option in text and default in text, (option, default)
+    assert build_fmu.main(["--model", "DropCarriage", "--n-layers", "5"]) == 2
+    assert "--n-layers does not apply to DropCarriage" in capsys.readouterr().err
+    out = tmp_path / "small.fmu"
+    assert build_fmu.main(["--n-layers", "4", "--outputs", "none", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.strip() == str(out)  # stdout: the path only; progress on stderr
+    for step in ("N = 4, per-layer outputs none", "writing sources", "compiling the status shim",
+                 "warming the numba cache", "done"):
+        assert step in captured.err, (step, captured.err)
+    assert validate_fmu(str(out)) == []

@@ -6,7 +6,8 @@ Each test failed before its fix:
   accepted by fmi2SetFMUstate and the next fmi2DoStep wrote past the integrator's arrays
   ("double free or corruption", SIGSEGV); a state without its parameters was fmi2Fatal
   (KeyError).  Now every key, size, dtype and value is checked against the instance
-  (ChainSimulation.check_state, BistableAbsorber._checked_state): fmi2Error with a message,
+  (ChainSimulation.check_state, fmu_base.SlaveBase._set_fmu_state and
+  BistableAbsorber.check_model_state): fmi2Error with a message,
   the instance unchanged.  These cases run in a subprocess: its exit status counts too;
 * FMI 2.0's call order and communication time were not checked (a doStep back in time, over
   a gap or after fmi2Terminate returned fmi2OK): pythonfmu_fixes.fmi2_checked;
@@ -371,10 +372,27 @@ def test_after_a_discard_only_a_restored_state_steps_on(small):
     f.reset()
 
 
+def _edit_meta(data, **changes):
+    """Serialized FMU state ``data`` with keys of its JSON part replaced (a value, or a
+    function of the old value)."""
+    import io
+    with np.load(io.BytesIO(data)) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(arrays["__meta__"].tobytes())
+    for key, value in changes.items():
+        meta[key] = value(meta[key]) if callable(value) else value
+    arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
 @pytest.fixture(scope="module")
 def carriage(tmp_path_factory):
-    c = cosim.Slave(cosim.build_carriage(tmp_path_factory.mktemp("hostile_carriage")),
-                    "hostile-carriage")
+    import build_fmu
+    path = build_fmu.build(tmp_path_factory.mktemp("hostile_carriage") / "DropCarriage.fmu",
+                           model="DropCarriage")
+    c = cosim.Slave(path, "hostile-carriage")
     _HOSTS.append(c)
     yield c
     c.fmu.freeInstance()
@@ -394,16 +412,20 @@ def test_carriage_follows_the_same_rules(carriage):
     _refused(c, f.setReal, [c.vr["F_striker"]], [1.0], match="F_striker")
     _refused(c, f.setReal, [10 ** 6], [1.0], match="unknown")
     good = c.get_state()
-    bad = dict(json.loads(f.serializeFMUstate(good)), params={"Mc": -1})
+    data = f.serializeFMUstate(good)
     c.free_state(good)
-    state = f.deSerializeFMUstate(json.dumps(bad).encode())
-    _refused(c, f.setFMUstate, state, match="not a state of this FMU")
-    c.free_state(state)
+    # the same .npz + JSON bytes as the absorber's (fmu_base.SlaveBase), checked the same way
+    for params, match in (({"Mc": -1}, "not a state of this FMU"),
+                          (lambda p: {**p, "Mc": -1.0}, "parameter Mc = -1.0 is invalid")):
+        state = f.deSerializeFMUstate(_edit_meta(data, params=params))
+        _refused(c, f.setFMUstate, state, match=match)
+        c.free_state(state)
     f.doStep(currentCommunicationPoint=1e-4, communicationStepSize=1e-4)
     f.terminate()
     _refused(c, f.doStep, currentCommunicationPoint=2e-4, communicationStepSize=1e-4,
              match="'terminated'")
     f.reset()
+    _refused(c, f.setupExperiment, startTime=1.0, stopTime=0.5, match="must be > startTime")
     c.initialised = False
 
 

@@ -1,6 +1,7 @@
 """The FMU hosted by fmpy in a plain Python process: repeated simulate_fmu calls, clean exit.
 
-Two failures of pythonfmu 0.7 hosts, both fixed in fmu_src/BistableAbsorber.py, each checked
+Failures of pythonfmu 0.7 hosts, fixed in fmu_src/pythonfmu_fixes.py for every slave of
+fmu_src/models/ (through fmu_src/fmu_base.py), each checked
 in fresh subprocesses (they are about the whole process, up to its exit):
 
 * repeated ``fmpy.simulate_fmu`` calls in one process: every call extracts the FMU into a new
@@ -118,8 +119,9 @@ def test_twenty_fatal_errors_leave_reference_counts_and_the_process_intact(fmu, 
     if which == "absorber":
         path, args = fmu, ["BistableAbsorber", "eta", "run"]
     else:
-        from harness.cosim import build_carriage
-        path, args = build_carriage(tmp_path), ["DropCarriage", "Mc", "run"]
+        import build_fmu
+        path = build_fmu.build(tmp_path / "DropCarriage.fmu", model="DropCarriage")
+        args = ["DropCarriage", "Mc", "run"]
     proc = subprocess.run([sys.executable, "-c", ERRORS, str(path), *args], capture_output=True,
                           text=True, timeout=300, cwd=str(tmp_path))
     assert proc.returncode == 0, f"exit status {proc.returncode}\n{(proc.stdout + proc.stderr)[-3000:]}"

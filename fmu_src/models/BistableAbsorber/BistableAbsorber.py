@@ -1,0 +1,363 @@
+"""BistableAbsorber: the paper's bistable chain as an FMI 2.0 Co-Simulation slave (pythonfmu).
+
+This class only declares variables and maps the FMI lifecycle onto
+``bistable_absorber.simulation.ChainSimulation``; the numerics live in the core package,
+which the FMU bundles in its resources, and the FMI plumbing and pythonfmu 0.7's workarounds
+in fmu_base.SlaveBase (fmu_src/fmu_base.py).
+
+When inputs are read: M and V are read once, at fmi2ExitInitializationMode (the instant of
+impact). A later fmi2SetReal that changes either is rejected: the value in use is kept, and
+a warning is logged naming the value that was refused. Parameters (fixed) likewise may only
+change before initialisation ends. fmi2Reset brings back a fresh instance. A saved state is
+checked against this instance before it is restored (check_model_state,
+ChainSimulation.check_state).
+
+Communication steps: the integrator chooses its own steps and never clips them at
+communication points; values at a communication point come from the 7th-order dense output
+and the running maximum is tracked inside the step loop, so results do not depend on the
+communication step size.
+"""
+import json
+import math
+import numbers
+import sys
+from pathlib import Path
+
+import numpy as np
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Initial
+
+
+def _load_base():
+    """fmu_base.py, beside this file in the FMU and in fmu_src/ in the source tree, imported
+    under a name keyed by its content (fmu_base.load_by_content says why)."""
+    import hashlib
+    import importlib.util
+    here = Path(__file__).resolve().parent
+    path = next(p for p in (here / "fmu_base.py", here.parent.parent / "fmu_base.py") if p.exists())
+    name = "fmu_base_" + hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, path)
+        sys.modules[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules[name])
+    return sys.modules[name]
+
+
+# pythonfmu runs this file twice; the second run reuses what the import loaded (fmu_base)
+_base = globals().get("_base") or _load_base()
+_core = globals().get("_core") or _base.load_package(__file__, "bistable_absorber")
+_params_mod = sys.modules[_core.__name__ + ".parameters"]
+_sim_mod = sys.modules[_core.__name__ + ".simulation"]
+ChainParameters = _params_mod.ChainParameters
+ChainSimulation = _sim_mod.ChainSimulation
+IntegrationError = _sim_mod.IntegrationError
+DEFAULT_RTOL = _sim_mod.DEFAULT_RTOL
+state_size = sys.modules[_core.__name__ + ".equations"].state_size
+CP, OUT, FIXED = _base.CP, _base.OUT, _base.FIXED
+
+MATERIAL_CODES = {0: "bistable", 1: "linear"}
+
+
+def _load_scene(resources):
+    """The build-time scene (scene.json in the resources): N and which outputs exist."""
+    scene = {"n_layers": 100, "ke_per_layer": True, "strain_per_layer": False,
+             "ke_max_per_layer": False, "force_input": False}
+    if resources:
+        path = Path(resources) / "scene.json"
+        if path.exists():
+            scene.update(json.loads(path.read_text()))
+    return scene
+
+
+class BistableAbsorber(_base.SlaveBase):
+    description = ("Bistable-metamaterial impact absorber: a chain of N masses joined by cubic "
+                   "bistable springs with intersite damping, a wall, and a rigid impactor behind "
+                   "a Hertz contact (Fancher et al.; MODEL.md)")
+
+    # parameters and inputs (a saved state holds all of them; F_ext also without its port)
+    SAVED_VALUES = ("material", "eta", "b1", "b2", "b3", "k_lin", "m", "K_c", "a", "tolerance",
+                    "M", "V", "F_ext")
+    STATE_KEYS = ("n_layers", "tolerance_set", "t_start", "rtol", "t_stop", "t_now", "sim")
+    STATE_ARRAYS = ("sim",)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.scene = _load_scene(self.resources)
+        n = self.n_layers = int(self.scene["n_layers"])
+        defaults = ChainParameters(n_layers=n)
+        self._defaults = defaults
+        self.default_experiment = DefaultExperiment(
+            start_time=0.0, stop_time=defaults.T_s_s, step_size=defaults.T_s_s / 1000,
+            tolerance=DEFAULT_RTOL)
+        # parameters and inputs
+        self.material = 0
+        self.eta = defaults.eta_Ns_per_m
+        self.b1, self.b2, self.b3 = defaults.b1_N_per_m, defaults.b2_N_per_m2, defaults.b3_N_per_m3
+        self.k_lin = defaults.k_lin_N_per_m
+        self.m = defaults.m_kg
+        self.K_c = defaults.K_c_N_per_m1p5
+        self.a = defaults.a_m
+        self.tolerance = DEFAULT_RTOL
+        self.M = defaults.M0_kg
+        self.V = defaults.V0_m_per_s
+        self.F_ext = 0.0
+        self._tolerance_set = False
+        self._sim = None
+        self._t_start = 0.0
+        self._out = None
+        self._register_all()
+
+    # -- variables ------------------------------------------------------------------
+    def _register_all(self):
+        n = self.n_layers
+        self.add_parameter(
+            "material", None, "0 = bistable (the paper's cubic fit F_L), 1 = linear control (k_lin u)",
+            integer=True)
+        for name, unit, desc in (
+            ("eta", "N.s/m", "intersite damping (paper: 0 undamped, 0.164 damped)"),
+            ("b1", "N/m", "linear coefficient of F_L(u) = b3 u^3 + b2 u^2 + b1 u"),
+            ("b2", "N/m2", "quadratic coefficient of F_L"),
+            ("b3", "N/m3", "cubic coefficient of F_L"),
+            ("k_lin", "N/m", "stiffness of the linear control material (default 1.77 b1)"),
+            ("m", "kg", "layer mass"),
+            ("K_c", "N/m1.5", "Hertz contact constant: force K_c [d]_+^{3/2}"),
+            ("a", "m", "cell length (scales the strain outputs only)"),
+            ("tolerance", "1", "relative tolerance of the integrator, in (0, 1); "
+                               "fmi2SetupExperiment's tolerance is used unless this is set"),
+        ):
+            self.add_parameter(name, unit, desc)
+        self.add_input("M", "kg", "impactor mass (read at initialisation)",
+                       setter=lambda v: self._set_impact("M", v))
+        self.add_input("V", "m/s", "impact speed toward the wall (read at initialisation)",
+                       setter=lambda v: self._set_impact("V", v))
+        if self.scene["force_input"]:
+            self.add_input("F_ext", "N", "external force on the impactor, positive away from the "
+                           "wall (held constant over each communication step; a push toward the "
+                           "wall is negative)")
+        self.add_integer("N", "number of layers (chosen at build time)", CP, FIXED,
+                         getter=lambda: n)
+        for name, unit, desc, fn in (
+            ("M0", "kg", "nominal impactor mass 2 PE / V0^2", lambda: self._chain().M0_kg),
+            ("V0", "m/s", "nominal impact velocity 2 c0 |eps0|", lambda: self._chain().V0_m_per_s),
+            ("tau_l", "s", "linear transit time N sqrt(m/b1)", lambda: self._chain().tau_l_s),
+            ("T_s", "s", "the paper's duration 1.2 tau_l", lambda: self._chain().T_s_s),
+        ):
+            self.add_real(name, unit, desc, CP, FIXED, getter=fn, initial=Fmi2Initial.calculated)
+        outputs = [
+            ("KE_mid", "J", f"kinetic energy of layer N/2 = {n // 2}", lambda: self._o("ke")[n // 2 - 1]),
+            ("KE_mid_max", "J", "running continuous-time maximum of KE_mid", lambda: self._o("ke_mid_max")),
+            ("t_KE_mid_max", "s", "time of KE_mid_max", lambda: self._o("t_ke_mid_max")),
+            ("KE_impactor", "J", "kinetic energy of the impactor", lambda: self._o("ke")[n]),
+            ("y_impactor", "m", "impactor displacement (positive away from the wall)", lambda: self._o("x")[n]),
+            ("v_impactor", "m/s", "impactor velocity (negative toward the wall)", lambda: self._o("x")[2 * n + 1]),
+            ("contact_force", "N", "Hertz contact force K_c [d]_+^{3/2}", lambda: self._o("fc")),
+            ("contact_overlap", "m", "overlap d = y_N - y_impactor (contact if > 0)", lambda: self._o("d")),
+            ("E_kinetic", "J", "kinetic energy of layers and impactor", lambda: self._o("ek")),
+            ("E_spring", "J", "energy stored in the layer springs", lambda: self._o("es")),
+            ("E_contact", "J", "energy stored in the contact, 2/5 K_c d^{5/2}", lambda: self._o("ec")),
+            ("E_dissipated", "J", "energy dissipated by the dashpots", lambda: self._o("ed")),
+            ("W_external", "J", "work done on the impactor by F_ext (0 without the force port)",
+             lambda: self._o("ew")),
+            ("energy_error", "1", "largest relative departure of the energy balance over the "
+                                  "integrator's completed steps", lambda: self._o("eerr")),
+        ]
+        for name, unit, desc, fn in outputs:
+            self.add_output(name, unit, desc, fn)
+        if self.scene["ke_per_layer"]:
+            for i in range(n):
+                self.add_output(f"KE[{i + 1}]", "J", f"kinetic energy of layer {i + 1} (1 = at the wall)",
+                                lambda i=i: self._o("ke")[i])
+        if self.scene["ke_max_per_layer"]:
+            for i in range(n):
+                self.add_output(f"KE_max[{i + 1}]", "J", f"running maximum of KE[{i + 1}]",
+                                lambda i=i: self._o("ke_max")[i])
+        if self.scene["strain_per_layer"]:
+            for i in range(n):
+                self.add_output(f"strain[{i + 1}]", "1", f"strain u_{i + 1} / a of spring {i + 1}",
+                                lambda i=i: self._o("strain")[i])
+        self.add_integer("solver_steps", "accepted integrator steps so far", OUT, _base.DISCRETE,
+                         getter=lambda: int(self._sim.stats["n_accepted"]) if self._sim else 0)
+
+    # -- values -----------------------------------------------------------------------
+    def check_value(self, name, value):
+        """``value`` for parameter or input ``name`` (material: int, else float) if it is
+        valid; ValueError naming the value and the valid range otherwise."""
+        if name == "material":
+            if (isinstance(value, bool) or not isinstance(value, numbers.Real)
+                    or value not in MATERIAL_CODES):
+                raise ValueError(f"material = {value!r} is invalid: use 0 (bistable) or 1 (linear)")
+            return int(value)
+        what = "input F_ext [N]" if name == "F_ext" else f"parameter {name}"
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise ValueError(f"{what} = {value!r} is invalid: must be a finite number")
+        value = float(value)
+        if name == "M":
+            _sim_mod.validate_impact(value, 0.0)
+        elif name == "V":
+            _sim_mod.validate_impact(1.0, value)
+        elif not math.isfinite(value):
+            raise ValueError(f"{what} = {value!r} is invalid: must be a finite number")
+        elif name == "tolerance":
+            _sim_mod.validate_rtol(value)
+        elif name == "eta" and value < 0:
+            raise ValueError(f"eta = {value!r} is invalid: must be >= 0")
+        elif name not in ("b2", "eta", "F_ext") and value <= 0:
+            raise ValueError(f"parameter {name} = {value!r} is invalid: must be > 0")
+        return value
+
+    def check_tolerance(self, tolerance):
+        _sim_mod.validate_rtol(tolerance)
+
+    def value_in_use(self, name):
+        # the tolerance in use is the run's (fmi2SetupExperiment's unless `tolerance` was set)
+        return self._sim.rtol if name == "tolerance" else getattr(self, name)
+
+    def parameter_changed(self, name):
+        if name == "tolerance":
+            self._tolerance_set = True
+
+    def _set_impact(self, name, value):
+        value = float(value)
+        if not self.initialised:
+            setattr(self, name, self.check_value(name, value))
+        elif value != getattr(self, name):
+            self.warn(f"input {name} = {value!r} refused: {name} is read once, at the instant of "
+                      f"impact (initialisation); the run keeps {name} = {getattr(self, name)!r}. "
+                      "Use fmi2Reset to start a new impact.")
+
+    # -- lifecycle ----------------------------------------------------------------------
+    def _chain(self, values=None):
+        v = values or {k: getattr(self, k) for k in self.SAVED_VALUES}
+        return ChainParameters(b1_N_per_m=v["b1"], b2_N_per_m2=v["b2"], b3_N_per_m3=v["b3"],
+                               k_lin_N_per_m=v["k_lin"], m_kg=v["m"], K_c_N_per_m1p5=v["K_c"],
+                               a_m=v["a"], eta_Ns_per_m=v["eta"], n_layers=self.n_layers)
+
+    def exit_initialization_mode(self):
+        # A ValueError here names the bad value: fmi2Error (pythonfmu_fixes.refused_input_flag),
+        # and so does any numerical failure in setting up the run; the instance stays in
+        # initialization mode.
+        rtol = self.tolerance
+        if not self._tolerance_set and self._setup["tolerance"] is not None:
+            rtol = float(self._setup["tolerance"])
+        stop = self._setup["stop"]
+        t_stop = math.inf if stop is None else float(stop) - self._setup["start"]
+        try:
+            sim = self._make_sim(rtol, t_stop)
+        except (ArithmeticError, ValueError) as exc:
+            raise ValueError(f"fmi2ExitInitializationMode: the run cannot start "
+                             f"({type(exc).__name__}: {exc})") from None
+        self._sim, self._t_start = sim, self._setup["start"]
+        self._mark_outputs(0.0)
+
+    def _make_sim(self, rtol, t_stop, values=None):
+        v = values or {k: getattr(self, k) for k in self.SAVED_VALUES}
+        sim = ChainSimulation(self._chain(v), MATERIAL_CODES[v["material"]], v["M"], v["V"],
+                              rtol=rtol, t_stop_s=t_stop,
+                              track="all" if self.scene["ke_max_per_layer"] else "mid")
+        # an input that changes at communication points needs steps that end there
+        sim.clip_steps = bool(self.scene["force_input"])
+        return sim
+
+    def do_step(self, current_time, step_size):
+        # the call order, the time and the step size are checked before (fmi2_checked)
+        sim = self._sim
+        t_target = current_time + step_size - self._t_start
+        if t_target > sim.t_stop * (1 + 1e-12) + 1e-300:
+            return self.discard(f"fmi2DoStep: t = {current_time + step_size!r} is past stopTime "
+                                f"({sim.t_stop + self._t_start!r}): step discarded")
+        try:
+            if self.scene["force_input"]:
+                sim.set_external_force(self.F_ext)
+            sim.advance_to(min(t_target, sim.t_stop))
+        except IntegrationError as exc:
+            return self.discard(str(exc))
+        self._mark_outputs(min(t_target, sim.t_stop))
+        return True
+
+    def _mark_outputs(self, t):
+        """Outputs at t are computed on the first fmi2Get after the step (a master that
+        reads rarely pays nothing per step)."""
+        self._out = None
+        self._t_now = t
+
+    def _update_outputs(self, t):
+        sim = self._sim
+        n = self.n_layers
+        x = sim.state_at(t)
+        masses = sim._masses
+        ke = 0.5 * masses * x[n + 1:2 * n + 2] ** 2
+        e = sim.energies(x)
+        d = x[n - 1] - x[n]
+        ke_mid_max, t_mid_max = sim.ke_max_until(t, sim.mid - 1)
+        out = {"x": x, "ke": ke, "ke_mid_max": ke_mid_max, "t_ke_mid_max": t_mid_max + self._t_start,
+               "d": d, "fc": self.K_c * d ** 1.5 if d > 0 else 0.0,
+               "ek": e["kinetic"], "es": e["spring"], "ec": e["contact"], "ed": e["dissipated"],
+               "ew": e["external_work"], "eerr": sim.energy_error_max}
+        if self.scene["strain_per_layer"]:
+            out["strain"] = np.diff(x[:n], prepend=0.0) / self.a
+        if self.scene["ke_max_per_layer"]:
+            out["ke_max"] = np.array([sim.ke_max_until(t, b)[0] for b in range(n)])
+        self._out = out
+        self._t_now = t
+
+    def _o(self, key):
+        if self._out is None and self._sim is not None:
+            self._update_outputs(self._t_now)
+        if self._out is None:  # before initialisation: the instant of impact
+            n = self.n_layers
+            x = np.zeros(state_size(n))
+            x[2 * n + 1] = -self.V
+            ke = np.zeros(n + 1)
+            ke[n] = 0.5 * self.M * self.V ** 2
+            early = {"x": x, "ke": ke, "ke_mid_max": 0.0, "t_ke_mid_max": 0.0, "d": 0.0, "fc": 0.0,
+                     "ek": ke[n], "es": 0.0, "ec": 0.0, "ed": 0.0, "ew": 0.0, "eerr": 0.0,
+                     "strain": np.zeros(n), "ke_max": ke[:n]}
+            return early[key]
+        return self._out[key]
+
+    # -- complete state (rollback by a master) ---------------------------------------------
+    def get_model_state(self):
+        sim = self._sim
+        return {"n_layers": self.n_layers, "tolerance_set": self._tolerance_set,
+                "t_start": self._t_start,
+                "rtol": None if sim is None else sim.rtol,
+                "t_stop": None if sim is None else sim.t_stop,
+                "t_now": None if sim is None else self._t_now,
+                "sim": None if sim is None else sim.get_state()}
+
+    def check_model_state(self, state, values, started):
+        """(tolerance_set, t_start, the simulation or None, t_now), checked against this
+        instance: its N, its scene, the integrator's arrays (ChainSimulation.check_state)."""
+        if state["n_layers"] != self.n_layers:
+            raise ValueError(f"the state is of an FMU with N = {state['n_layers']!r} layers; this "
+                             f"one has N = {self.n_layers}")
+        if not isinstance(state["tolerance_set"], bool):
+            raise ValueError(f"saved tolerance_set {state['tolerance_set']!r} is not a bool")
+        rest = (state["tolerance_set"], _base.fixes.finite_value(state["t_start"], "saved t_start"))
+        if started != (state["sim"] is not None):
+            raise ValueError(f"FMI state {state['fmi2']['state']!r} does not fit a state "
+                             f"{'without' if started else 'with'} a running simulation")
+        if not started:
+            if any(state[k] is not None for k in ("rtol", "t_stop", "t_now")):
+                raise ValueError("rtol, t_stop and t_now must be empty before initialisation")
+            return rest + (None, None)
+        _sim_mod.validate_rtol(state["rtol"])
+        t_now = _base.fixes.finite_value(state["t_now"], "saved t_now")
+        t_stop = state["t_stop"]  # inf: no stop time; ChainSimulation checks the rest
+        if isinstance(t_stop, bool) or not isinstance(t_stop, numbers.Real):
+            raise ValueError(f"saved t_stop = {t_stop!r} is not a number")
+        sim = self._make_sim(float(state["rtol"]), float(t_stop), values)
+        sim.set_state(state["sim"])  # ChainSimulation.check_state: sizes, dtypes, values
+        if not sim.t_old - 1e-15 * max(1.0, sim.t) <= t_now <= sim.t:
+            raise ValueError(f"saved t_now = {t_now!r} is outside the integrator's last step "
+                             f"[{sim.t_old!r}, {sim.t!r}]")
+        return rest + (sim, t_now)
+
+    def restore_model_state(self, checked):
+        self._tolerance_set, self._t_start, sim, t_now = checked
+        self._sim, self._out = sim, None
+        if sim is not None:
+            self._mark_outputs(t_now)
+
+
+BistableAbsorber = _base.end_of_slave_file(BistableAbsorber, globals(), locals(), _core)

@@ -1,0 +1,85 @@
+"""The co-simulation's figures: error against the step, and the histories of one run."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from .scenario import Scenario
+from .study import QUANTITIES, SCHEMES
+
+
+def plot_error_vs_step(study: dict, path: str | Path, target: float = 1e-3) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.3), sharey=True)
+    titles = {"peak_contact_force": "peak contact force", "ke_mid_max": "max KE at layer N/2"}
+    colours = dict(zip((s[0] for s in SCHEMES), ("C0", "C1", "C2")))
+    top = 10.0
+    shift = dict(zip(colours, (0.9, 1.0, 1.1)))   # unstable markers side by side
+    for ax, q in zip(axes, QUANTITIES):
+        for label in colours:
+            rows = sorted((r for r in study["rows"] if r["scheme"] == label), key=lambda r: r["H"])
+            ok = [r for r in rows if not r["unstable"]]
+            ax.loglog([r["H"] for r in ok], [max(abs(r[f"rel_err_{q}"]), 1e-12) for r in ok],
+                      "o-", color=colours[label], label=label, ms=4)
+            bad = [r for r in rows if r["unstable"]]
+            if bad:
+                ax.loglog([r["H"] * shift[label] for r in bad], [top] * len(bad), "x", color=colours[label],
+                          ms=9, mew=2)
+        hs = sorted({r["H"] for r in study["rows"]})
+        ax.axhline(target, color="k", lw=0.8, ls="--")
+        ax.text(hs[0], target * 1.25, f"{target:g}", fontsize=8)
+        ax.axhline(top, color="r", lw=0.5, ls=":")
+        ax.text(hs[0], top * 1.25, "x: unstable (diverged or energy created)", fontsize=8,
+                color="r")
+        ax.set_xlabel("communication step H [s]")
+        ax.set_title(f"relative error of the {titles[q]}")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("|co-simulation / monolithic - 1|")
+    axes[0].set_ylim(1e-5, 60)
+    axes[0].legend(fontsize=8, loc="lower right")
+    sc = study["scenario"]
+    fig.suptitle(f"absorber FMU + carriage FMU vs one monolithic ODE (SciPy DOP853, rtol "
+                 f"{study['reference']['rtol']:g}): M = {sc['M']:g} kg, Mc = {sc['Mc']:g} kg, "
+                 f"V = {sc['V']:.3g} m/s, k_s = {sc['k_s']:g} N/m, c_s = {sc['c_s']:g} N s/m, "
+                 f"N = {sc['n_layers']}, {sc['material']}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def plot_histories(sc: Scenario, cosim_run: dict, ref: dict, path: str | Path) -> Path:
+    """Striker and carriage motion, interface force and contact force: both solutions."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    s, r = cosim_run["series"], ref["series"]
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    ms = 1e3
+    axes[0].plot(r["t"] * ms, r["y_striker"] * ms, "k-", lw=1, label="striker, monolithic")
+    axes[0].plot(r["t"] * ms, r["y_carriage"] * ms, "k--", lw=1, label="carriage, monolithic")
+    axes[0].plot(s["t"] * ms, s["y_striker"] * ms, "C0:", lw=2, label="striker, co-simulation")
+    axes[0].plot(s["t"] * ms, s["y_carriage"] * ms, "C1:", lw=2, label="carriage, co-simulation")
+    axes[0].set_ylabel("displacement [mm]")
+    axes[0].legend(fontsize=8)
+    axes[1].plot(r["t"] * ms, r["F_suspension"] - sc.M * sc.g, "k-", lw=1, label="monolithic")
+    axes[1].plot(s["t"] * ms, s["F_ext"], "C0:", lw=2, label="co-simulation (F_ext held)")
+    axes[1].set_ylabel("force on striker\nfrom outside [N]")
+    axes[1].legend(fontsize=8)
+    axes[2].plot(r["t"] * ms, r["contact_force"], "k-", lw=1, label="monolithic")
+    axes[2].plot(s["t_sample"] * ms, s["contact_force_sample"], "C0:", lw=1.5,
+                 label="co-simulation (sampled)")
+    axes[2].set_ylabel("contact force [N]")
+    axes[2].set_xlabel("t [ms]")
+    axes[2].legend(fontsize=8)
+    fig.suptitle(f"{cosim_run['method']} co-simulation, H = {cosim_run['H']:g} s", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
