@@ -1,7 +1,7 @@
 """The paper's figures from our sweeps and histories.
 
     python -m harness figures [--sweeps out] [--out out/figures]
-    python -m harness figures --sweeps docs/sweeps --out docs/figures   # the committed figures
+    python -m harness figures --sweeps docs/results/sweeps --out docs/results/figures   # the committed figures
 
 Reads the sweeps from SWEEPS (default out, where `python -m harness sweep` writes them) and
 refuses, before writing anything, if either sweep.csv is missing.
@@ -318,7 +318,7 @@ def make_figures(out: str | Path, sweeps: str | Path = "out", undamped_csv=None,
         if not path.is_file():
             raise FileNotFoundError(
                 f"sweep results {path} do not exist: make them with `python -m harness sweep "
-                f"--damping {damping} --out {path.parent}`, or give --sweeps docs/sweeps (the "
+                f"--damping {damping} --out {path.parent}`, or give --sweeps docs/results/sweeps (the "
                 "committed sweeps)")
     out = ensure_writable_dir(out)
     rows = {damping: read_csv(path) for damping, path in csvs.items()}
@@ -383,10 +383,10 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("figures", help="the paper's Fig. 2-5 from our sweeps and histories",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="out/figures",
-                   help="output folder (default out/figures; the committed ones: docs/figures)")
+                   help="output folder (default out/figures; the committed ones: docs/results/figures)")
     p.add_argument("--sweeps", default="out",
                    help="folder holding sweep_undamped/ and sweep_damped/ (default out, where "
-                        "`sweep` writes; the committed ones: docs/sweeps)")
+                        "`sweep` writes; the committed ones: docs/results/sweeps)")
     p.add_argument("--undamped", default=None, help="undamped sweep.csv (overrides --sweeps)")
     p.add_argument("--damped", default=None, help="damped sweep.csv (overrides --sweeps)")
     p.add_argument("--rtol", type=float, default=1e-12, help="tolerance of the history runs (default 1e-12)")

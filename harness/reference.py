@@ -1,6 +1,6 @@
 """Independent reference solver for the bistable impact chain, built on scipy's solve_ivp.
 
-It is written straight from /work/shared/MODEL.md and imports nothing from the project, so that
+It is written straight from the model document (docs/model.md) and imports nothing from the project, so that
 the project's numba core can be checked against it.
 
 Model (SI units). Wall (layer 0, fixed) - layers 1..N (mass m) - Hertz contact - impactor

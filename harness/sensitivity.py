@@ -90,7 +90,7 @@ def to_markdown(rows) -> str:
     lines += ["", "### Ensemble spread (V * (1 + k 1e-9), k = -3..3) against rtol, and the KE "
               f"ratio over M, V within ± U ({SAMPLES} samples, each converged)", "",
               "| cell | " + " | ".join(f"spread at {r}" for r in er) + " | "
-              + " | ".join(f"±{u:g}: median [p10, p90]" for u in rows[0]["local"]) + " |",
+              + " | ".join(f"±{u}: median [p10, p90]" for u in rows[0]["local"]) + " |",
               "|" + "---|" * (len(er) + len(rows[0]["local"]) + 1)]
     for row in rows:
         sp = " | ".join(f"{v:.1e}" for v in row["ensemble_spread_by_rtol"].values())

@@ -313,7 +313,7 @@ def register(subparsers) -> None:
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sweeps", default="out", help="folder with sweep_undamped/, sweep_damped/ "
                    "(and optionally sweep_*_ode45/) (default out)")
-    p.add_argument("--out", default="docs", help="folder for table.md, table.csv (default docs)")
+    p.add_argument("--out", default="out", help="folder for table.md, table.csv, table.json (default out; the committed ones: docs/results)")
     p.add_argument("--backend", choices=("fmu", "core", "reference"), default="fmu",
                    help="backend for cells the sweeps lack (default fmu)")
     p.add_argument("--ensemble", type=int, default=DEFAULT_ENSEMBLE, help="ensemble half-width (default 3)")

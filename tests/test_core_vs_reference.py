@@ -1,10 +1,10 @@
 """The compiled core against the independent solve_ivp reference (harness/reference.py).
 
-Both integrate the same chain (MODEL.md) with DOP853 and both end their steps where the
+Both integrate the same chain (docs/model.md) with DOP853 and both end their steps where the
 contact opens or closes, but the code is separate: the core's right-hand side, step control,
 contact-crossing and peak finding are numba code in fmu_src/; the reference is scipy's
 solve_ivp restarted at every contact change, with its own right-hand side and parameters (it
-takes its defaults from MODEL.md, not from the core). So agreement to 1e-6 in max KE at layer
+takes its defaults from docs/model.md, not from the core). So agreement to 1e-6 in max KE at layer
 N/2 means both implement the same physics: any real difference in either (a sign, a factor, a
 missed contact, a wrong peak) moves the result by far more than 1e-6.
 

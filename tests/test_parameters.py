@@ -1,4 +1,4 @@
-"""Derived nominal quantities against MODEL.md's values, and parameter validation."""
+"""Derived nominal quantities against docs/model.md's values, and parameter validation."""
 import math
 
 import pytest
@@ -37,7 +37,7 @@ def test_times_and_speeds():
     p = UNDAMPED
     assert rel(p.c0_m_per_s, 0.010 * math.sqrt(2.257e4 / 0.011)) < 1e-15
     assert rel(p.tau_l_s, 100 * math.sqrt(0.011 / 2.257e4)) < 1e-15
-    assert rel(p.T_s_s, 0.0838) < 1e-3  # MODEL.md quotes 0.0838 s
+    assert rel(p.T_s_s, 0.0838) < 1e-3  # docs/model.md quotes 0.0838 s
     assert rel(p.k_lin_N_per_m, 1.77 * 2.257e4) < 1e-15
     assert rel(p.M0_kg / p.m_kg, 17.07) < 1e-3
 

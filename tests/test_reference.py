@@ -9,7 +9,7 @@ from harness.reference import _Chain, reference_ke_ratio, simulate_reference
 M_KG = 0.011                    # layer mass
 B1 = 2.257e4
 K_C = 8.51e8
-M0, V0 = 0.18778985, 3.5900709  # nominal impact condition (MODEL.md)
+M0, V0 = 0.18778985, 3.5900709  # nominal impact condition (docs/model.md)
 
 
 def test_zero_velocity_stays_at_rest():

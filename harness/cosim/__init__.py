@@ -20,7 +20,7 @@ One module per job:
 * ``scenario``: ``Scenario``, the example's parameters (one place);
 * ``system_ode``: ``monolithic``, the same system as ONE ODE, integrated by SciPy's solve_ivp
   (DOP853, tight tolerance, contact changes located by terminal events). Its right-hand side
-  is written there from MODEL.md and imports none of the absorber core's equations: it is an
+  is written there from docs/model.md and imports none of the absorber core's equations: it is an
   independent check;
 * ``fmus``: ``build_absorber``, ``build_carriage``, ``build_fmus`` (through build_fmu.build);
 * ``master``: ``CoSimulation``, a fixed-step master on harness/host.py (Jacobi or
@@ -28,7 +28,7 @@ One module per job:
   when a step is discarded or, optionally, when the interface force jumps too much; the peak
   contact force refined to its continuous-time maximum by replay);
 * ``study``: ``error_vs_step``, ``recommend_step``, ``compare``: the error-vs-step study behind
-  docs/figures/cosim_error_vs_step.png;
+  docs/results/figures/cosim_error_vs_step.png;
 * ``plots``: its figures;
 * ``command``: the ``cosim`` sub-command of ``python -m harness`` (``register``).
 """

@@ -3,7 +3,7 @@
     wall - chain (N layers) - Hertz contact - striker (M) - suspension (k_s, c_s) - carriage (Mc)
 
 This is an independent check of the co-simulation, so its physics is deliberately kept apart
-from the absorber's core: the right-hand side below is written here, from MODEL.md, and this
+from the absorber's core: the right-hand side below is written here, from docs/model.md, and this
 module imports none of the core's equations (bistable_absorber.equations, .dop853,
 .simulation) and neither FMU. It takes only the parameter *values* (b1, b2, b3, K_c, m, eta,
 k_lin) from the scenario's ChainParameters. Do not replace it with calls into the core: a
@@ -24,7 +24,7 @@ from .scenario import Scenario
 
 
 class _System:
-    """RHS of  wall - N layers - contact - striker - suspension - carriage  (MODEL.md).
+    """RHS of  wall - N layers - contact - striker - suspension - carriage  (docs/model.md).
 
     State z = [y_1..y_N, y_s, y_c, v_1..v_N, v_s, v_c]. Links: spring j (1..N) joins body j-1
     and j (body 0 = wall), tension F(u_j) + eta u'_j; link N+1 is the contact, tension
