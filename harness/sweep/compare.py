@@ -45,6 +45,11 @@ def compare_sweeps(a_dir, b_dir, tol: float = DEFAULT_TARGET, quality_dir=None) 
                       "rel_diff": d, "spread": spread, "within_tol": within_tol,
                       "within_spread": within_spread, "agree": within_tol or within_spread,
                       "quality_convergence": conv,
+                      "quality_rtol": qrow.get("rtol", float("nan")),
+                      # the quality sweep certified this cell only at a tighter tolerance than
+                      # the one compared: a difference here is under-resolution of a and b
+                      "needs_tighter": bool(q) and qrow.get("rtol", 0.0) < min(
+                          ra.get("rtol", math.inf), rb.get("rtol", math.inf)),
                       "quality_flag": qrow.get("flag", "") if q else ""})
     diffs = np.array([c["rel_diff"] for c in cells], dtype=float)
     fin = diffs[np.isfinite(diffs)]
@@ -60,6 +65,7 @@ def compare_sweeps(a_dir, b_dir, tol: float = DEFAULT_TARGET, quality_dir=None) 
         "median_rel_diff": float(np.median(fin)) if fin.size else None,
         "disagree": [c for c in cells if not c["agree"]],
         "n_disagree_flagged": sum(1 for c in cells if not c["agree"] and c["quality_flag"]),
+        "n_disagree_needs_tighter": sum(1 for c in cells if not c["agree"] and c["needs_tighter"]),
         "wall_a": ja.get("timing", {}).get("wall_s_total"),
         "wall_b": jb.get("timing", {}).get("wall_s_total"),
         "sims_a": ja.get("timing", {}).get("simulations_this_run"),
@@ -78,13 +84,16 @@ def format_compare(cmp: dict) -> str:
              f"  relative difference: median {cmp['median_rel_diff']:.2g}, max {cmp['max_rel_diff']:.2g}"]
     if cmp["quality"] and cmp["disagree"]:
         lines.append(f"  of the disagreeing cells, {cmp['n_disagree_flagged']} are flagged "
-                     f"(not converged) in {cmp['quality']}")
+                     f"(not converged) in {cmp['quality']}, and "
+                     f"{cmp['n_disagree_needs_tighter']} converge there only at a tighter rtol "
+                     "than the one compared")
     for c in cmp["disagree"][:20]:
         extra = ""
         if cmp["quality"]:
             qc = c.get("quality_convergence", float("nan"))
             extra = (f", convergence {qc:.2g}" if math.isfinite(qc) else "") + (
-                ", flagged" if c.get("quality_flag") else "")
+                ", flagged" if c.get("quality_flag") else "") + (
+                f", needs rtol {c['quality_rtol']:g}" if c.get("needs_tighter") else "")
         lines.append(f"    (10^{c['log10_mass_ratio']:g}, 10^{c['log10_velocity_ratio']:g}): "
                      f"{c['ke_ratio_a']:.6g} vs {c['ke_ratio_b']:.6g}, diff {c['rel_diff']:.2g}, "
                      f"spread {c['spread']:.2g}{extra}")
