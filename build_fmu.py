@@ -5,6 +5,13 @@ fmu_base.SlaveBase) and a README.md.  The FMU bundles the slave with the shared 
 the model folders: fmu_src/fmu_base.py, fmu_src/pythonfmu_fixes.py and, as the FMU's Linux
 binary, the status shim compiled from fmu_src/status_shim/ (refused input gives fmi2Error).
 
+Every FMU also carries ``resources/python_env.json`` (the building interpreter: the status shim
+starts that Python in a host process that has none; ``BISTABLE_ABSORBER_PYTHON`` names another),
+``documentation/index.html`` (what it is, its variables with units and causality, the coupling
+recipe, the Python it needs) and ``documentation/<model>_ref.csv`` (the default experiment's
+outputs, run through fmpy at build time), all written from the built modelDescription and the
+same build (fmu_src/fmu_docs.py).
+
 The default is the absorber in the paper's scene: N = 100 layers with the kinetic energy of
 every layer as an output (dist/BistableAbsorber.fmu).  A scene models only what it needs: a
 sweep FMU can drop the per-layer outputs (--outputs none) and keep the scalar ones (KE at N/2,
@@ -19,10 +26,12 @@ From Python: ``build(out, model="BistableAbsorber", **options)`` returns the FMU
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 import tempfile
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +41,10 @@ MODELS_DIR = SRC / "models"
 #: bundled into every FMU, beside the slave file in resources/
 SHARED = ("fmu_base.py", "pythonfmu_fixes.py")
 SHIM_SOURCE = SRC / "status_shim" / "fmi2_status_shim.c"
+#: the shim's environment probe: bundled into resources/, run by the build (python_env.json)
+#: and by the shim for BISTABLE_ABSORBER_PYTHON
+ENV_PROBE = SRC / "status_shim" / "python_env.py"
+ENV_RECORD = "python_env.json"
 DEFAULT_MODEL = "BistableAbsorber"
 MODEL_IDENTIFIER = DEFAULT_MODEL  # the default of add_status_shim (callers pass their own)
 #: the FMI model options of every FMU (what SlaveBase implements)
@@ -55,6 +68,11 @@ class ModelBuild:
     warm_output: str | None = None
     #: options -> a few words for the progress messages
     summary: object = None
+    #: the modules the slave imports from the Python it runs in (checked by the status shim
+    #: before pythonfmu's library loads the slave; pythonfmu itself is bundled)
+    requires: tuple = ("numpy",)
+    #: options -> HTML for documentation/index.html: how to use the model in a system
+    notes: object = None
 
 
 def _absorber_resources(n_layers, outputs, force_input):
@@ -84,9 +102,22 @@ MODELS = {
     "BistableAbsorber": ModelBuild(
         bundle=("bistable_absorber",),
         options={"n_layers": 100, "outputs": ("ke",), "force_input": False},
-        check=_absorber_options, resources=_absorber_resources, warm_output="KE_mid_max", summary=_absorber_summary),
-    "DropCarriage": ModelBuild(),
+        check=_absorber_options, resources=_absorber_resources, warm_output="KE_mid_max",
+        summary=_absorber_summary, requires=("numpy", "numba"),
+        notes=lambda **o: _docs().absorber_notes(**o)),
+    "DropCarriage": ModelBuild(notes=lambda **o: _docs().carriage_notes()),
 }
+
+
+def _docs():
+    """fmu_src/fmu_docs.py (the Python record, the reference result, index.html)."""
+    name = "_bistable_absorber_fmu_docs"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, SRC / "fmu_docs.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
 def parse_outputs(text: str) -> tuple:
@@ -108,7 +139,8 @@ def model_build(model: str) -> ModelBuild:
 
 
 def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bool = True,
-          status_shim: bool = True, verbose: bool = False, **options) -> Path:
+          status_shim: bool = True, reference: bool = True, verbose: bool = False,
+          **options) -> Path:
     """Build the FMU of ``model`` (a folder of fmu_src/models/) and return its path.
 
     ``out``: the .fmu file to write (default dist/<model>.fmu).  ``options``: the model's own
@@ -120,7 +152,12 @@ def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bo
     not in the first simulation (models with compiled code only).  ``status_shim``: put
     fmu_src/status_shim in front of pythonfmu's Linux library, so that refused input gives
     fmi2Error rather than pythonfmu's fmi2Fatal (needs gcc; without it the FMU is built
-    without the shim and says so).  ``verbose``: progress messages on stderr."""
+    without the shim and says so; Linux only: elsewhere pythonfmu's library stays the
+    binary).  ``reference``: run the default experiment through fmpy in a child process
+    and store its outputs as documentation/<model>_ref.csv (this run also fills numba's
+    cache, so ``warm`` then changes nothing).  Every FMU carries resources/python_env.json
+    (the building interpreter, which the shim starts in a host without Python) and
+    documentation/index.html.  ``verbose``: progress messages on stderr."""
     spec = model_build(model)
     unknown = set(options) - set(spec.options)
     if unknown:
@@ -139,66 +176,117 @@ def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bo
             print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", file=sys.stderr, flush=True)
 
     from pythonfmu import FmuBuilder
+    docs = _docs()
     say(f"building {model}{f' ({spec.summary(**options)})' if spec.summary else ''} -> {out}")
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         extra = []
-        for name, text in (spec.resources(**options) if spec.resources else {}).items():
+        say(f"recording this Python ({sys.executable}) and where it finds "
+            f"{', '.join(spec.requires)}: resources/{ENV_RECORD}")
+        env = docs.python_env_record(spec.requires)
+        resources = dict(spec.resources(**options) if spec.resources else {})
+        resources[ENV_RECORD] = json.dumps(env, indent=1, ensure_ascii=False) + "\n"
+        for name, text in resources.items():
             (Path(tmp) / name).write_text(text)
             extra.append(Path(tmp) / name)
+        extra.append(ENV_PROBE)
         bundled = [*SHARED, *spec.bundle]
         say(f"writing sources: {model}.py with {', '.join(bundled + [p.name for p in extra])}; "
             "pythonfmu instantiates the slave for modelDescription.xml")
         path = Path(FmuBuilder.build_FMU(
             MODELS_DIR / model / f"{model}.py", dest=out,
             project_files=[SRC / name for name in bundled] + extra, **FMI_OPTIONS))
-    if status_shim:
-        say(f"compiling the status shim ({SHIM_SOURCE.relative_to(ROOT)}, gcc) as "
-            f"binaries/linux64/{model}.so")
-        add_status_shim(path, model)
-    if warm and spec.warm_output:
-        say("warming the numba cache: one short run in a child process (compiles the core once "
-            "per version and user, tens of seconds; then ~1 s)")
-        warm_up(path, spec.warm_output)
+        shimmed = False
+        if status_shim:
+            say(f"compiling the status shim ({SHIM_SOURCE.relative_to(ROOT)}, gcc) as "
+                f"binaries/linux64/{model}.so")
+            shimmed = add_status_shim(path, model)
+        ref_name, ref_text = f"{model}_ref.csv", None
+        if reference:
+            say("running the default experiment through fmpy in a child process for "
+                f"documentation/{ref_name}" + (
+                    " (also warming the numba cache: compiles the core once per version and "
+                    "user, tens of seconds; then ~1 s)" if spec.warm_output else ""))
+            ref_text = docs.reference_result(path, tmp)
+        elif warm and spec.warm_output:
+            say("warming the numba cache: one short run in a child process (compiles the core "
+                "once per version and user, tens of seconds; then ~1 s)")
+            warm_up(path, spec.warm_output)
+        with zipfile.ZipFile(path) as z:
+            model_description = z.read("modelDescription.xml")
+        page = docs.index_html(
+            model_description, readme=MODELS_DIR / model / "README.md",
+            notes_html=spec.notes(**options) if spec.notes else "",
+            build_summary=spec.summary(**options) if spec.summary else "",
+            env=env, reference_name=ref_name if ref_text else None, reference_text=ref_text,
+            status_shim=shimmed)
+        added = {"documentation/index.html": page.encode()}
+        if ref_text:
+            added[f"documentation/{ref_name}"] = ref_text.encode()
+        say(f"writing documentation/index.html{f' and documentation/{ref_name}' if ref_text else ''}")
+        rewrite_fmu(path, added)
     say(f"done: {path}")
     return path
 
 
+def rewrite_fmu(fmu_path, add: dict, rename: dict | None = None) -> None:
+    """Rewrite the FMU (a zip file) with the entries ``add`` (name -> bytes or a file Path;
+    replacing entries of that name) and the entries of ``rename`` (old name -> new name)."""
+    import shutil
+    rename = rename or {}
+    fmu_path = Path(fmu_path)
+    with tempfile.TemporaryDirectory() as tmp:
+        rebuilt = Path(tmp) / "rebuilt.fmu"
+        with zipfile.ZipFile(fmu_path) as src, \
+                zipfile.ZipFile(rebuilt, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                if info.filename in add and info.filename not in rename:
+                    continue
+                data = src.read(info.filename)
+                if info.filename in rename:
+                    dst.writestr(rename[info.filename], data)
+                else:
+                    dst.writestr(info, data)
+            for name, data in add.items():
+                if isinstance(data, Path):
+                    dst.write(data, name)
+                else:
+                    dst.writestr(name, data)
+        shutil.move(str(rebuilt), str(fmu_path))
+
+
 def add_status_shim(fmu_path, model_identifier: str = MODEL_IDENTIFIER) -> bool:
     """Compile the status shim and make it the FMU's Linux binary (pythonfmu's library is kept
-    beside it as <id>_pythonfmu.so); False, with a message, where gcc is missing."""
+    beside it as <id>_pythonfmu.so); False, with a message, where gcc is missing or the build
+    is not on Linux (the shim is Linux-only; the FMU then keeps pythonfmu's library)."""
     import shutil
     import subprocess
-    import zipfile
+    if not sys.platform.startswith("linux"):
+        print(f"note: the status shim is Linux-only: on {sys.platform} the FMU keeps pythonfmu's "
+              "library (refused input gives fmi2Fatal, and a host must provide Python)",
+              file=sys.stderr)
+        return False
     gcc = shutil.which("gcc") or shutil.which("cc")
     if gcc is None:
         print("warning: gcc not found: the FMU is built without its status shim, so refused "
-              "input gives pythonfmu's fmi2Fatal instead of fmi2Error", file=sys.stderr)
+              "input gives pythonfmu's fmi2Fatal instead of fmi2Error, and a host without Python "
+              "must preload libpython itself", file=sys.stderr)
         return False
     binary = f"binaries/linux64/{model_identifier}.so"
     real = f"{model_identifier}_pythonfmu.so"
     with tempfile.TemporaryDirectory() as tmp:
         shim = Path(tmp) / "shim.so"
-        cmd = [gcc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(shim),
+        cmd = [gcc, "-shared", "-fPIC", "-O2", "-pthread", "-fvisibility=hidden", "-o", str(shim),
                str(SHIM_SOURCE), "-ldl", f'-DREAL_LIBRARY="{real}"']
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             print(f"warning: compiling the status shim failed ({' '.join(cmd)}):\n{proc.stderr}"
                   "the FMU is built without it: refused input gives fmi2Fatal", file=sys.stderr)
             return False
-        rebuilt = Path(tmp) / "rebuilt.fmu"
-        with zipfile.ZipFile(fmu_path) as src, zipfile.ZipFile(rebuilt, "w", zipfile.ZIP_DEFLATED) as dst:
-            names = src.namelist()
-            if binary not in names:
+        with zipfile.ZipFile(fmu_path) as src:
+            if binary not in src.namelist():
                 raise RuntimeError(f"{fmu_path} has no {binary} to put the status shim in front of")
-            for name in names:
-                data = src.read(name)
-                if name == binary:
-                    dst.writestr(f"binaries/linux64/{real}", data)
-                    dst.write(shim, binary)
-                else:
-                    dst.writestr(src.getinfo(name), data)
-        shutil.move(str(rebuilt), str(fmu_path))
+        rewrite_fmu(fmu_path, {binary: shim}, rename={binary: f"binaries/linux64/{real}"})
     return True
 
 
@@ -220,13 +308,19 @@ def main(argv=None) -> int:
                     help="the FMU file to write, ending in .fmu (default dist/NAME.fmu, e.g. "
                          "dist/BistableAbsorber.fmu)")
     ap.add_argument("--no-warm", action="store_true",
-                    help="skip the warm-up run (models with compiled code: BistableAbsorber) that "
-                         "fills numba's compilation cache, so that the first simulation does not "
-                         "compile (default: warm up)")
+                    help="with --no-reference: skip the warm-up run (models with compiled code: "
+                         "BistableAbsorber) that fills numba's compilation cache, so that the "
+                         "first simulation does not compile (default: warm up; the reference run "
+                         "warms it too)")
+    ap.add_argument("--no-reference", action="store_true",
+                    help="do not run the default experiment for the reference result "
+                         "documentation/NAME_ref.csv (default: run it, through fmpy in a child "
+                         "process)")
     ap.add_argument("--no-status-shim", action="store_true",
                     help="leave pythonfmu's library alone: refused input then gives fmi2Fatal "
-                         "instead of fmi2Error (default: compile the shim with gcc; without gcc "
-                         "the FMU is built without it, with a warning)")
+                         "instead of fmi2Error, and a host without Python must preload libpython "
+                         "and set PYTHONHOME/PYTHONPATH itself (default: compile the shim with gcc "
+                         "on Linux; without gcc the FMU is built without it, with a warning)")
     ap.add_argument("--quiet", action="store_true",
                     help="no progress messages (default: progress on stderr, the FMU's path on stdout)")
     group = ap.add_argument_group("BistableAbsorber options (the absorber's scene, fixed at build time)")
@@ -251,7 +345,8 @@ def main(argv=None) -> int:
             raise ValueError(f"{', '.join(wrong)} {'does' if len(wrong) == 1 else 'do'} not apply "
                              f"to {args.model}")
         path = build(args.out, args.model, warm=not args.no_warm,
-                     status_shim=not args.no_status_shim, verbose=not args.quiet, **options)
+                     status_shim=not args.no_status_shim, reference=not args.no_reference,
+                     verbose=not args.quiet, **options)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -6,8 +6,12 @@ other C/C++ simulation tool does.  These helpers compile it, run it on an FMU
 and parse its CSV output, so that tests can check that an FMU gives the same
 results in a C process as in fmpy (a Python process).
 
-The one thing a C host needs for a pythonfmu FMU is described in
-:func:`c_host_environment`.
+This project's FMUs start their own Python in a host process that has none (the status
+shim, ``fmu_src/status_shim/``; the interpreter recorded at build time in
+``resources/python_env.json``, or the one ``BISTABLE_ABSORBER_PYTHON`` names), so
+:func:`run_c_host` runs the host on them with ``PATH=/usr/bin:/bin`` as its whole environment,
+as ``env -i PATH=/usr/bin:/bin`` would.  A plain pythonfmu FMU (built without the shim) still
+needs the three variables of :func:`c_host_environment`, which it then gets.
 """
 
 from __future__ import annotations
@@ -36,10 +40,16 @@ __all__ = [
     "HOST_SOURCE",
     "c_host_environment",
     "compile_host",
+    "MINIMAL_ENVIRONMENT",
     "find_libllvmlite",
     "find_libpython",
     "run_c_host",
+    "starts_own_python",
 ]
+
+#: The whole environment of the C host for an FMU that starts its own Python: no Python
+#: variable at all (``env -i PATH=/usr/bin:/bin``).
+MINIMAL_ENVIRONMENT = {"PATH": "/usr/bin:/bin"}
 
 #: Source of the C host.
 HOST_SOURCE = Path(__file__).resolve().parent.parent / "tests" / "c_host" / "fmi2_host.c"
@@ -96,8 +106,21 @@ def find_libllvmlite() -> Path | None:
     return None
 
 
+def starts_own_python(fmu_path: str | os.PathLike) -> bool:
+    """Whether the FMU starts its own Python in a host without one: this project's status shim
+    is its Linux binary (pythonfmu's library beside it as ``<id>_pythonfmu.so``) and it
+    carries ``resources/python_env.json``."""
+    with zipfile.ZipFile(fmu_path) as zf:
+        names = set(zf.namelist())
+    return ("resources/python_env.json" in names
+            and any(n.startswith("binaries/linux64/") and n.endswith("_pythonfmu.so") for n in names))
+
+
 def c_host_environment(*, preload_llvmlite: bool = False) -> dict[str, str]:
-    """Environment variables a C host needs to run pythonfmu FMUs.
+    """Environment variables a C host needs to run a *plain* pythonfmu FMU.
+
+    Not for this project's FMUs, which start their own Python (:func:`starts_own_python`;
+    README, "C hosts"): only for one built without the status shim, or by pythonfmu alone.
 
     pythonfmu FMUs embed a CPython interpreter, but their binary
     (``binaries/linux64/<modelIdentifier>.so``) is *not* linked against
@@ -253,6 +276,8 @@ class CHostResult:
     runs: dict[str, Trajectory]
     stderr: str
     command: list[str] = field(default_factory=list)
+    returncode: int = 0
+    environment: dict[str, str] = field(default_factory=dict)
 
     @property
     def main(self) -> Trajectory:
@@ -320,12 +345,17 @@ def run_c_host(
     finalize: bool = True,
     extra_env: Mapping[str, str] | None = None,
     timeout: float | None = None,
+    environment: Mapping[str, str] | None = None,
+    check: bool = True,
 ) -> CHostResult:
     """Simulate an FMI 2.0 CS FMU in the C host and return its outputs.
 
     The FMU is extracted to a temporary directory, names are mapped to value
     references with ``fmpy.read_model_description``, and the host runs with
-    only :func:`c_host_environment` (plus *extra_env*) as its environment.
+    only *environment* (plus *extra_env*) as its environment: by default
+    :data:`MINIMAL_ENVIRONMENT` for an FMU that starts its own Python
+    (:func:`starts_own_python`), :func:`c_host_environment` for a plain
+    pythonfmu FMU.
     The communication points are ``start_time + n*step_size`` with the last
     step cut at ``stop_time``, as in ``fmpy.simulate_fmu(...,
     output_interval=step_size)``.
@@ -339,7 +369,8 @@ def run_c_host(
 
     Raises :class:`CHostError` with the host's stderr if it fails (any FMI
     call returning fmi2Error/fmi2Fatal), :class:`CHostUnavailable` if it
-    cannot be built.
+    cannot be built; with ``check=False`` returns instead, the exit status in
+    ``result.returncode`` (and no runs where it printed none).
     """
     from fmpy import read_model_description
 
@@ -368,7 +399,10 @@ def run_c_host(
 
     exe = compile_host(build_dir) if build_dir is not None else _default_host()
 
-    env = c_host_environment()
+    if environment is None:
+        environment = (MINIMAL_ENVIRONMENT if starts_own_python(fmu_path)
+                       else c_host_environment())
+    env = dict(environment)
     if extra_env:
         env.update(extra_env)
 
@@ -401,9 +435,16 @@ def run_c_host(
             cmd.append("--no-finalize")
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
 
-    if proc.returncode != 0:
+    if proc.returncode != 0 and check:
         raise CHostError(
             f"C host failed with exit status {proc.returncode}\n"
             f"command: {' '.join(cmd)}\nenvironment: {env}\n--- stderr ---\n{proc.stderr}"
         )
-    return CHostResult(runs=_parse_output(proc.stdout, vr_to_names), stderr=proc.stderr, command=cmd)
+    try:
+        runs = _parse_output(proc.stdout, vr_to_names)
+    except (CHostError, ValueError):
+        if check:
+            raise
+        runs = {}
+    return CHostResult(runs=runs, stderr=proc.stderr, command=cmd, returncode=proc.returncode,
+                       environment=env)

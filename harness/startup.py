@@ -63,7 +63,8 @@ def measure(fmu_path=None) -> dict:
     from .fmu_backend import build_fmu_module
     with tempfile.TemporaryDirectory() as tmp:
         if fmu_path is None:
-            fmu_path = build_fmu_module().build(Path(tmp) / "BistableAbsorber.fmu", warm=False)
+            fmu_path = build_fmu_module().build(Path(tmp) / "BistableAbsorber.fmu", warm=False,
+                                               reference=False)
         cache = Path(tmp) / "numba-cache"
         cold = _child(fmu_path, cache)   # empty cache: compiles
         warm = _child(fmu_path, cache)   # a new process afterwards

@@ -20,12 +20,25 @@
  *     (pythonfmu copied a truncated state), and only the state's bytes are copied into one
  *     too large (pythonfmu read past the end of its own buffer).
  *
- * build_fmu.py compiles it (gcc -shared -fPIC fmi2_status_shim.c -ldl
- * -DREAL_LIBRARY='"<modelIdentifier>_pythonfmu.so"').  One thread at a time per process,
- * as pythonfmu itself (one interpreter lock).
+ * It also starts the Python the FMU runs in where the host process has none (a C or C++
+ * host: fmusim, OMSimulator, ecos's command line, tests/c_host/fmi2_host.c):
+ * pythonfmu's library does not link libpython, so on its own it does not even load there
+ * ("undefined symbol: _Py_NoneStruct").  fmi2Instantiate first calls start_python()
+ * (start_python.c, included below: the order of decisions is described there): the host's
+ * own Python if one runs in the process, else the interpreter recorded at build time in
+ * resources/python_env.json, or the one BISTABLE_ABSORBER_PYTHON names; only then is
+ * pythonfmu's library loaded.  Where that Python cannot be started, fmi2Instantiate returns
+ * NULL with a logged message naming what was tried and the variable.  fmi2GetVersion and
+ * fmi2GetTypesPlatform are answered here, without loading anything.
+ *
+ * build_fmu.py compiles it on Linux (gcc -shared -fPIC -pthread fmi2_status_shim.c -ldl
+ * -DREAL_LIBRARY='"<modelIdentifier>_pythonfmu.so"'); other platforms keep pythonfmu's own
+ * library (with its fmi2Fatal, and a host that must provide Python).  One thread at a time
+ * per instance, as pythonfmu itself (one interpreter lock).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <limits.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -64,31 +77,54 @@ typedef struct {
 /* Set to 1 by the Python slave just before it raises for a refused input (ctypes). */
 EXPORT int fmi2_status_shim_refused = 0;
 
-static void *real_library;
+#include "start_python.c" /* start_python(): the Python pythonfmu's library needs */
 
-static void *real(const char *name)
+static void *real_library;
+static pthread_mutex_t real_lock = PTHREAD_MUTEX_INITIALIZER;
+
+/* Log through the host's logger (stderr where it gave none). */
+static void report(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Status status,
+                   const char *category, const char *message)
 {
+    if (cb && cb->logger)
+        cb->logger(cb->componentEnvironment, name ? name : "", status, category, "%s", message);
+    else
+        fprintf(stderr, "fmi2_status_shim: %s\n", message);
+}
+
+/* pythonfmu's library, beside this one; loaded by the first fmi2Instantiate once Python is
+ * there (its symbols resolve against libpython).  NULL, with a message, if it does not load. */
+static void *load_real(const fmi2CallbackFunctions *cb, fmi2String name)
+{
+    pthread_mutex_lock(&real_lock);
     if (!real_library) {
         Dl_info info;
-        char path[4096];
-        if (!dladdr((void *)&real, &info) || !info.dli_fname)
-            return NULL;
-        const char *slash = strrchr(info.dli_fname, '/');
-        size_t dir = slash ? (size_t)(slash - info.dli_fname + 1) : 0;
-        if (dir + strlen(REAL_LIBRARY) + 1 > sizeof path)
-            return NULL;
-        memcpy(path, info.dli_fname, dir);
-        strcpy(path + dir, REAL_LIBRARY);
-        real_library = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-        if (!real_library) {
-            fprintf(stderr, "fmi2_status_shim: cannot load %s: %s\n", path, dlerror());
+        char path[PATH_MAX], message[PATH_MAX + 1024];
+        own_directory(path, sizeof path);
+        if (strlen(path) + strlen(REAL_LIBRARY) + 1 > sizeof path) {
+            pthread_mutex_unlock(&real_lock);
             return NULL;
         }
-        /* The exit handlers the Python slave registers point into this library (via
-         * finalizePythonInterpreter below): it must stay mapped until the process ends. */
-        dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE);
+        strcat(path, REAL_LIBRARY);
+        real_library = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+        if (!real_library) {
+            snprintf(message, sizeof message, "fmi2_status_shim: cannot load %s: %s", path,
+                     dlerror());
+            report(cb, name, fmi2Error, "logStatusError", message);
+        } else if (dladdr((void *)&load_real, &info) && info.dli_fname) {
+            /* The exit handlers the Python slave registers point into this library (via
+             * finalizePythonInterpreter below): it must stay mapped until the process ends. */
+            dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE);
+        }
     }
-    return dlsym(real_library, name);
+    pthread_mutex_unlock(&real_lock);
+    return real_library;
+}
+
+/* A function of pythonfmu's library (NULL before a successful fmi2Instantiate). */
+static void *real(const char *name)
+{
+    return real_library ? dlsym(real_library, name) : NULL;
 }
 
 static fmi2Status settle(fmi2Status status)
@@ -146,8 +182,18 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
                                      fmi2String resources, const fmi2CallbackFunctions *cb,
                                      fmi2Boolean visible, fmi2Boolean logging)
 {
+    if (!cb)
+        return NULL;
+    if (start_python(resources) != 0) {
+        report(cb, name, fmi2Error, "logStatusError", python_error);
+        return NULL;
+    }
+    if (!load_real(cb, name))
+        return NULL;
+    if (logging && python_note[0])
+        report(cb, name, fmi2OK, "logAll", python_note);
     Instantiate f = (Instantiate)real("fmi2Instantiate");
-    if (!f || !cb)
+    if (!f)
         return NULL;
     Wrapped *w = calloc(1, sizeof *w);
     if (!w)
@@ -183,16 +229,16 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
         }
 }
 
+/* Answered here: a host asks before fmi2Instantiate, when pythonfmu's library (which gives
+ * the same answers) cannot be loaded yet. */
 EXPORT const char *fmi2GetTypesPlatform(void)
 {
-    const char *(*f)(void) = (const char *(*)(void))real("fmi2GetTypesPlatform");
-    return f ? f() : "default";
+    return "default";
 }
 
 EXPORT const char *fmi2GetVersion(void)
 {
-    const char *(*f)(void) = (const char *(*)(void))real("fmi2GetVersion");
-    return f ? f() : "2.0";
+    return "2.0";
 }
 
 EXPORT void finalizePythonInterpreter(void)

@@ -38,10 +38,12 @@
  *
  * Build:  gcc -std=c99 -O2 -Wall -o fmi2_host fmi2_host.c -ldl -lm
  *
- * Note for pythonfmu FMUs: their binary does not link libpython.  Run the
- * host with libpython preloaded and the embedded interpreter pointed at an
- * environment that has the FMU's dependencies, see harness/chost.py
- * (c_host_environment) for the exact variables.
+ * Note for pythonfmu FMUs: pythonfmu's own binary does not link libpython.
+ * This project's FMUs start the Python they were built with themselves (their
+ * status shim; docs/fmu.md, "Hosts"), so the host needs no variable at all
+ * (env -i PATH=/usr/bin:/bin).  A plain pythonfmu FMU needs libpython
+ * preloaded and the embedded interpreter pointed at an environment that has
+ * its dependencies: harness/chost.py (c_host_environment).
  */
 #define _GNU_SOURCE /* realpath */
 #include <dlfcn.h>
