@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import hashlib
 import json
 import sys
 import tempfile
@@ -138,6 +139,39 @@ def model_build(model: str) -> ModelBuild:
     return MODELS.get(model, ModelBuild())
 
 
+SOURCE_DIGEST = "source_digest.txt"
+
+
+def source_digest(model: str = DEFAULT_MODEL) -> str:
+    """sha256 over every source file an FMU of ``model`` is built from (the slave, the shared
+    pieces, its bundle, the status shim, the environment probe): an FMU whose
+    resources/source_digest.txt differs was built from other sources than this checkout's."""
+    spec = model_build(model)
+    files = [MODELS_DIR / model / f"{model}.py", SHIM_SOURCE, *SHIM_SOURCE.parent.glob("*.c"),
+             ENV_PROBE]
+    for name in (*SHARED, *spec.bundle):
+        path = SRC / name
+        files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    digest = hashlib.sha256()
+    for f in sorted(set(files)):
+        digest.update(str(f.relative_to(SRC)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def built_digest(fmu_path) -> str | None:
+    """The source digest an FMU was built with (None: built before digests were recorded)."""
+    with zipfile.ZipFile(fmu_path) as z:
+        try:
+            return z.read(f"resources/{SOURCE_DIGEST}").decode().strip()
+        except KeyError:
+            return None
+
+
+def is_stale(fmu_path, model: str = DEFAULT_MODEL) -> bool:
+    """Whether the FMU was built from other sources than this checkout's fmu_src/."""
+    return built_digest(fmu_path) != source_digest(model)
+
+
 def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bool = True,
           status_shim: bool = True, reference: bool = True, verbose: bool = False,
           **options) -> Path:
@@ -186,6 +220,7 @@ def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bo
         env = docs.python_env_record(spec.requires)
         resources = dict(spec.resources(**options) if spec.resources else {})
         resources[ENV_RECORD] = json.dumps(env, indent=1, ensure_ascii=False) + "\n"
+        resources[SOURCE_DIGEST] = source_digest(model) + "\n"
         for name, text in resources.items():
             (Path(tmp) / name).write_text(text)
             extra.append(Path(tmp) / name)

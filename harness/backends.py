@@ -88,7 +88,8 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
         rtol = ODE45_RTOL if rtol is None else rtol
         res = ode45_ke_ratio(M, V, rtol=rtol, atol=ODE45_ATOL if atol is None else atol, **chain)
     else:
-        from .fmu_backend import fmu_pair
+        from .fmu_backend import DEFAULT_FMU, fmu_pair, warn_if_stale
+        warn_if_stale(fmu_path or DEFAULT_FMU)
         rtol = DEFAULT_RTOL if rtol is None else rtol
         custom = params.m_kg != chain_for(0.0).m_kg
         res = fmu_pair(M, V, eta=eta, rtol=rtol, fmu_path=fmu_path,

@@ -2,6 +2,7 @@
 
     python -m harness figures [--sweeps out] [--out out/figures]
     python -m harness figures --sweeps docs/results/sweeps --out docs/results/figures   # the committed figures
+    python -m harness figures --map DIR/sweep.csv --out docs/results/figures   # one map, any grid
 
 Reads the sweeps from SWEEPS (default out, where `python -m harness sweep` writes them) and
 refuses, before writing anything, if either sweep.csv is missing.
@@ -101,11 +102,17 @@ def ratio_colormap(log_min: float, log_max: float):
     return cmap, TwoSlopeNorm(vmin=log_min, vcenter=0.0, vmax=log_max)
 
 
+#: Up to this many cells per axis a map prints each cell's value in it (the paper's 15 x 15);
+#: a finer map (sweep --grid-step) is read from its colours and contour.
+ANNOTATE_MAX = 20
+
+
 def plot_ratio_map(rows: list[dict], damping: str, out: Path, formats=("png", "pdf"),
                    name: str | None = None, title: str | None = None,
                    column: str = "ke_ratio") -> list[Path]:
     """Fig. 2a / 4a: KE ratio map with quality marks and named points (column: the one shown,
-    e.g. local_median for the median over the local distribution)."""
+    e.g. local_median for the median over the local distribution). Any grid the sweep ran
+    (--grid-step): cell values are printed up to ANNOTATE_MAX cells per axis."""
     plt = _plt()
     from matplotlib.patches import Patch
     from matplotlib.lines import Line2D
@@ -139,7 +146,7 @@ def plot_ratio_map(rows: list[dict], damping: str, out: Path, formats=("png", "p
     if lm.size > 1 and lv.size > 1 and np.isfinite(lz).all():
         ax.contour(10 ** lm, 10 ** lv, lz, levels=[0.0], colors="k", linewidths=1.2)
     # values in the cells
-    for iv in range(lv.size):
+    for iv in range(lv.size if max(lm.size, lv.size) <= ANNOTATE_MAX else 0):
         for im in range(lm.size):
             if np.isfinite(z[iv, im]):
                 v = z[iv, im]
@@ -359,6 +366,33 @@ def make_figures(out: str | Path, sweeps: str | Path = "out", undamped_csv=None,
     return paths
 
 
+def make_map(csv_path: str | Path, out: str | Path, formats=("png", "pdf")) -> list[Path]:
+    """One KE-ratio map from any sweep.csv, e.g. a finer grid than the paper's (sweep
+    --grid-step 0.03125): fig2a_ke_ratio_undamped_57x57 (fig4a_... for the damped chain), beside
+    the paper-grid Fig. 2a / 4a. The sweep's eta must be one of the paper's two."""
+    path = Path(csv_path)
+    if not path.is_file():
+        raise FileNotFoundError(f"sweep results {path} do not exist: make them with `python -m "
+                                "harness sweep --grid-step 0.03125 --out DIR` (its DIR/sweep.csv)")
+    rows = [r for r in read_csv(path) if r.get("status") == "ok"]
+    if not rows:
+        raise ValueError(f"{path} holds no finished cell")
+    etas = {r["eta"] for r in rows}
+    named = [d for d, eta in DAMPING.items() if all(math.isclose(e, eta, abs_tol=1e-12) for e in etas)]
+    if len(etas) != 1 or not named:
+        raise ValueError(f"{path} holds eta {', '.join(f'{e:g}' for e in sorted(etas))} N s/m: a "
+                         f"map needs one of the paper's ({', '.join(f'{d} {e:g}' for d, e in DAMPING.items())})")
+    damping = named[0]
+    n_m = len({r["log10_mass_ratio"] for r in rows})
+    n_v = len({r["log10_velocity_ratio"] for r in rows})
+    out = ensure_writable_dir(out)
+    letter = "Fig. 2a" if damping == "undamped" else "Fig. 4a"
+    title = (f"{letter} at {n_m} x {n_v}: KE ratio, {damping} (eta = {DAMPING[damping]:g} N s/m), "
+             "N = 100")
+    return plot_ratio_map(rows, damping, out, formats, title=title,
+                          name=f"{MAP_FIG[damping]}a_ke_ratio_{damping}_{n_m}x{n_v}")
+
+
 def _cmd_figures(args) -> int:
     formats = tuple(f.strip() for f in args.formats.split(",") if f.strip())
     bad = set(formats) - {"png", "pdf", "svg"}
@@ -373,6 +407,10 @@ def _cmd_figures(args) -> int:
         raise ValueError(f"which = {args.which!r} is invalid: use a comma-separated subset of "
                          "maps, nominal, named")
     start = time.perf_counter()
+    if args.map:
+        paths = make_map(args.map, args.out, formats)
+        print(f"wrote {', '.join(str(p) for p in paths)} in {time.perf_counter() - start:.1f} s")
+        return 0
     paths = make_figures(args.out, args.sweeps, args.undamped, args.damped, rtol=args.rtol,
                          samples=args.samples, formats=formats, which=which)
     print(f"wrote {len(paths)} files to {args.out} in {time.perf_counter() - start:.1f} s")
@@ -394,4 +432,8 @@ def register(subparsers) -> None:
     p.add_argument("--formats", default="png,pdf", help="comma-separated: png, pdf, svg (default png,pdf)")
     p.add_argument("--which", default="maps,nominal,named",
                    help="comma-separated subset of maps, nominal, named (default all)")
+    p.add_argument("--map", default=None, metavar="CSV",
+                   help="draw only the KE-ratio map of this sweep.csv, at whatever grid it ran "
+                        "(e.g. sweep --grid-step 0.03125): fig2a_ke_ratio_undamped_57x57 beside "
+                        "Fig. 2a")
     p.set_defaults(func=_cmd_figures)

@@ -11,6 +11,7 @@ underneath -- extraction, logger, calls by name, statuses, FMUError -- is harnes
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 from bistable_absorber import UNDAMPED
@@ -90,6 +91,32 @@ def build_fmu_module():
         sys.modules["build_fmu"] = module
         spec.loader.exec_module(module)
     return sys.modules["build_fmu"]
+
+
+_WARNED: set = set()
+
+
+def stale_warning(path, model: str = "BistableAbsorber") -> str | None:
+    """A one-line warning if the FMU at ``path`` was built from other sources than this
+    checkout's fmu_src/ (its results would not be this code's), else None."""
+    try:
+        check_fmu_file(path)
+        if not build_fmu_module().is_stale(path, model):
+            return None
+    except Exception:  # not an FMU, or unreadable: check_fmu_file's error says so, not this
+        return None
+    return (f"warning: {path} was built from other sources than this checkout's fmu_src/: "
+            f"rebuild it with `python build_fmu.py --out {path}` (with its options)")
+
+
+def warn_if_stale(path, model: str = "BistableAbsorber") -> None:
+    """Print stale_warning once per path and process."""
+    key = str(Path(path).resolve())
+    if key not in _WARNED:
+        _WARNED.add(key)
+        text = stale_warning(path, model)
+        if text:
+            print(text, file=sys.stderr)
 
 
 def shared_fmu(fmu_path=None) -> AbsorberFMU:

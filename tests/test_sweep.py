@@ -131,3 +131,33 @@ def test_summary_counts_verdicts_tolerances_and_local_distributions():
                                                     "rtols": [1e-12], "ensemble": 0,
                                                     "ensemble_step": 1e-9}})
     assert "verdicts: converged 1, sensitive 1" in text and "rtol 1e-14: 1" in text
+
+
+def test_a_stale_default_fmu_is_rebuilt_and_a_stale_named_one_warned_about(sweep_fmu, tmp_path,
+                                                                           monkeypatch, capsys):
+    """An FMU records the digest of the sources it was built from; results from an FMU built
+    from other sources would silently not be this checkout's."""
+    import shutil
+    import zipfile
+
+    import build_fmu
+    from harness.sweep import store
+    assert not build_fmu.is_stale(sweep_fmu)
+    old = tmp_path / "old.fmu"              # the same FMU with another digest
+    with zipfile.ZipFile(sweep_fmu) as zin, zipfile.ZipFile(old, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename == f"resources/{build_fmu.SOURCE_DIGEST}":
+                data = b"0" * 64 + b"\n"
+            zout.writestr(item, data)
+    assert build_fmu.is_stale(old)
+    assert store.ensure_sweep_fmu(old) == old                       # named: used, with a warning
+    assert "built from other sources" in capsys.readouterr().err
+    default = tmp_path / "dist" / "BistableAbsorber_sweep.fmu"      # the default: rebuilt
+    default.parent.mkdir()
+    shutil.copy(old, default)
+    monkeypatch.setattr(store, "SWEEP_FMU", default)
+    built = []
+    monkeypatch.setattr(build_fmu, "build", lambda path, **kw: built.append((path, kw)))
+    store.ensure_sweep_fmu()
+    assert built == [(default, {"outputs": ()})]

@@ -20,6 +20,11 @@ verdict      converged; sensitive (converged, with a tolerance-independent sprea
 local        with --uncertainty U: each cell's KE ratio over M, V sampled within +-U (16
              samples, each converged): median, p10, p90, min, max (columns local_*).
 
+Where it runs: worker processes on this machine (default, --jobs), or a Dask cluster
+(--scheduler tcp://HOST:8786, or local:N for a LocalCluster; docs/distributed.md). Grids: the
+paper's 15 x 15 (--grid paper), finer with --grid-step 0.0625 or 0.03125 (the paper's points
+kept), or explicit lists; --etas LIST adds a damping axis (one folder per eta + a combined CSV).
+
 The sweep writes DIR/sweep.csv (one row per cell, appended as cells finish, so an interrupted
 or partly failed sweep resumes: cells already done are kept, failed ones are retried) and
 DIR/sweep.json (parameters, versions, tolerances, timing, summary). Cells run in worker

@@ -24,8 +24,10 @@ from .cell import (
     CellConfig,
 )
 from .compare import compare_sweeps, format_compare
-from .runner import MIN_RTOL, SweepInterrupted, format_summary, run_sweep
-from .store import ensure_sweep_fmu, write_text
+from .runner import (MIN_RTOL, LocalPool, SweepInterrupted, check_config, format_summary,
+                     grid_cells, run_sweep, step_exponents)
+from .store import _cell_key, ensure_sweep_fmu, sweep_lock, write_combined_csv, write_text
+from ..io_checks import ensure_writable_dir
 
 
 # ---------------------------------------------------------------------------------------------
@@ -41,37 +43,102 @@ def _floats(text: str) -> tuple:
     return values
 
 
+def _eta_folder(eta: float) -> str:
+    """The folder of one eta of --etas: eta_0, eta_0.164, eta_1e-05."""
+    return f"eta_{eta:g}"
+
+
 def _cmd_sweep(args) -> int:
     if args.grid not in GRIDS:
         raise ValueError(f"grid = {args.grid!r} is invalid: use one of {sorted(GRIDS)}")
-    m_exp = args.log10_mass_ratios or GRIDS[args.grid]
-    v_exp = args.log10_velocity_ratios or GRIDS[args.grid]
+    grid = GRIDS[args.grid] if args.grid_step is None else step_exponents(args.grid_step)
+    m_exp = args.log10_mass_ratios or grid
+    v_exp = args.log10_velocity_ratios or grid
     # the default ladder stops where the backend stops honouring rtol (reference: 2.2e-14)
     default_rtols = ((ODE45_RTOL,) if args.backend == "ode45"
                      else tuple(r for r in DEFAULT_RTOLS if r >= MIN_RTOL[args.backend]))
-    config = CellConfig(backend=args.backend, eta=DAMPING[args.damping] if args.eta is None else args.eta,
-                        rtols=tuple(args.rtols or default_rtols), target=args.target, ensemble=args.ensemble,
-                        ensemble_step=args.ensemble_step, uncertainty=args.uncertainty or 0.0,
-                        samples=args.samples, reading=args.reading, fmu_path=args.fmu)
+    if args.etas is not None and args.eta is not None:
+        raise ValueError("--eta and --etas are both given: give one (--etas LIST sweeps each "
+                         "eta into its own folder)")
+    etas = (DAMPING[args.damping] if args.eta is None else args.eta,) if args.etas is None else \
+        tuple(dict.fromkeys(args.etas))
+    configs = [CellConfig(backend=args.backend, eta=eta, rtols=tuple(args.rtols or default_rtols),
+                          target=args.target, ensemble=args.ensemble,
+                          ensemble_step=args.ensemble_step, uncertainty=args.uncertainty or 0.0,
+                          samples=args.samples, reading=args.reading, fmu_path=args.fmu)
+               for eta in etas]
     if args.fmu:  # a named FMU must exist, whatever the backend (only the default is built)
         ensure_sweep_fmu(args.fmu)
-    out = args.out or f"out/sweep_{args.damping}"
-    # (run_sweep checks the configuration, the grid, --jobs and --out before computing)
+    if args.scheduler is not None and args.jobs is not None:
+        raise ValueError("--jobs and --scheduler are both given: --jobs sizes the local pool; "
+                         "on a cluster its workers decide (--scheduler local:N for N processes "
+                         "here)")
+    if args.scheduler is not None:
+        from .dask_runner import DaskExecutor
+        executor = DaskExecutor(args.scheduler)  # the address is checked here, reached later
+    else:
+        executor = LocalPool(args.jobs)
+    if args.etas is None:
+        out = Path(args.out or f"out/sweep_{args.damping}")
+        with executor:
+            return _one_sweep(out, configs[0], m_exp, v_exp, args, executor,
+                              f"{args.damping} {args.backend}")
+    return _eta_sweeps(Path(args.out or "out/sweep_etas"), configs, m_exp, v_exp, args, executor)
+
+
+def _one_sweep(out: Path, config: CellConfig, m_exp, v_exp, args, executor, label: str,
+               announce: bool = True) -> int:
+    """One sweep folder: 0 done, 1 done with failed cells, 130 interrupted (its summary.txt
+    written either way). (run_sweep checks the configuration, the grid and --out before
+    computing.)"""
     try:
-        record = run_sweep(out, config, m_exp, v_exp, jobs=args.jobs, fresh=args.fresh,
-                           progress=not args.no_progress, label=f"{args.damping} {args.backend}")
+        record = run_sweep(out, config, m_exp, v_exp, fresh=args.fresh,
+                           progress=not args.no_progress, label=label, executor=executor)
     except SweepInterrupted as stop:
-        write_text(Path(out) / "summary.txt", format_summary(stop.record) + "\n")
+        write_text(out / "summary.txt", format_summary(stop.record) + "\n")
         t = stop.record["timing"]
         print(f"interrupted: {t['cells_left']} of {stop.record['grid']['n_cells']} cells left; "
-              f"the finished ones are in {Path(out) / 'sweep.csv'}; run the same command again "
+              f"the finished ones are in {out / 'sweep.csv'}; run the same command again "
               "to resume", file=sys.stderr)
         return 130
     text = format_summary(record)
     print(text)
-    write_text(Path(out) / "summary.txt", text + "\n")
-    print(f"wrote {Path(out) / 'sweep.csv'} and {Path(out) / 'sweep.json'}")
+    write_text(out / "summary.txt", text + "\n")
+    if announce:
+        print(f"wrote {out / 'sweep.csv'} and {out / 'sweep.json'}")
     return 0 if record["summary"]["n_failed"] == 0 else 1
+
+
+def _eta_sweeps(out: Path, configs: list, m_exp, v_exp, args, executor) -> int:
+    """--etas: one sweep folder per eta (OUT/eta_<eta>/, each resumable on its own) on one
+    executor, then OUT/sweep_etas.csv, their rows of this grid together (written also when a
+    sweep is interrupted or fails). OUT is held for the whole run."""
+    for config in configs:  # refused before any folder is made, as a single sweep's are
+        check_config(config)
+    keys = [_cell_key(*c) for c in grid_cells(m_exp, v_exp)]
+    folders = [out / _eta_folder(c.eta) for c in configs]
+    if len(set(folders)) < len(folders):
+        raise ValueError(f"--etas {','.join(f'{c.eta!r}' for c in configs)}: two values share a "
+                         "folder name (eta_%g): give distinct values")
+    out = ensure_writable_dir(out)
+    rc = 0
+    with sweep_lock(out), executor:
+        try:
+            for config, folder in zip(configs, folders):
+                print(f"eta {config.eta:g} N s/m -> {folder}")
+                code = _one_sweep(folder, config, m_exp, v_exp, args, executor,
+                                  f"eta {config.eta:g} {config.backend}", announce=False)
+                rc = max(rc, code)
+                if code == 130:
+                    break
+        finally:
+            n = write_combined_csv(out / "sweep_etas.csv", folders, keys)
+            text = "\n\n".join(f"eta {c.eta:g} N s/m ({f.name}):\n" + (f / "summary.txt").read_text()
+                               for c, f in zip(configs, folders) if (f / "summary.txt").is_file())
+            write_text(out / "summary.txt", text + "\n")
+    print(f"wrote {len(folders)} sweep folders ({', '.join(f.name for f in folders)}) and "
+          f"{out / 'sweep_etas.csv'} ({n} rows)")
+    return rc
 
 
 def _cmd_compare(args) -> int:
@@ -117,7 +184,20 @@ def register(subparsers) -> None:
                    help=f"samples per cell for --uncertainty (default {DEFAULT_SAMPLES})")
     p.add_argument("--reading", choices=sorted(READINGS), default=DEFAULT_READING,
                    help=f"the paper's parameter reading (default {DEFAULT_READING})")
+    p.add_argument("--grid-step", type=float, default=None, metavar="STEP",
+                   help="the paper's range 10^-1..10^0.75 in steps of STEP decades, which must "
+                        "divide 0.125 so that the paper's points are kept (0.0625: 29 x 29, "
+                        "0.03125: 57 x 57; overrides --grid)")
+    p.add_argument("--etas", type=_floats, default=None, metavar="LIST",
+                   help="a damping axis: one sweep per eta [N s/m], e.g. --etas 0,0.082,0.164, "
+                        "each in OUT/eta_<eta>/, and their rows together in OUT/sweep_etas.csv "
+                        "(default OUT: out/sweep_etas)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the cells on a Dask cluster: the address of its scheduler "
+                        "(tcp://host:8786), or local:N to start a LocalCluster of N worker "
+                        "processes here; this process still writes --out alone (needs the "
+                        "'distributed' extra; docs/distributed.md)")
     p.add_argument("--fmu", default=None, help=f"FMU for --backend fmu (default {SWEEP_FMU.relative_to(ROOT)}, built if missing)")
     p.add_argument("--out", default=None, help="output folder (default out/sweep_DAMPING)")
     p.add_argument("--fresh", action="store_true", help="discard an earlier sweep in --out instead of resuming")

@@ -1,6 +1,7 @@
 """Running (or resuming) a sweep over worker processes, and its summary."""
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -175,29 +176,116 @@ def grid_cells(m_exponents, v_exponents) -> list[tuple]:
     return [(lm, lv) for lm in axes[0] for lv in axes[1]]
 
 
+#: The paper's range on both axes: 10^-1 .. 10^0.75 in 0.125-decade steps (PAPER_EXPONENTS).
+PAPER_RANGE = (PAPER_EXPONENTS[0], PAPER_EXPONENTS[-1])
+PAPER_STEP = 0.125
+#: The finest --grid-step: 0.125 / 64 (897 points per axis).
+MAX_REFINE = 64
+
+
+def step_exponents(step: float) -> tuple:
+    """The paper's range 10^-1 .. 10^0.75 in steps of ``step`` decades, which must divide the
+    paper's 0.125 (0.0625, 0.03125, 0.125/3, ...): the grid then holds every paper point, with
+    the same value (-1 + 0.125 j, bit for bit), and ``0.125 / step - 1`` points between two of
+    them. A one-line ValueError otherwise."""
+    try:
+        step = float(step)
+    except (TypeError, ValueError):
+        raise ValueError(f"grid_step = {step!r} is invalid: give a number") from None
+    k = round(PAPER_STEP / step) if math.isfinite(step) and step > 0 else 0
+    if not (1 <= k <= MAX_REFINE and math.isclose(PAPER_STEP / k, step, rel_tol=1e-9)):
+        raise ValueError(f"grid_step = {step!r} is invalid: give 0.125 / k for a whole k from 1 "
+                         f"to {MAX_REFINE} (0.125, 0.0625, 0.03125, ...), so that the grid keeps "
+                         "the paper's points")
+    lo, hi = PAPER_RANGE
+    n = round((hi - lo) / PAPER_STEP) * k
+    # -1 + (0.125 i) / k: 0.125 i is exact, so a paper point (i = j k) is -1 + 0.125 j exactly
+    return tuple(lo + (PAPER_STEP * i) / k for i in range(n + 1))
+
+
 # ---------------------------------------------------------------------------------------------
 # the sweep
 # ---------------------------------------------------------------------------------------------
 def run_sweep(out_dir: str | Path, config: CellConfig, m_exponents=PAPER_EXPONENTS,
               v_exponents=PAPER_EXPONENTS, jobs: int | None = None, fresh: bool = False,
-              progress: bool = True, label: str | None = None) -> dict:
+              progress: bool = True, label: str | None = None, executor=None,
+              scheduler: str | None = None) -> dict:
     """Run (or resume) a sweep into out_dir; returns the JSON record (also DIR/sweep.json).
 
     Resume keeps the finished cells; the rows of DIR/sweep.csv outside this grid stay in it (a
     sweep never deletes a result it did not replace), and rows or a sweep.json computed with
     another configuration are refused. sweep.json describes this grid. One sweep at a time
     holds DIR. Ctrl-C stops the workers at once, writes the finished cells and sweep.json
-    (status "interrupted") and raises SweepInterrupted."""
+    (status "interrupted") and raises SweepInterrupted.
+
+    Where the cells run: ``executor`` (an object with start/describe/run, see LocalPool; the
+    caller opens and closes it, and may pass it to several sweeps), or ``scheduler`` (a Dask
+    scheduler address or "local:N": harness/sweep/dask_runner.py, opened and closed here), or
+    by default LocalPool(jobs): worker processes of this machine. Whichever runs them, this
+    process alone writes DIR."""
     check_config(config)
     cells = grid_cells(m_exponents, v_exponents)
-    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
-        raise ValueError(f"jobs = {jobs!r} is invalid: must be an integer >= 1")
-    jobs = jobs or os.cpu_count() or 1
+    given = [n for n, v in (("jobs", jobs), ("executor", executor), ("scheduler", scheduler))
+             if v is not None]
+    if len(given) > 1:
+        raise ValueError(f"{' and '.join(given)} are given: give one (jobs is the local pool's "
+                         "size; with a scheduler, its workers decide)")
+    owned = executor is None  # opened, and closed, here
+    if scheduler is not None:
+        from .dask_runner import DaskExecutor
+        executor = DaskExecutor(scheduler)  # checks the address before anything is written
+    elif executor is None:
+        executor = LocalPool(jobs)  # checks jobs
     if config.backend == "fmu":
         config = dataclasses.replace(config, fmu_path=str(ensure_sweep_fmu(config.fmu_path)))
     out = ensure_writable_dir(out_dir)
-    with sweep_lock(out):
-        return _run_locked(out, config, cells, jobs, fresh, progress, label)
+    with executor if owned else contextlib.nullcontext(), sweep_lock(out):
+        return _run_locked(out, config, cells, executor, fresh, progress, label)
+
+
+class LocalPool:
+    """The default executor: cells in worker processes of this machine (spawn), jobs of them
+    (default: all cores), each holding one FMU instance; jobs = 1 runs them in this process.
+
+    An executor is what run_sweep hands the cells to; it never writes a file. Its interface
+    (DaskExecutor in dask_runner.py has the same):
+
+    start(config)  get ready for cells of this configuration (connect, ship the FMU); may be
+                   called again for another sweep
+    describe()     a JSON-able dict for sweep.json ("kind", "jobs": the cells it runs at once)
+    run(todo, config, take)
+                   compute the cells [(log10 M/M0, log10 V/V0), ...] and call take(row) in this
+                   thread once per cell, as each finishes (a cell that raised: its
+                   evaluate_failed row); on Ctrl-C stop the computing at once and re-raise
+    close()        release what start took"""
+
+    kind = "local"
+
+    def __init__(self, jobs: int | None = None):
+        if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+            raise ValueError(f"jobs = {jobs!r} is invalid: must be an integer >= 1")
+        self.jobs = jobs or os.cpu_count() or 1
+
+    def start(self, config: CellConfig | None = None) -> None:
+        pass
+
+    def describe(self) -> dict:
+        return {"kind": self.kind, "jobs": self.jobs}
+
+    def run(self, todo: list, config: CellConfig, take) -> None:
+        if self.jobs == 1:
+            _run_here(todo, config, take)
+        else:
+            _run_pool(todo, config, self.jobs, take)
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def _row_mismatch(row: dict, config: CellConfig) -> str:
@@ -269,7 +357,7 @@ def _in_order(rows: list[dict]) -> list[dict]:
     return sorted(rows, key=lambda r: (row_key(r) is None, row_key(r) or (0.0, 0.0)))
 
 
-def _run_locked(out: Path, config: CellConfig, cells: list, jobs: int, fresh: bool,
+def _run_locked(out: Path, config: CellConfig, cells: list, executor, fresh: bool,
                 progress: bool, label: str | None) -> dict:
     from bistable_absorber import UNDAMPED
     csv_path, json_path = out / "sweep.csv", out / "sweep.json"
@@ -278,6 +366,9 @@ def _run_locked(out: Path, config: CellConfig, cells: list, jobs: int, fresh: bo
     if csv_path.exists() and not fresh:
         kept, done, stale, previous_wall = _resume(csv_path, json_path, config, set(keys))
     results = dict(done)
+    executor.start(config)  # (a cluster is reached after the cheap checks above)
+    where = executor.describe()
+    jobs = where["jobs"]
 
     def grid_rows():
         return [results.get(k) or stale[k] for k in keys if k in results or k in stale]
@@ -303,7 +394,7 @@ def _run_locked(out: Path, config: CellConfig, cells: list, jobs: int, fresh: bo
             "target": config.target},
         "versions": versions(),
         "fmu": _fmu_info(config.fmu_path) if config.backend == "fmu" else None,
-        "jobs": jobs, "status": "running",
+        "jobs": jobs, "executor": where, "status": "running",
     }
     write_json(json_path, record)
 
@@ -325,10 +416,7 @@ def _run_locked(out: Path, config: CellConfig, cells: list, jobs: int, fresh: bo
 
     # sweep.json never stays "running" once this process is done with it
     try:
-        if jobs == 1:
-            _run_here(todo, config, take)
-        else:
-            _run_pool(todo, config, jobs, take)
+        executor.run(todo, config, take)
         record["status"] = "done"
     except KeyboardInterrupt:
         record["status"] = "interrupted"
@@ -351,7 +439,7 @@ def _run_locked(out: Path, config: CellConfig, cells: list, jobs: int, fresh: bo
             "pairs_this_run": n_pairs, "simulations_this_run": 2 * n_pairs,
             "cell_seconds_sum": cell_s,
             "seconds_per_pair": cell_s / n_pairs if n_pairs else None,
-            "jobs": jobs,
+            "jobs": jobs, "executor": where.get("kind", "local"),
         }
         record["summary"] = summarize(rows, config.target)
         write_json(json_path, record)
@@ -481,12 +569,22 @@ def summarize(rows: list[dict], target: float = DEFAULT_TARGET) -> dict:
     return out
 
 
+def _where(record: dict) -> str:
+    """Where a sweep's cells ran, for its summary."""
+    t, ex = record.get("timing", {}), record.get("executor") or {}
+    if ex.get("kind") == "dask":
+        return (f"Dask {ex.get('scheduler')}: {ex.get('workers')} workers, "
+                f"{ex.get('jobs')} threads")
+    return f"{t.get('jobs', ex.get('jobs'))} processes"
+
+
 def format_summary(record: dict) -> str:
     s, t, c = record["summary"], record.get("timing", {}), record["config"]
     lines = [f"sweep: {s['n_cells']} cells ({s['n_ok']} ok, {s['n_failed']} failed), backend "
              f"{c['backend']}, eta {c['eta']:g} N s/m, rtol ladder "
              f"{', '.join(f'{r:g}' for r in c['rtols'])}, ensemble "
-             f"{2 * c['ensemble'] + 1 if c['ensemble'] else 1} impacts (V * (1 + k*{c['ensemble_step']:g}))"]
+             + (f"{2 * c['ensemble'] + 1} impacts (V * (1 + k*{c['ensemble_step']:g}))"
+                if c["ensemble"] else "none")]
     if record.get("status") == "interrupted":
         lines.append(f"  interrupted: {t['cells_left']} of {record['grid']['n_cells']} cells not run")
     if record.get("csv_rows_outside_grid"):
@@ -531,7 +629,7 @@ def format_summary(record: dict) -> str:
     if t:
         spp = t.get("seconds_per_pair")
         lines.append(f"  time: {t['wall_s_this_run']:.1f} s wall this run ({t['cells_this_run']} cells, "
-                     f"{t['simulations_this_run']} simulations, {t['jobs']} processes"
+                     f"{t['simulations_this_run']} simulations, {_where(record)}"
                      + (f", {spp:.3f} s per pair per process" if spp else "")
                      + f"); {t['cells_resumed']} cells resumed; total {t['wall_s_total']:.1f} s")
     return "\n".join(lines)

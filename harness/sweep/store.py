@@ -5,6 +5,7 @@ import contextlib
 import csv
 import hashlib
 import json
+import sys
 import math
 import os
 import platform
@@ -138,6 +139,23 @@ def read_json(path: Path, advice: str = "use --fresh to start over or another --
     return data
 
 
+def write_combined_csv(path: Path, folders, keys=None) -> int:
+    """One CSV of several sweeps (the --etas axis: one folder per eta): each folder's sweep.csv
+    rows, in the folders' order, as they are in the files (its eta column tells them apart),
+    restricted to the cells ``keys`` (_cell_key values) where given. A folder without a
+    sweep.csv is skipped. Written atomically; returns the number of rows."""
+    wanted = set(keys) if keys is not None else None
+    rows = []
+    for folder in folders:
+        csv_path = Path(folder) / "sweep.csv"
+        if not csv_path.is_file():
+            continue
+        part = [r for r in read_raw_csv(csv_path) if wanted is None or row_key(r) in wanted]
+        rows += sorted(part, key=lambda r: (row_key(r) is None, row_key(r) or (0.0, 0.0)))
+    write_csv(Path(path), rows)
+    return len(rows)
+
+
 def _append_csv(path: Path, row: dict) -> None:
     with open(path, "a", newline="") as fh:
         csv.writer(fh).writerow([_fmt(row.get(c, "")) for c in ALL_COLUMNS])
@@ -227,11 +245,16 @@ def ensure_sweep_fmu(path: str | Path | None = None) -> Path:
             raise ValueError(f"--fmu {path} does not exist: build it with `python build_fmu.py "
                              f"--outputs none --out {path}`, or omit --fmu to use the default "
                              f"({SWEEP_FMU.relative_to(ROOT)}, built if missing)")
+        from ..fmu_backend import warn_if_stale
+        warn_if_stale(path)
         return path
-    path = SWEEP_FMU
-    if not path.exists():
-        from ..fmu_backend import build_fmu_module
-        build_fmu_module().build(path, outputs=())
+    from ..fmu_backend import build_fmu_module
+    path, build = SWEEP_FMU, build_fmu_module()
+    if not path.exists() or build.is_stale(path):
+        # the default FMU is the harness's own: keep it in step with this checkout's sources
+        why = "missing" if not path.exists() else "built from older sources"
+        print(f"building {path} ({why}) ...", file=sys.stderr, flush=True)
+        build.build(path, outputs=())
     return path
 
 
