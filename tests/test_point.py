@@ -1,0 +1,52 @@
+"""harness.point: the certified point (its JSON keys, its warning where a cell is sensitive)."""
+import json
+import math
+
+import pytest
+
+from harness import backends
+from harness.point import certified_point, ladder_from
+
+
+def test_ladder_from_climbs_decades_to_the_floor():
+    assert ladder_from(1e-12, 1e-16) == pytest.approx((1e-12, 1e-13, 1e-14, 1e-15, 1e-16))
+    assert ladder_from(1e-3, 2.2e-14, rungs=2) == pytest.approx((1e-3, 1e-4))
+
+
+def test_a_sensitive_cell_gets_a_one_line_warning(monkeypatch):
+    # a landscape where 1e-9 in V moves the ratio by 10 % at every tolerance
+    def fake(mr, vr, rtol=None, **kw):
+        rtol = rtol or 1e-12
+        return {"mass_ratio": mr, "velocity_ratio": vr, "M": mr, "V": vr, "eta": 0.0,
+                "ke_mid_max_bistable": 1.0, "ke_mid_max_linear": 1.0,
+                "ke_ratio": 5.0 * (1 + 0.1 * math.sin(1e9 * (vr - 1.0) * 3.0)), "rtol": rtol,
+                "backend": "core", "wall_s": 0.0, "energy_error": 0.0, "reading": "exact-roots"}
+    monkeypatch.setattr(backends, "point", fake)
+    res = certified_point(1.0, 1.0)
+    assert res["verdict"] == "sensitive" and res["converged"]
+    assert res["warning"].startswith("warning: sensitive cell:") and "--uncertainty" in res["warning"]
+    assert "\n" not in res["warning"]
+
+
+def test_a_real_sensitive_cell_warns_and_a_smooth_one_does_not():
+    # undamped (10^-1, 10^0.25): converged at rtol 1e-13, ensemble spread 1.6e-2 at 1e-12 and
+    # 1e-13 (the committed sweep); Fig. 3a (10^-1, 10^0.75): spread 1e-10
+    rough = certified_point(10 ** -1, 10 ** 0.25)
+    assert rough["verdict"] == "sensitive" and rough["warning"].startswith("warning: sensitive")
+    smooth = certified_point(10 ** -1, 10 ** 0.75)
+    assert smooth["verdict"] == "converged" and smooth["warning"] == ""
+    assert smooth["convergence"] < 1e-6 and smooth["rtol_used"] <= 1e-12
+
+
+def test_json_has_the_documented_keys_and_no_nan(capsys):
+    from harness.cli import main
+    assert main(["point", "--mass-ratio", "0.1", "--velocity-ratio", "0.1", "--rtol", "1e-8",
+                 "--uncertainty", "0.01", "--samples", "3", "--json"]) == 0
+    def refuse(name):
+        raise AssertionError(f"{name} in the JSON: not standard JSON")
+    out = json.loads(capsys.readouterr().out, parse_constant=refuse)
+    for key in ("convergence", "converged", "rtol_used", "verdict", "robustness", "warning"):
+        assert key in out
+    assert set(out["local"]) == {"uncertainty", "n", "median", "p10", "p90", "min", "max",
+                                 "n_converged"}
+    assert out["local"]["n"] == 3 and out["local"]["min"] <= out["local"]["median"] <= out["local"]["max"]
