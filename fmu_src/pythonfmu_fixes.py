@@ -94,7 +94,7 @@ def guard_c_host_exit(resources, model_identifier, stage):
     the destructor of its static PyState, a C++ exit handler registered when the FMU's
     library was loaded -- before numba loaded LLVM.  Exit handlers run last-registered
     first, so LLVM's static destructors have run by then, and Py_Finalize, tearing numba
-    down, corrupts the heap: measured, 20 of 20 runs of tests/c_host/fmi2_host.c with
+    down, corrupts the heap: measured, 20 of 20 runs of harness/c_host/fmi2_host.c with
     --no-finalize aborted at exit ("free(): corrupted unsorted chunks", status 134) after a
     correct simulation.  So the library's exported ``finalizePythonInterpreter`` is
     registered as an exit handler of its own (``__cxa_atexit``; a C function, no Python

@@ -1,7 +1,7 @@
 """One impact condition, both materials, through one of four backends.
 
 core       the compiled DOP853 of bistable_absorber, called directly
-fmu        the FMU (dist/BistableAbsorber.fmu or a given path) driven through fmpy
+fmu        the FMU (the default one, fmubuild.default_fmu_path, or a given path) driven through fmpy
 reference  scipy.integrate.solve_ivp on an independent right-hand side (harness/reference.py)
 ode45      MATLAB's ode45 algorithm (harness/ode45.py) on the reference's right-hand side, at
            MATLAB's default tolerances unless told otherwise: what the paper's authors ran
@@ -88,8 +88,11 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
         rtol = ODE45_RTOL if rtol is None else rtol
         res = ode45_ke_ratio(M, V, rtol=rtol, atol=ODE45_ATOL if atol is None else atol, **chain)
     else:
-        from .fmu_backend import DEFAULT_FMU, fmu_pair, warn_if_stale
-        warn_if_stale(fmu_path or DEFAULT_FMU)
+        from .fmu_backend import default_fmu, fmu_pair, warn_if_stale
+        if fmu_path:
+            warn_if_stale(fmu_path)
+        else:
+            fmu_path = default_fmu()  # built where it is missing, warned about where stale
         rtol = DEFAULT_RTOL if rtol is None else rtol
         custom = params.m_kg != chain_for(0.0).m_kg
         res = fmu_pair(M, V, eta=eta, rtol=rtol, fmu_path=fmu_path,

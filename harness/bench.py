@@ -111,8 +111,8 @@ def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if fmu_path is None:
-        from .fmu_backend import build_fmu_module
-        fmu_path = build_fmu_module().build(out / "BistableAbsorber_sweep.fmu", outputs=())
+        from .fmubuild import build
+        fmu_path = build(out / "BistableAbsorber_sweep.fmu", outputs=())
     fmu_run = _fmu_runner(fmu_path)
     scipy_rtols = {k: v[:2] for k, v in SCIPY_RTOLS.items()} if quick else SCIPY_RTOLS
     results = {"machine": _machine(), "reference_rtol": REFERENCE_RTOL, "conditions": {}}

@@ -1,8 +1,8 @@
 """Run FMI 2.0 Co-Simulation FMUs built with pythonfmu in a plain C host.
 
-The C host is ``tests/c_host/fmi2_host.c``: a small FMI 2.0 importer that
-``dlopen()``s the FMU's shared library, the way fmusim, OMSimulator or any
-other C/C++ simulation tool does.  These helpers compile it, run it on an FMU
+The C host is ``harness/c_host/fmi2_host.c`` (shipped with the package): a small
+FMI 2.0 importer that ``dlopen()``s the FMU's shared library, the way fmusim,
+OMSimulator or any other C/C++ simulation tool does.  These helpers compile it, run it on an FMU
 and parse its CSV output, so that tests can check that an FMU gives the same
 results in a C process as in fmpy (a Python process).
 
@@ -52,7 +52,7 @@ __all__ = [
 MINIMAL_ENVIRONMENT = {"PATH": "/usr/bin:/bin"}
 
 #: Source of the C host.
-HOST_SOURCE = Path(__file__).resolve().parent.parent / "tests" / "c_host" / "fmi2_host.c"
+HOST_SOURCE = Path(__file__).resolve().parent / "c_host" / "fmi2_host.c"
 
 
 class CHostUnavailable(RuntimeError):
@@ -153,7 +153,7 @@ def c_host_environment(*, preload_llvmlite: bool = False) -> dict[str, str]:
         FMU from 100/100 runs to 3/100, but is no complete fix (another
         numba FMU that never aborted without it aborted 2/100 with it), so
         it is not on by default.  The fix is on the host side:
-        tests/c_host/fmi2_host calls pythonfmu's exported
+        harness/c_host/fmi2_host calls pythonfmu's exported
         ``finalizePythonInterpreter()`` after ``fmi2FreeInstance`` (0/100
         aborts); fmusim or OMSimulator don't.
     ``PYTHONHOME``
@@ -175,7 +175,7 @@ def c_host_environment(*, preload_llvmlite: bool = False) -> dict[str, str]:
         export LD_PRELOAD=/root/.pyenv/versions/3.11.7/lib/libpython3.11.so.1.0
         export PYTHONHOME=/root/.pyenv/versions/3.11.7
         export PYTHONPATH=/work/venv/lib/python3.11/site-packages
-        fmusim ... model.fmu        # or OMSimulator, or tests/c_host/fmi2_host
+        fmusim ... model.fmu        # or OMSimulator, or harness/c_host/fmi2_host
 
     Nothing else is needed: tests/test_chost_generic.py runs the host with
     only these three variables in its environment (not even ``PATH``, or a
@@ -222,7 +222,7 @@ def c_host_environment(*, preload_llvmlite: bool = False) -> dict[str, str]:
 
 
 def compile_host(build_dir: str | os.PathLike) -> Path:
-    """Compile ``tests/c_host/fmi2_host.c`` into *build_dir*; return the executable.
+    """Compile ``harness/c_host/fmi2_host.c`` into *build_dir*; return the executable.
 
     Uses ``$CC`` or ``gcc``; raises :class:`CHostUnavailable` if there is no
     compiler and :class:`CHostError` if compilation fails.

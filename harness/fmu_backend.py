@@ -1,6 +1,6 @@
 """Drive the absorber FMU through fmpy: extract once, instantiate once, fmi2Reset between runs.
 
-    fmu = AbsorberFMU()                      # dist/BistableAbsorber.fmu by default
+    fmu = AbsorberFMU()                      # the default FMU (fmubuild.default_fmu_path)
     res = fmu.run(M, V, material="bistable", eta=0.0, rtol=1e-12)
     res["KE_mid_max"], res["energy_error"]
 
@@ -16,16 +16,18 @@ from pathlib import Path
 
 from bistable_absorber import UNDAMPED
 
+from . import fmubuild
 from .host import (FMUError, FMUInputError, FMUIntegrationError, Fmi2Status, HostedFMU,
                    check_fmu_file, log_text, shared_host)
 
 #: The names other modules import from here (the host's error types and helpers among them).
 __all__ = ["AbsorberFMU", "DEFAULT_FMU", "MATERIAL_CODE", "FMUError", "FMUInputError",
-           "FMUIntegrationError", "Fmi2Status", "build_fmu_module", "check_fmu_file", "fmu_pair",
+           "FMUIntegrationError", "Fmi2Status", "check_fmu_file", "default_fmu", "fmu_pair",
            "log_text", "shared_fmu"]
 
-ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_FMU = ROOT / "dist" / "BistableAbsorber.fmu"
+#: Where the default FMU is (dist/BistableAbsorber.fmu in a checkout, else the per-user cache):
+#: ``default_fmu()`` builds it there when it is missing.
+DEFAULT_FMU = fmubuild.default_fmu_path("default")
 MATERIAL_CODE = {"bistable": 0, "linear": 1}
 
 
@@ -34,7 +36,7 @@ class AbsorberFMU(HostedFMU):
     ``fmu``, ``vr``, ``messages``, ``close()`` are the host's)."""
 
     def __init__(self, path: str | Path | None = None, instance_name: str = "absorber"):
-        super().__init__(path or DEFAULT_FMU, instance_name)
+        super().__init__(path or default_fmu(), instance_name)
         self.n_layers = int(self.get_integers("N")[0])
 
     # -- one run --------------------------------------------------------------------
@@ -81,16 +83,17 @@ class AbsorberFMU(HostedFMU):
             pass
 
 
-def build_fmu_module():
-    """The repository's build_fmu.py as a module (it lives at the top level, not in a package)."""
-    import importlib.util
-    import sys
-    if "build_fmu" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("build_fmu", ROOT / "build_fmu.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules["build_fmu"] = module
-        spec.loader.exec_module(module)
-    return sys.modules["build_fmu"]
+_DEFAULT_READY: dict = {}
+
+
+def default_fmu() -> Path:
+    """The default FMU, built first where it is missing (fmubuild.ensure_default_fmu: a line on
+    stderr says so), and warned about where it is stale; checked once per process."""
+    if "default" not in _DEFAULT_READY:
+        path = fmubuild.ensure_default_fmu("default")
+        warn_if_stale(path)
+        _DEFAULT_READY["default"] = path
+    return _DEFAULT_READY["default"]
 
 
 _WARNED: set = set()
@@ -98,15 +101,16 @@ _WARNED: set = set()
 
 def stale_warning(path, model: str = "BistableAbsorber") -> str | None:
     """A one-line warning if the FMU at ``path`` was built from other sources than this
-    checkout's fmu_src/ (its results would not be this code's), else None."""
+    harness's FMU sources (its results would not be this code's), else None."""
     try:
         check_fmu_file(path)
-        if not build_fmu_module().is_stale(path, model):
+        if not fmubuild.is_stale(path, model):
             return None
     except Exception:  # not an FMU, or unreadable: check_fmu_file's error says so, not this
         return None
-    return (f"warning: {path} was built from other sources than this checkout's fmu_src/: "
-            f"rebuild it with `python build_fmu.py --out {path}` (with its options)")
+    where = "this checkout's fmu_src/" if fmubuild.checkout_root() else "this installed harness's"
+    return (f"warning: {path} was built from other sources than {where}: "
+            f"rebuild it with `{fmubuild.build_command()} --out {path}` (with its options)")
 
 
 def warn_if_stale(path, model: str = "BistableAbsorber") -> None:
@@ -121,7 +125,7 @@ def warn_if_stale(path, model: str = "BistableAbsorber") -> None:
 
 def shared_fmu(fmu_path=None) -> AbsorberFMU:
     """The process's instance for this FMU path (created on first use)."""
-    return shared_host(fmu_path or DEFAULT_FMU, "absorber", AbsorberFMU)
+    return shared_host(fmu_path or default_fmu(), "absorber", AbsorberFMU)
 
 
 def fmu_pair(mass_kg: float, velocity_m_per_s: float, eta: float = 0.0, rtol: float = 1e-12,

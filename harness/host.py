@@ -112,9 +112,12 @@ def log_text(message: str) -> str:
     return text
 
 
-def check_fmu_file(path, hint: str = "give a .fmu built by `python build_fmu.py`") -> Path:
+def check_fmu_file(path, hint: str | None = None) -> Path:
     """``path`` as a Path if it is an FMU file; FileNotFoundError or ValueError naming it and
-    what to do (``hint``) if not."""
+    what to do (``hint``; default: build one, with the command that does it here) if not."""
+    if hint is None:
+        from .fmubuild import build_command
+        hint = f"give a .fmu built by `{build_command()}`"
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"FMU {path} does not exist: {hint}")

@@ -20,6 +20,7 @@ import time
 
 from .certify import (DEFAULT_ENSEMBLE_STEP, DEFAULT_SAMPLES, DEFAULT_TARGET, certify,
                       local_distribution, sample_seed)
+from .fmubuild import default_fmu_path, display_path
 
 #: The ensemble point uses to detect a sensitive cell: V * (1 + k 1e-9), k = -1, 1.
 POINT_ENSEMBLE = 1
@@ -168,6 +169,7 @@ def register(subparsers) -> None:
     p.add_argument("--samples", type=int, default=DEFAULT_SAMPLES,
                    help=f"samples for --uncertainty (default {DEFAULT_SAMPLES})")
     p.add_argument("--fmu", default=None,
-                   help="FMU for --backend fmu (default dist/BistableAbsorber.fmu)")
+                   help="FMU for --backend fmu (default "
+                        f"{display_path(default_fmu_path('default'))}, built if missing)")
     p.add_argument("--json", action="store_true", help="print one JSON line")
     p.set_defaults(func=_cmd_point)

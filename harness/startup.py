@@ -60,11 +60,10 @@ def fixed_costs(fmu_path, repeats=200) -> dict:
 
 
 def measure(fmu_path=None) -> dict:
-    from .fmu_backend import build_fmu_module
+    from .fmubuild import build
     with tempfile.TemporaryDirectory() as tmp:
         if fmu_path is None:
-            fmu_path = build_fmu_module().build(Path(tmp) / "BistableAbsorber.fmu", warm=False,
-                                               reference=False)
+            fmu_path = build(Path(tmp) / "BistableAbsorber.fmu", warm=False, reference=False)
         cache = Path(tmp) / "numba-cache"
         cold = _child(fmu_path, cache)   # empty cache: compiles
         warm = _child(fmu_path, cache)   # a new process afterwards

@@ -1,4 +1,4 @@
-"""The absorber FMU in a plain C host (tests/c_host/fmi2_host.c), not only inside Python."""
+"""The absorber FMU in a plain C host (harness/c_host/fmi2_host.c), not only inside Python."""
 import shutil
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""A pythonfmu FMU runs in a plain C host (tests/c_host/fmi2_host.c).
+"""A pythonfmu FMU runs in a plain C host (harness/c_host/fmi2_host.c).
 
 A tiny FMU (a damped oscillator, explicit Euler in do_step) is built with
 pythonfmu in a temporary directory and simulated

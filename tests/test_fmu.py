@@ -306,9 +306,9 @@ def _fail_integration(f):
 
 
 def test_build_refuses_fewer_than_two_layers(tmp_path):
-    import build_fmu
+    from harness import fmubuild
     with pytest.raises(ValueError, match="n_layers"):
-        build_fmu.build(tmp_path / "x.fmu", n_layers=1)
+        fmubuild.build(tmp_path / "x.fmu", n_layers=1)
 
 
 def test_status_shim_is_the_linux_binary_and_is_skipped_without_a_compiler(tmp_path, monkeypatch,
@@ -316,13 +316,13 @@ def test_status_shim_is_the_linux_binary_and_is_skipped_without_a_compiler(tmp_p
     import shutil
     import zipfile
 
-    import build_fmu
-    with_shim = build_fmu.build(tmp_path / "shim.fmu", n_layers=4, outputs=(), warm=False)
+    from harness import fmubuild
+    with_shim = fmubuild.build(tmp_path / "shim.fmu", n_layers=4, outputs=(), warm=False)
     names = zipfile.ZipFile(with_shim).namelist()
     assert "binaries/linux64/BistableAbsorber_pythonfmu.so" in names
     assert "binaries/linux64/BistableAbsorber.so" in names
     monkeypatch.setattr(shutil, "which", lambda name: None)
-    plain = build_fmu.build(tmp_path / "plain.fmu", n_layers=4, outputs=(), warm=False)
+    plain = fmubuild.build(tmp_path / "plain.fmu", n_layers=4, outputs=(), warm=False)
     assert "without its status shim" in capsys.readouterr().err
     names = zipfile.ZipFile(plain).namelist()
     assert "binaries/linux64/BistableAbsorber_pythonfmu.so" not in names
@@ -332,11 +332,11 @@ def test_status_shim_is_the_linux_binary_and_is_skipped_without_a_compiler(tmp_p
 def test_build_builds_any_model_folder_and_refuses_what_does_not_apply(tmp_path):
     import zipfile
 
-    import build_fmu
-    assert {"BistableAbsorber", "DropCarriage"} <= set(build_fmu.available_models())
-    for model in build_fmu.available_models():  # the same layout for every model
-        assert (build_fmu.MODELS_DIR / model / "README.md").is_file(), model
-    path = build_fmu.build(tmp_path / "c.fmu", model="DropCarriage")
+    from harness import fmubuild
+    assert {"BistableAbsorber", "DropCarriage"} <= set(fmubuild.available_models())
+    for model in fmubuild.available_models():  # the same layout for every model
+        assert (fmubuild.MODELS_DIR / model / "README.md").is_file(), model
+    path = fmubuild.build(tmp_path / "c.fmu", model="DropCarriage")
     assert validate_fmu(str(path)) == []
     assert read_model_description(str(path)).coSimulation.modelIdentifier == "DropCarriage"
     names = zipfile.ZipFile(path).namelist()
@@ -344,17 +344,17 @@ def test_build_builds_any_model_folder_and_refuses_what_does_not_apply(tmp_path)
             "binaries/linux64/DropCarriage.so", "binaries/linux64/DropCarriage_pythonfmu.so"} <= set(names)
     assert not any("bistable_absorber" in n for n in names)  # only what the model loads
     with pytest.raises(ValueError, match="unknown: fmu_src/models/ has BistableAbsorber"):
-        build_fmu.build(tmp_path / "x.fmu", model="NoSuchModel")
+        fmubuild.build(tmp_path / "x.fmu", model="NoSuchModel")
     with pytest.raises(ValueError, match=r"\['n_layers'\] do not apply to DropCarriage"):
-        build_fmu.build(tmp_path / "x.fmu", model="DropCarriage", n_layers=5)
+        fmubuild.build(tmp_path / "x.fmu", model="DropCarriage", n_layers=5)
     with pytest.raises(ValueError, match="must end in .fmu"):
-        build_fmu.build(tmp_path / "DropCarriage", model="DropCarriage")
+        fmubuild.build(tmp_path / "DropCarriage", model="DropCarriage")
 
 
 def test_build_command_line_help_progress_and_errors(tmp_path, capsys):
-    import build_fmu
+    from harness import fmubuild
     with pytest.raises(SystemExit):
-        build_fmu.main(["--help"])
+        fmubuild.main(["--help"])
     text = " ".join(capsys.readouterr().out.split())
     for option, default in (("--model", "default BistableAbsorber"), ("--out", "default dist/NAME.fmu"),
                             ("--n-layers", "default 100"), ("--outputs", "default ke)"),
@@ -362,10 +362,10 @@ def test_build_command_line_help_progress_and_errors(tmp_path, capsys):
                             ("--no-status-shim", "default: compile the shim"),
                             ("--quiet", "default: progress on stderr")):
         assert option in text and default in text, (option, default)
-    assert build_fmu.main(["--model", "DropCarriage", "--n-layers", "5"]) == 2
+    assert fmubuild.main(["--model", "DropCarriage", "--n-layers", "5"]) == 2
     assert "--n-layers does not apply to DropCarriage" in capsys.readouterr().err
     out = tmp_path / "small.fmu"
-    assert build_fmu.main(["--n-layers", "4", "--outputs", "none", "--out", str(out)]) == 0
+    assert fmubuild.main(["--n-layers", "4", "--outputs", "none", "--out", str(out)]) == 0
     captured = capsys.readouterr()
     assert captured.out.strip() == str(out)  # stdout: the path only; progress on stderr
     for step in ("N = 4, per-layer outputs none", "writing sources", "compiling the status shim",

@@ -389,8 +389,8 @@ def _edit_meta(data, **changes):
 
 @pytest.fixture(scope="module")
 def carriage(tmp_path_factory):
-    import build_fmu
-    path = build_fmu.build(tmp_path_factory.mktemp("hostile_carriage") / "DropCarriage.fmu",
+    from harness import fmubuild
+    path = fmubuild.build(tmp_path_factory.mktemp("hostile_carriage") / "DropCarriage.fmu",
                            model="DropCarriage")
     c = cosim.Slave(path, "hostile-carriage")
     _HOSTS.append(c)

@@ -24,9 +24,6 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # build_fmu.py lives at the top level
-
 HOST = r"""
 import sys
 import fmpy
@@ -48,8 +45,8 @@ N_PROCESSES = 8
 
 @pytest.fixture(scope="module")
 def fmu(tmp_path_factory):
-    import build_fmu
-    return build_fmu.build(tmp_path_factory.mktemp("fmu_hosting") / "BistableAbsorber.fmu",
+    from harness import fmubuild
+    return fmubuild.build(tmp_path_factory.mktemp("fmu_hosting") / "BistableAbsorber.fmu",
                            outputs=(), warm=False)
 
 
@@ -119,8 +116,8 @@ def test_twenty_fatal_errors_leave_reference_counts_and_the_process_intact(fmu, 
     if which == "absorber":
         path, args = fmu, ["BistableAbsorber", "eta", "run"]
     else:
-        import build_fmu
-        path = build_fmu.build(tmp_path / "DropCarriage.fmu", model="DropCarriage")
+        from harness import fmubuild
+        path = fmubuild.build(tmp_path / "DropCarriage.fmu", model="DropCarriage")
         args = ["DropCarriage", "Mc", "run"]
     proc = subprocess.run([sys.executable, "-c", ERRORS, str(path), *args], capture_output=True,
                           text=True, timeout=300, cwd=str(tmp_path))

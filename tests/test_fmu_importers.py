@@ -1,6 +1,6 @@
 """The FMU in independent FMI importers, each against fmpy running the same FMU (issue 12).
 
-* the project's C host (tests/c_host/fmi2_host.c) with ``PATH=/usr/bin:/bin`` as its whole
+* the project's C host (harness/c_host/fmi2_host.c) with ``PATH=/usr/bin:/bin`` as its whole
   environment: the FMU starts its own Python (the status shim, fmu_src/status_shim/
   start_python.c), bit for bit the same results as fmpy; a moved Python fails cleanly and
   BISTABLE_ABSORBER_PYTHON brings it back;
@@ -37,15 +37,15 @@ needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not i
 @pytest.fixture(scope="module")
 def coupled_fmu(tmp_path_factory):
     """The absorber with the coupling port F_ext (N = 100, scalar outputs)."""
-    import build_fmu
-    return build_fmu.build(tmp_path_factory.mktemp("coupled") / "BistableAbsorber.fmu",
+    from harness import fmubuild
+    return fmubuild.build(tmp_path_factory.mktemp("coupled") / "BistableAbsorber.fmu",
                            force_input=True, outputs=(), warm=False, reference=False)
 
 
 @pytest.fixture(scope="module")
 def carriage_fmu(tmp_path_factory):
-    import build_fmu
-    return build_fmu.build(tmp_path_factory.mktemp("carriage") / "DropCarriage.fmu",
+    from harness import fmubuild
+    return fmubuild.build(tmp_path_factory.mktemp("carriage") / "DropCarriage.fmu",
                            model="DropCarriage", reference=False)
 
 
@@ -394,9 +394,9 @@ def test_ecospy_runs_the_absorber_bit_for_bit_like_fmpy(default_fmu, tmp_path):
 
 # -- what the FMU carries -------------------------------------------------------------------------
 def test_fmu_carries_its_python_record_documentation_and_reference_result(tmp_path):
-    import build_fmu
+    from harness import fmubuild
     from fmpy.validation import validate_fmu
-    fmu = build_fmu.build(tmp_path / "BistableAbsorber.fmu", n_layers=10, warm=False)
+    fmu = fmubuild.build(tmp_path / "BistableAbsorber.fmu", n_layers=10, warm=False)
     assert validate_fmu(str(fmu)) == []
     with zipfile.ZipFile(fmu) as z:
         env = json.loads(z.read("resources/python_env.json"))
@@ -423,7 +423,7 @@ def test_fmu_carries_its_python_record_documentation_and_reference_result(tmp_pa
                   "--force-input"):
         assert words in page, words
     # the reference result: the default experiment's outputs, as fmpy gives them
-    table = build_fmu._docs().read_reference(ref)
+    table = fmubuild._docs().read_reference(ref)
     outputs = [v.name for v in md.modelVariables if v.causality == "output"]
     assert list(table) == ["time", *outputs]
     start, stop, _, tol = default_experiment(fmu)

@@ -3,6 +3,7 @@ backend against the reference backend on a small sub-grid (coarse tolerances: fa
 import argparse
 import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -140,24 +141,43 @@ def test_a_stale_default_fmu_is_rebuilt_and_a_stale_named_one_warned_about(sweep
     import shutil
     import zipfile
 
-    import build_fmu
+    from harness import fmubuild
     from harness.sweep import store
-    assert not build_fmu.is_stale(sweep_fmu)
+    assert not fmubuild.is_stale(sweep_fmu)
     old = tmp_path / "old.fmu"              # the same FMU with another digest
     with zipfile.ZipFile(sweep_fmu) as zin, zipfile.ZipFile(old, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item)
-            if item.filename == f"resources/{build_fmu.SOURCE_DIGEST}":
+            if item.filename == f"resources/{fmubuild.SOURCE_DIGEST}":
                 data = b"0" * 64 + b"\n"
             zout.writestr(item, data)
-    assert build_fmu.is_stale(old)
+    assert fmubuild.is_stale(old)
     assert store.ensure_sweep_fmu(old) == old                       # named: used, with a warning
     assert "built from other sources" in capsys.readouterr().err
-    default = tmp_path / "dist" / "BistableAbsorber_sweep.fmu"      # the default: rebuilt
+    monkeypatch.setattr(fmubuild, "fmu_dir", lambda: tmp_path / "dist")
+    default = fmubuild.default_fmu_path("sweep")                    # the default: rebuilt
+    assert default == tmp_path / "dist" / "BistableAbsorber_sweep.fmu"
     default.parent.mkdir()
     shutil.copy(old, default)
-    monkeypatch.setattr(store, "SWEEP_FMU", default)
     built = []
-    monkeypatch.setattr(build_fmu, "build", lambda path, **kw: built.append((path, kw)))
-    store.ensure_sweep_fmu()
-    assert built == [(default, {"outputs": ()})]
+
+    def fake_build(path, **kw):  # the FMU under a temporary name, renamed when complete
+        built.append((Path(path).parent, kw))
+        shutil.copy(sweep_fmu, path)
+        return Path(path)
+    monkeypatch.setattr(fmubuild, "build", fake_build)
+    assert store.ensure_sweep_fmu() == default
+    assert built == [(default.parent, {"outputs": ()})] and not fmubuild.is_stale(default)
+    assert "built from older sources" in capsys.readouterr().err
+    assert sorted(p.name for p in default.parent.iterdir()) == [default.name]
+    assert store.ensure_sweep_fmu() == default and len(built) == 1  # fresh: left alone
+    # the point FMU: built where missing; a checkout's stale one (the README's build, perhaps
+    # with options) is only warned about, an installed harness's (in its cache) rebuilt
+    point = fmubuild.default_fmu_path("default")
+    assert fmubuild.ensure_default_fmu("default") == point and len(built) == 2
+    assert "missing" in capsys.readouterr().err
+    shutil.copy(old, point)
+    assert fmubuild.ensure_default_fmu("default") == point and len(built) == 2
+    monkeypatch.setattr(fmubuild, "checkout_root", lambda: None)
+    assert fmubuild.ensure_default_fmu("default") == point and len(built) == 3
+    assert not fmubuild.is_stale(point)

@@ -21,7 +21,7 @@
  *     too large (pythonfmu read past the end of its own buffer).
  *
  * It also starts the Python the FMU runs in where the host process has none (a C or C++
- * host: fmusim, OMSimulator, ecos's command line, tests/c_host/fmi2_host.c):
+ * host: fmusim, OMSimulator, ecos's command line, harness/c_host/fmi2_host.c):
  * pythonfmu's library does not link libpython, so on its own it does not even load there
  * ("undefined symbol: _Py_NoneStruct").  fmi2Instantiate first calls start_python()
  * (start_python.c, included below: the order of decisions is described there): the host's

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..fmubuild import build_command
 from ..host import check_fmu_file
 from ..io_checks import ensure_writable_dir
 from .fmus import build_absorber, build_carriage
@@ -22,8 +23,9 @@ def _fmus(args, build_dir) -> tuple[Path, Path]:
     """The FMUs given (checked first, to be FMU files), or built into build_dir."""
     absorber = carriage = None
     if args.absorber_fmu:
-        absorber = check_fmu_file(args.absorber_fmu, "give one built with F_ext (`python "
-                                  "build_fmu.py --force-input`), or leave out --absorber-fmu")
+        absorber = check_fmu_file(args.absorber_fmu, "give one built with F_ext "
+                                  f"(`{build_command()} --force-input`), or leave out "
+                                  "--absorber-fmu")
     if args.carriage_fmu:
         carriage = check_fmu_file(args.carriage_fmu, "leave out --carriage-fmu to build one")
     return (absorber or build_absorber(build_dir, args.n_layers),

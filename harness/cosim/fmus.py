@@ -1,23 +1,23 @@
-"""The two FMUs of the example, built through the repository's one build entry point,
-build_fmu.build (``fmu_backend.build_fmu_module()``): the absorber with the coupling port F_ext
-and no per-layer outputs, the carriage from its model folder fmu_src/models/DropCarriage/."""
+"""The two FMUs of the example, built through the one build entry point, harness.fmubuild.build:
+the absorber with the coupling port F_ext and no per-layer outputs, the carriage from its model
+folder fmu_src/models/DropCarriage/."""
 from __future__ import annotations
 
 from pathlib import Path
 
-from ..fmu_backend import build_fmu_module
+from ..fmubuild import build
 
 
 def build_carriage(out_dir: str | Path) -> Path:
-    """Build DropCarriage.fmu into out_dir (with build_fmu.py's status shim: refused values
-    give fmi2Error)."""
-    return build_fmu_module().build(Path(out_dir) / "DropCarriage.fmu", model="DropCarriage")
+    """Build DropCarriage.fmu into out_dir (with the status shim: refused values give
+    fmi2Error)."""
+    return build(Path(out_dir) / "DropCarriage.fmu", model="DropCarriage")
 
 
 def build_absorber(out_dir: str | Path, n_layers: int = 100) -> Path:
     """Build the absorber with the coupling port F_ext and no per-layer outputs."""
-    return build_fmu_module().build(Path(out_dir) / "BistableAbsorber.fmu", n_layers=n_layers,
-                                    outputs=(), force_input=True)
+    return build(Path(out_dir) / "BistableAbsorber.fmu", n_layers=n_layers, outputs=(),
+                 force_input=True)
 
 
 def build_fmus(out_dir: str | Path, n_layers: int = 100) -> tuple[Path, Path]:

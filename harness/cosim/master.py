@@ -65,7 +65,7 @@ class CoSimulation:
         self.carriage: HostedFMU = shared_host(carriage_fmu, "carriage")
         if "F_ext" not in self.absorber.vr:
             raise ValueError(f"{absorber_fmu} has no input F_ext: build it with "
-                             "build_fmu.build(path, force_input=True)")
+                             "harness.fmubuild.build(path, force_input=True)")
 
     # -- one run ------------------------------------------------------------------------
     def run(self, sc: Scenario, H: float, method: str = DEFAULT_METHOD,

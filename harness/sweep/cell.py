@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from pathlib import Path
 
 import numpy as np
 from bistable_absorber import DEFAULT_READING
@@ -11,10 +10,11 @@ from bistable_absorber import DEFAULT_READING
 from ..certify import (DEFAULT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP, DEFAULT_LADDER, DEFAULT_TARGET,
                        certify, local_distribution, sample_seed)
 from ..certify import relative as _relative  # noqa: F401  (re-exported for compare)
+from ..fmubuild import default_fmu_path
 
-ROOT = Path(__file__).resolve().parent.parent.parent
-#: The FMU a sweep uses by default: built without per-layer outputs (built on first use).
-SWEEP_FMU = ROOT / "dist" / "BistableAbsorber_sweep.fmu"
+#: The FMU a sweep uses by default: built without per-layer outputs (built on first use, in
+#: dist/ of a checkout, else in the per-user cache: fmubuild.default_fmu_path).
+SWEEP_FMU = default_fmu_path("sweep")
 SWEEP_BACKENDS = ("fmu", "core", "reference", "ode45")
 #: "ode45": MATLAB's ode45 (harness/ode45.py) at its default tolerances, rtol 1e-3, atol 1e-6.
 from ..backends import ODE45_ATOL, ODE45_RTOL  # noqa: E402,F401  (ODE45_RTOL: the command)

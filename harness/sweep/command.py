@@ -18,7 +18,6 @@ from .cell import (
     DEFAULT_TARGET,
     GRIDS,
     ODE45_RTOL,
-    ROOT,
     SWEEP_BACKENDS,
     SWEEP_FMU,
     CellConfig,
@@ -27,6 +26,7 @@ from .compare import compare_sweeps, format_compare
 from .runner import (MIN_RTOL, LocalPool, SweepInterrupted, check_config, format_summary,
                      grid_cells, run_sweep, step_exponents)
 from .store import _cell_key, ensure_sweep_fmu, sweep_lock, write_combined_csv, write_text
+from ..fmubuild import display_path
 from ..io_checks import ensure_writable_dir
 
 
@@ -198,7 +198,7 @@ def register(subparsers) -> None:
                         "(tcp://host:8786), or local:N to start a LocalCluster of N worker "
                         "processes here; this process still writes --out alone (needs the "
                         "'distributed' extra; docs/distributed.md)")
-    p.add_argument("--fmu", default=None, help=f"FMU for --backend fmu (default {SWEEP_FMU.relative_to(ROOT)}, built if missing)")
+    p.add_argument("--fmu", default=None, help=f"FMU for --backend fmu (default {display_path(SWEEP_FMU)}, built if missing)")
     p.add_argument("--out", default=None, help="output folder (default out/sweep_DAMPING)")
     p.add_argument("--fresh", action="store_true", help="discard an earlier sweep in --out instead of resuming")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -5,7 +5,6 @@ import contextlib
 import csv
 import hashlib
 import json
-import sys
 import math
 import os
 import platform
@@ -13,7 +12,8 @@ import secrets
 import subprocess
 from pathlib import Path
 
-from .cell import ALL_COLUMNS, BOOL_COLUMNS, CSV_COLUMNS, FLOAT_COLUMNS, INT_COLUMNS, ROOT, SWEEP_FMU
+from .. import fmubuild
+from .cell import ALL_COLUMNS, BOOL_COLUMNS, CSV_COLUMNS, FLOAT_COLUMNS, INT_COLUMNS, SWEEP_FMU
 
 
 # ---------------------------------------------------------------------------------------------
@@ -212,15 +212,25 @@ def versions() -> dict:
             out[name] = md.version(name)
         except md.PackageNotFoundError:
             out[name] = None
-    try:
-        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain"],
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-        out["git_commit"] = rev + ("+dirty" if dirty else "")
-    except Exception:
-        out["git_commit"] = None
+    out["git_commit"] = _git_commit(fmubuild.checkout_root())
     return out
+
+
+def _git_commit(root) -> str | None:
+    """The checkout's commit (with "+dirty" for uncommitted changes); None for an installed
+    package (no checkout), where git is missing, or where ``root`` is not a git work tree."""
+    if root is None:
+        return None
+    try:
+        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=10)
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain"],
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if rev.returncode != 0 or not rev.stdout.strip():
+        return None
+    return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
 def _fmu_info(path) -> dict:
@@ -237,24 +247,19 @@ def _fmu_info(path) -> dict:
 
 
 def ensure_sweep_fmu(path: str | Path | None = None) -> Path:
-    """The sweep FMU (no per-layer outputs): a named one must exist; the default one is built
-    with build_fmu.build if it is missing."""
+    """The sweep FMU (no per-layer outputs): a named one must exist (a stale one is warned
+    about); the default one (SWEEP_FMU) is built if it is missing or stale: it is the
+    harness's own, kept in step with its sources (fmubuild.ensure_default_fmu)."""
     if path:
         path = Path(path)
         if not path.is_file():
-            raise ValueError(f"--fmu {path} does not exist: build it with `python build_fmu.py "
-                             f"--outputs none --out {path}`, or omit --fmu to use the default "
-                             f"({SWEEP_FMU.relative_to(ROOT)}, built if missing)")
+            raise ValueError(f"--fmu {path} does not exist: build it with "
+                             f"`{fmubuild.build_command()} --outputs none --out {path}`, or omit "
+                             f"--fmu to use the default ({fmubuild.display_path(SWEEP_FMU)}, "
+                             "built if missing)")
         from ..fmu_backend import warn_if_stale
         warn_if_stale(path)
         return path
-    from ..fmu_backend import build_fmu_module
-    path, build = SWEEP_FMU, build_fmu_module()
-    if not path.exists() or build.is_stale(path):
-        # the default FMU is the harness's own: keep it in step with this checkout's sources
-        why = "missing" if not path.exists() else "built from older sources"
-        print(f"building {path} ({why}) ...", file=sys.stderr, flush=True)
-        build.build(path, outputs=())
-    return path
+    return fmubuild.ensure_default_fmu("sweep")
 
 
