@@ -1,5 +1,4 @@
 """The default tolerance against a 100x tighter one, and the chaotic damped cell."""
-import pytest
 
 from bistable_absorber import DAMPED, DEFAULT_RTOL, UNDAMPED
 from bistable_absorber.scene import impact_pair

@@ -15,7 +15,6 @@ Importers that are not installed are skipped with the reason.  Each host runs in
 process, whose exit status must be 0 (no abort at exit).
 """
 import json
-import os
 import shutil
 import subprocess
 import sys

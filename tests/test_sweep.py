@@ -1,6 +1,5 @@
 """harness.sweep: one cell's ladder and ensemble, the CSV/JSON, resume, failures, and the FMU
 backend against the reference backend on a small sub-grid (coarse tolerances: fast)."""
-import argparse
 import json
 import math
 from pathlib import Path
@@ -10,25 +9,9 @@ import pytest
 from harness import sweep
 from harness.sweep import cell as sweep_cell
 from harness.sweep import CSV_COLUMNS, CellConfig, evaluate_cell, read_csv, run_sweep
+from sweep_helpers import COARSE, EASY_M, EASY_V, cli_main
 
 # easy cells: low velocity, far from the chaotic region; converge to ~1e-8 by rtol 1e-8
-EASY_M = (-1.0, -0.875)
-EASY_V = (-1.0, -0.875)
-COARSE = (1e-7, 1e-8)
-
-
-def cli_main(argv):
-    """`python -m harness ARGV` for this module's commands only (as harness.cli runs them), so
-    that these tests do not depend on the other command modules."""
-    ap = argparse.ArgumentParser(prog="python -m harness")
-    sweep.register(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args(argv)
-    try:
-        return args.func(args)
-    except ValueError as exc:
-        import sys
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
 
 
 def test_paper_grid_is_15_by_15_from_minus_1_to_0_75():

@@ -3,7 +3,6 @@ worker processes runs small grids through the FMU and the core: the rows equal t
 cell for cell; a worker killed mid-sweep loses no cell and duplicates none; a cell that raises is
 recorded; Ctrl-C stops the sweep and its cluster, and a rerun resumes. Also --grid-step and
 --etas (which need no cluster). Easy cells at coarse tolerances keep it fast."""
-import argparse
 import contextlib
 import csv
 import hashlib
@@ -24,6 +23,7 @@ from harness.sweep.cell import ALL_COLUMNS
 
 from harness.sweep import dask_runner  # (imports without distributed: it is imported on use)
 from harness.sweep.dask_runner import DaskExecutor
+from sweep_helpers import FAST_ARGS, cli_main, group_members, linux_only, wait_for
 
 needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
                                 reason="the 'distributed' extra is not installed")
@@ -32,20 +32,6 @@ EASY_M = (-1.0, -0.875)
 EASY_V = (-1.0, -0.875)
 COARSE = (1e-7, 1e-8)
 FAST = CellConfig(backend="core", rtols=COARSE, ensemble=0)
-FAST_ARGS = ["--backend", "core", "--rtols", "1e-7,1e-8", "--ensemble", "0", "--no-progress"]
-linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-
-
-def cli_main(argv):
-    """`python -m harness ARGV` for the sweep commands only (as harness.cli runs them)."""
-    ap = argparse.ArgumentParser(prog="python -m harness")
-    sweep.register(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args(argv)
-    try:
-        return args.func(args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
 
 
 def raw_rows(folder) -> dict:
@@ -202,29 +188,6 @@ if __name__ == "__main__":
     sys.exit(args.func(args))
 '''
 GRID4 = ["--log10-mass-ratios=-1,-0.875,-0.75,-0.625", "--log10-velocity-ratios=-1,-0.875"]
-
-
-def group_members(pgid: int) -> list[int]:
-    pids = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                stat = open(f"/proc/{d}/stat").read()
-            except OSError:
-                continue
-            state, _ppid, pgrp = stat[stat.rindex(")") + 2:].split()[:3]
-            if int(pgrp) == pgid and state != "Z":
-                pids.append(int(d))
-    return pids
-
-
-def wait_for(cond, timeout_s, step_s=0.05):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(step_s)
-    return cond()
 
 
 def n_rows(path) -> int:

@@ -1,7 +1,6 @@
 """harness.sweep under hostile input and faults (issue 14): nothing is lost, everything stops
 when asked. Easy cells at coarse tolerances keep it fast; the Ctrl-C and kill -9 tests run a
 sweep in a subprocess of its own process group, as a terminal does."""
-import argparse
 import contextlib
 import csv
 import fcntl
@@ -21,24 +20,9 @@ from harness import sweep
 from harness.sweep import CellConfig, read_csv, run_sweep
 from harness.sweep import runner as sweep_runner
 from harness.sweep import store as sweep_store
+from sweep_helpers import EASY_M, EASY_V, FAST_ARGS, cli_main, group_members, linux_only, wait_for
 
-EASY_M = (-1.0, -0.875)
-EASY_V = (-1.0, -0.875)
 FAST = CellConfig(backend="core", rtols=(1e-7, 1e-8), ensemble=0)
-FAST_ARGS = ["--backend", "core", "--rtols", "1e-7,1e-8", "--ensemble", "0", "--no-progress"]
-linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-
-
-def cli_main(argv):
-    """`python -m harness ARGV` for the sweep commands only (as harness.cli runs them)."""
-    ap = argparse.ArgumentParser(prog="python -m harness")
-    sweep.register(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args(argv)
-    try:
-        return args.func(args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
 
 
 def refused(capsys, argv, *words):
@@ -114,30 +98,6 @@ def start_slow_sweep(tmp_path, out, delay_s, jobs=2):
                              str(jobs), *GRID4, *FAST_ARGS], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     return proc, marks
-
-
-def group_members(pgid: int) -> list[int]:
-    """Live processes of a process group (zombies are dead: they only wait to be reaped)."""
-    pids = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                stat = Path(f"/proc/{d}/stat").read_text()
-            except OSError:
-                continue
-            state, _ppid, pgrp = stat[stat.rindex(")") + 2:].split()[:3]
-            if int(pgrp) == pgid and state != "Z":
-                pids.append(int(d))
-    return pids
-
-
-def wait_for(cond, timeout_s, step_s=0.02):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(step_s)
-    return cond()
 
 
 def n_rows(path: Path) -> int:
