@@ -15,6 +15,7 @@ each solver's wall time per pair relative to the core's, interpolated along its 
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import platform
@@ -286,7 +287,9 @@ def _cmd_bench(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bench", help="work-precision diagrams and speed ratios at equal error")
+    p = sub.add_parser("bench", help="work-precision diagrams and speed ratios at equal error "
+                       "(a few minutes)", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
     p.add_argument("--fmu", default=None, help="FMU to time (default: a sweep build made in --out)")
     p.add_argument("--quick", action="store_true", help="fewer solve_ivp tolerances")

@@ -8,6 +8,7 @@ zero-length step, read outputs, reset) and of instantiate-to-free.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -59,14 +60,22 @@ def fixed_costs(fmu_path, repeats=200) -> dict:
     return {"run_without_integration_s": per_run, "instantiate_s": inst}
 
 
-def measure(fmu_path=None) -> dict:
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)   # progress: the whole command takes ~20 s
+
+
+def measure(fmu_path=None, log=_say) -> dict:
     from .fmubuild import build
     with tempfile.TemporaryDirectory() as tmp:
         if fmu_path is None:
+            log("building a default FMU (no warm-up) ...")
             fmu_path = build(Path(tmp) / "BistableAbsorber.fmu", warm=False, reference=False)
         cache = Path(tmp) / "numba-cache"
+        log("1/3 first run in a new process with an empty compile cache (numba compiles) ...")
         cold = _child(fmu_path, cache)   # empty cache: compiles
+        log("2/3 first run in another new process, cache warm ...")
         warm = _child(fmu_path, cache)   # a new process afterwards
+        log("3/3 fixed costs in this process (200 runs without integration) ...")
         fixed = fixed_costs(fmu_path)
     return {"first_run_after_install": cold, "first_run_new_process": warm, "fixed": fixed}
 
@@ -86,6 +95,8 @@ def _cmd(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("startup", help="first-run, new-process and fixed costs of the FMU")
+    p = sub.add_parser("startup", help="first-run, new-process and fixed costs of the FMU "
+                       "(~20 s: compiles the core once in an empty cache)", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--fmu", default=None, help="FMU to measure (default: a fresh default build)")
     p.set_defaults(func=_cmd)

@@ -162,11 +162,26 @@ def build_table(sweeps="out", backend: str = "fmu", ensemble: int = DEFAULT_ENSE
 
 
 def _compute(configs: list, jobs: int) -> list[dict]:
-    if jobs == 1:
-        return [_eval(c) for c in configs]
-    with ProcessPoolExecutor(max_workers=min(jobs, len(configs)), mp_context=get_context("spawn"),
-                             initializer=_worker_init) as pool:
-        return list(pool.map(_eval, configs))
+    """evaluate_cell over configs, in order, with a progress bar (the table takes a minute)."""
+    import sys
+
+    from tqdm import tqdm
+    bar = tqdm(total=len(configs), unit="cell", desc="table", file=sys.stderr, dynamic_ncols=True)
+    try:
+        if jobs == 1:
+            out = []
+            for c in configs:
+                out.append(_eval(c))
+                bar.update(1)
+            return out
+        with ProcessPoolExecutor(max_workers=min(jobs, len(configs)),
+                                 mp_context=get_context("spawn"), initializer=_worker_init) as pool:
+            futures = [pool.submit(_eval, c) for c in configs]
+            for f in futures:
+                f.add_done_callback(lambda _f: bar.update(1))
+            return [f.result() for f in futures]
+    finally:
+        bar.close()
 
 
 def _fill(row: dict) -> None:
