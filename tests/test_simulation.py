@@ -55,18 +55,19 @@ def test_linear_chain_normal_mode_matches_closed_form(eta):
     period = 2 * math.pi / wd
     t_end = 5 * period
     sim = ChainSimulation(params, "linear", 1.0, 0.0, rtol=1e-12, t_stop_s=t_end, track="none")
-    x0 = np.zeros_like(sim.x)
-    x0[:n] = amp * shape
+    lay = sim.layout
+    x0 = np.zeros(lay.size)
+    x0[lay.layer_positions] = amp * shape
     # initial velocity so that y = A e^{-s t} cos(wd t) exactly: y'(0) = -s A
-    x0[n + 1:2 * n + 1] = -s * amp * shape
-    x0[n] = 1.0  # impactor 1 m away: the contact never closes
+    x0[lay.layer_velocities] = -s * amp * shape
+    x0[lay.impactor_position] = 1.0  # impactor 1 m away: the contact never closes
     sim.reset(x0)
     times = np.linspace(0, t_end, 41)
     sim.request_outputs(times)
     sim.run()
     _, y = sim.outputs
     expected = amp * np.exp(-s * times)[:, None] * np.cos(wd * times)[:, None] * shape[None, :]
-    assert np.max(np.abs(y[:, :n] - expected)) < 1e-8 * amp
+    assert np.max(np.abs(y[:, lay.layer_positions] - expected)) < 1e-8 * amp
 
 
 def test_rhs_matches_hand_computed_forces_for_three_layers():
@@ -76,27 +77,30 @@ def test_rhs_matches_hand_computed_forces_for_three_layers():
     v = np.array([0.1, -0.2, 0.3, -1.0])
     x = np.concatenate([y, v, [0.0, 0.0]])
     out = np.empty_like(x)
-    rhs(x, sim._p, 3, out)
+    rhs(x, sim.parameter_vector, 3, out)
     F = p.spring_force
     u = np.diff(np.concatenate([[0.0], y[:3]]))
     du = np.diff(np.concatenate([[0.0], v[:3]]))
     T = F(u) + 0.2 * du
     fc = p.K_c_N_per_m1p5 * (1e-4) ** 1.5
     acc = np.array([T[1] - T[0], T[2] - T[1], -T[2] - fc]) / p.m_kg
-    np.testing.assert_allclose(out[:4], v, rtol=0, atol=0)
-    np.testing.assert_allclose(out[4:7], acc, rtol=1e-13)
-    assert out[7] == pytest.approx(fc / 0.5, rel=1e-13)
-    assert out[8] == pytest.approx(0.2 * np.sum(du ** 2), rel=1e-13)
+    lay = sim.layout
+    np.testing.assert_allclose(out[lay.positions], v, rtol=0, atol=0)
+    np.testing.assert_allclose(out[lay.layer_velocities], acc, rtol=1e-13)
+    assert out[lay.impactor_velocity] == pytest.approx(fc / 0.5, rel=1e-13)
+    assert out[lay.dissipated] == pytest.approx(0.2 * np.sum(du ** 2), rel=1e-13)
 
 
 def test_contact_cannot_pull():
     p = UNDAMPED.with_(n_layers=3)
     sim = ChainSimulation(p, "bistable", 0.5, 1.0, track="none")
-    x = np.zeros_like(sim.x)
-    x[3] = 1e-4  # impactor ahead of layer 3: a gap, no force
+    lay = sim.layout
+    x = np.zeros(lay.size)
+    x[lay.impactor_position] = 1e-4  # impactor ahead of layer 3: a gap, no force
     out = np.empty_like(x)
-    rhs(x, sim._p, 3, out)
-    assert out[7] == 0.0 and out[6] == 0.0
+    rhs(x, sim.parameter_vector, 3, out)
+    assert out[lay.impactor_velocity] == 0.0 and out[lay.velocity_index(lay.top_layer)] == 0.0
+    assert sim.contact(x) == (-1e-4, 0.0)
 
 
 def test_results_do_not_depend_on_how_often_they_are_asked_for():
@@ -115,7 +119,7 @@ def test_running_max_until_a_time_inside_a_step_is_the_max_so_far():
     sim = ChainSimulation(UNDAMPED, "bistable", M0, V0, rtol=1e-10)
     mid = sim.mid - 1
     sim.advance_to(0.5 * UNDAMPED.T_s_s)
-    t_q = 0.5 * (sim.sv[2] + sim.t)  # halfway through the last step
+    t_q = 0.5 * (sim.t_old + sim.t)  # halfway through the last step
     ke_q, t_at = sim.ke_max_until(t_q, mid)
     assert t_at <= t_q
     assert sim.ke_max_prev[mid] <= ke_q <= sim.ke_max[mid]
@@ -131,7 +135,7 @@ def test_peak_between_steps_beats_step_ends_and_matches_a_fine_grid():
     sim.request_outputs(grid)
     sim.run()
     _, y = sim.outputs
-    ke_grid = 0.5 * UNDAMPED.m_kg * y[:, sim.n + 1 + mid] ** 2
+    ke_grid = 0.5 * UNDAMPED.m_kg * y[:, sim.layout.velocity_index(mid)] ** 2
     assert sim.ke_max[mid] >= ke_grid.max() * (1 - 1e-12)
     assert sim.ke_max[mid] == pytest.approx(ke_grid.max(), rel=1e-6)
 
@@ -179,7 +183,7 @@ def test_clipped_steps_at_many_communication_points_neither_hang_nor_drift():
     for k in range(1, n_comm + 1):
         clipped.advance_to(p.T_s_s * k / n_comm)
     assert clipped.t == pytest.approx(p.T_s_s)
-    assert math.isfinite(clipped.sv[1])  # the next step size
+    assert math.isfinite(clipped.next_step_size)
     assert clipped.ke_max[4] == pytest.approx(free.ke_max[4], rel=1e-7)
     assert clipped.energy_error_max < 1e-8
 

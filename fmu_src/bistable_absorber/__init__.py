@@ -1,8 +1,10 @@
 """Bistable-metamaterial impact absorber: the discrete element chain of the paper (MODEL.md)."""
 from .parameters import (DAMPED, DEFAULT_READING, MATERIALS, READINGS, UNDAMPED, ChainParameters,
                          reading)
+from .layout import StateLayout
 from .simulation import DEFAULT_RTOL, ChainSimulation, IntegrationError
 
 __version__ = "0.1.0"
 __all__ = ["ChainParameters", "ChainSimulation", "DAMPED", "DEFAULT_READING", "DEFAULT_RTOL",
-           "IntegrationError", "MATERIALS", "READINGS", "UNDAMPED", "__version__", "reading"]
+           "IntegrationError", "MATERIALS", "READINGS", "StateLayout", "UNDAMPED", "__version__",
+           "reading"]

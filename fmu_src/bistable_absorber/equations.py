@@ -1,6 +1,11 @@
 """Equations of motion of the chain (MODEL.md, paper eqs. 1-5 with consistent signs), compiled.
 
-State vector x (length 2 (N+1) + 1), positions from rest, positive away from the wall:
+This module owns the physics of the core: the spring law, the contact law, their energies,
+the right-hand side and the energy balance. ``parameters.ChainParameters`` calls the same
+compiled functions (numba functions are callable from Python).
+
+State vector x (length 2N + 4; its layout is owned by ``layout.py``), positions from rest,
+positive away from the wall:
 
     x[0:N]        y_1 .. y_N        layer displacements [m]
     x[N]          y_{N+1}           impactor displacement [m]
@@ -12,22 +17,29 @@ State vector x (length 2 (N+1) + 1), positions from rest, positive away from the
 With u_n = y_n - y_{n-1} (y_0 = 0, the wall), spring tension T_n = F(u_n) + eta u'_n and
 contact overlap d = y_N - y_{N+1}:
 
-    m y''_n     = T_{n+1} - T_n                      1 <= n < N
-    m y''_N     = -T_N - K_c [d]_+^{3/2}
-    M y''_{N+1} = K_c [d]_+^{3/2} + F_ext
+    m y''_n     = T_{n+1} - T_n                      1 <= n < N      (paper eqs. 4, 5)
+    m y''_N     = -T_N - K_c [d]_+^{3/2}                             (paper eq. 3)
+    M y''_{N+1} = K_c [d]_+^{3/2} + F_ext                            (paper eq. 1)
     D'          = eta sum_n (u'_n)^2
     W'          = F_ext y'_{N+1}
 
 F_ext (0 in the paper's scene) is a force on the impactor from outside the block (gravity, a
 vehicle's push), positive away from the wall; the energy balance is then E = E_0 + W.
 
-F is the bistable fit F_L(u) = b3 u^3 + b2 u^2 + b1 u, or k_lin u for the linear control.
-The parameter vector p is laid out by the P_* indices below.
+F is the bistable fit F_L(u) = b3 u^3 + b2 u^2 + b1 u (paper eq. 2), or k_lin u for the
+linear control. The parameter vector p is laid out by the P_* indices below.
 """
 import math
 
 import numpy as np
 from numba import njit
+
+from .layout import dissipated_index, overlap, state_size, velocity_offset, work_index
+
+__all__ = ["N_PARAMS", "P_B1", "P_B2", "P_B3", "P_ETA", "P_FEXT", "P_KC", "P_KLIN", "P_LINEAR",
+           "P_M", "P_MIMP", "conserved_energy", "contact_energy", "contact_force",
+           "energy_balance_error", "energy_terms", "parameter_vector", "rhs", "rhs_into",
+           "spring_energy", "spring_force", "state_size"]
 
 # Layout of the parameter vector p passed to the compiled functions.
 P_B1, P_B2, P_B3, P_KLIN, P_M, P_KC, P_MIMP, P_ETA, P_LINEAR, P_FEXT = range(10)
@@ -35,7 +47,7 @@ N_PARAMS = 10
 
 
 def parameter_vector(params, impactor_mass_kg: float, material: str) -> np.ndarray:
-    """Pack a ChainParameters, the impactor mass and the material into p."""
+    """Pack a ChainParameters, the impactor mass and the material into p (F_ext = 0)."""
     p = np.zeros(N_PARAMS)
     p[P_B1] = params.b1_N_per_m
     p[P_B2] = params.b2_N_per_m2
@@ -49,13 +61,10 @@ def parameter_vector(params, impactor_mass_kg: float, material: str) -> np.ndarr
     return p
 
 
-def state_size(n_layers: int) -> int:
-    return 2 * (n_layers + 1) + 2
-
-
 @njit(cache=True, inline="always")
 def spring_force(u, p):
-    """F_L(u) (bistable) or k_lin u (linear control) [N]."""
+    """Spring tension [N] at stretch u [m]: the paper's eq. 2, F_L(u) = b3 u^3 + b2 u^2 + b1 u
+    (bistable), or k_lin u (linear control). u may be a number or an array."""
     if p[P_LINEAR] != 0.0:
         return p[P_KLIN] * u
     return ((p[P_B3] * u + p[P_B2]) * u + p[P_B1]) * u
@@ -63,7 +72,8 @@ def spring_force(u, p):
 
 @njit(cache=True, inline="always")
 def spring_energy(u, p):
-    """Integral of F from 0 to u [J]."""
+    """Spring energy [J], int_0^u F du: b3 u^4/4 + b2 u^3/3 + b1 u^2/2 for eq. 2's F_L (the
+    integrand of the paper's eq. 7), or k_lin u^2/2. u may be a number or an array."""
     if p[P_LINEAR] != 0.0:
         return 0.5 * p[P_KLIN] * u * u
     return ((0.25 * p[P_B3] * u + p[P_B2] / 3.0) * u + 0.5 * p[P_B1]) * u * u
@@ -71,20 +81,32 @@ def spring_energy(u, p):
 
 @njit(cache=True, inline="always")
 def contact_force(d, p):
-    """Hertz contact K_c [d]_+^{3/2} [N]: pushes the impactor back, never pulls."""
+    """Hertz contact force [N] at overlap d [m], K_c [d]_+^{3/2} (paper eqs. 1 and 3, with
+    K_c = |C_1|): pushes the impactor back, never pulls."""
     if d > 0.0:
         return p[P_KC] * d * math.sqrt(d)
     return 0.0
 
 
+@njit(cache=True, inline="always")
+def contact_energy(d, p):
+    """Energy stored in the contact [J], int_0^d K_c [s]_+^{3/2} ds = 2/5 K_c [d]_+^{5/2}."""
+    if d > 0.0:
+        return 0.4 * p[P_KC] * d * d * math.sqrt(d)
+    return 0.0
+
+
 @njit(cache=True)
-def rhs(x, p, n, dxdt):
-    """dx/dt for the chain of n layers (see the module docstring); writes into dxdt."""
+def rhs_into(x, p, n, out, row):
+    """dx/dt for the chain of n layers (the module docstring's equations) into out[row, :].
+
+    The integrator writes its stages k_s straight into the rows of its stage array (no
+    array view per stage); ``rhs`` is the same for a 1-D dxdt."""
     eta = p[P_ETA]
     inv_m = 1.0 / p[P_M]
-    nv = n + 1  # offset of the velocity block
+    nv = velocity_offset(n)
     for i in range(n + 1):
-        dxdt[i] = x[nv + i]
+        out[row, i] = x[nv + i]
     # spring 1 joins the wall and layer 1
     du = x[nv]
     t_prev = spring_force(x[0], p) + eta * du
@@ -93,19 +115,28 @@ def rhs(x, p, n, dxdt):
         du = x[nv + i] - x[nv + i - 1]
         t_next = spring_force(x[i] - x[i - 1], p) + eta * du
         dissipation += du * du
-        dxdt[nv + i - 1] = (t_next - t_prev) * inv_m
+        out[row, nv + i - 1] = (t_next - t_prev) * inv_m
         t_prev = t_next
-    fc = contact_force(x[n - 1] - x[n], p)
-    dxdt[nv + n - 1] = (-t_prev - fc) * inv_m
-    dxdt[nv + n] = (fc + p[P_FEXT]) / p[P_MIMP]
-    dxdt[2 * n + 2] = eta * dissipation
-    dxdt[2 * n + 3] = p[P_FEXT] * x[nv + n]
+    fc = contact_force(overlap(x, n), p)
+    out[row, nv + n - 1] = (-t_prev - fc) * inv_m
+    out[row, nv + n] = (fc + p[P_FEXT]) / p[P_MIMP]
+    out[row, dissipated_index(n)] = eta * dissipation
+    out[row, work_index(n)] = p[P_FEXT] * x[nv + n]
+
+
+@njit(cache=True)
+def rhs(x, p, n, dxdt):
+    """dx/dt for the chain of n layers (the module docstring's equations) into dxdt (a
+    contiguous 1-D array)."""
+    rhs_into(x, p, n, dxdt.reshape((1, dxdt.size)), 0)
 
 
 @njit(cache=True)
 def energy_terms(x, p, n):
-    """(kinetic, spring, contact, dissipated, external work) energy [J] of state x."""
-    nv = n + 1
+    """(kinetic, spring, contact, dissipated, external work) energy [J] of state x.
+
+    The balance kinetic + spring + contact + dissipated - work is constant in time."""
+    nv = velocity_offset(n)
     kinetic = 0.5 * p[P_MIMP] * x[nv + n] ** 2
     spring = spring_energy(x[0], p)
     vsum = x[nv] ** 2
@@ -113,6 +144,19 @@ def energy_terms(x, p, n):
         spring += spring_energy(x[i] - x[i - 1], p)
         vsum += x[nv + i] ** 2
     kinetic += 0.5 * p[P_M] * vsum
-    d = x[n - 1] - x[n]
-    contact = 0.4 * p[P_KC] * d * d * math.sqrt(d) if d > 0.0 else 0.0
-    return kinetic, spring, contact, x[2 * n + 2], x[2 * n + 3]
+    contact = contact_energy(overlap(x, n), p)
+    return kinetic, spring, contact, x[dissipated_index(n)], x[work_index(n)]
+
+
+@njit(cache=True)
+def conserved_energy(x, p, n):
+    """E = kinetic + spring + contact + dissipated - external work [J] of state x: the
+    energy balance says E stays at its initial value E_0."""
+    ek, es, ec, ed, ew = energy_terms(x, p, n)
+    return ek + es + ec + ed - ew
+
+
+@njit(cache=True, inline="always")
+def energy_balance_error(e, e0):
+    """Relative departure |E - E_0| / E_0 of the energy balance (absolute, in J, if E_0 = 0)."""
+    return abs(e - e0) / (e0 if e0 > 0.0 else 1.0)

@@ -2,9 +2,10 @@
 
 All values are SI. The spring law of a layer is the paper's cubic fit
 
-    F_L(u) = b3 u^3 + b2 u^2 + b1 u        (tension positive, u = stretch [m])
+    F_L(u) = b3 u^3 + b2 u^2 + b1 u        (tension positive, u = stretch [m]; paper eq. 2)
 
-or, for the linear control material, F(u) = k_lin u.
+or, for the linear control material, F(u) = k_lin u. The formulas live in equations.py (one
+owner, compiled); the methods here call them.
 """
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+
+from . import equations as _eq
 
 #: The materials a scene can model.
 MATERIALS = ("bistable", "linear")
@@ -91,18 +94,19 @@ class ChainParameters:
         """A copy with some fields changed (validated)."""
         return replace(self, **changes)
 
-    # -- the spring law -------------------------------------------------------------
+    # -- the spring law (the formulas are equations.py's, compiled) -------------------
     def spring_force(self, u, material: str = "bistable"):
-        """F_L(u) [N] for the bistable fit, or k_lin u for the linear control."""
-        if material == "linear":
-            return self.k_lin_N_per_m * u
-        return ((self.b3_N_per_m3 * u + self.b2_N_per_m2) * u + self.b1_N_per_m) * u
+        """F_L(u) [N] for the bistable fit (paper eq. 2), or k_lin u for the linear control
+        (``equations.spring_force``); u [m] a number or an array."""
+        return _eq.spring_force(u, _eq.parameter_vector(self, 0.0, material))
 
     def spring_energy(self, u, material: str = "bistable"):
-        """Integral of F from 0 to u [J]."""
-        if material == "linear":
-            return 0.5 * self.k_lin_N_per_m * u * u
-        return ((self.b3_N_per_m3 / 4 * u + self.b2_N_per_m2 / 3) * u + self.b1_N_per_m / 2) * u * u
+        """Integral of F from 0 to u [J] (``equations.spring_energy``)."""
+        return _eq.spring_energy(u, _eq.parameter_vector(self, 0.0, material))
+
+    def contact_force(self, d):
+        """Hertz contact force K_c [d]_+^{3/2} [N] at overlap d [m] (``equations.contact_force``)."""
+        return _eq.contact_force(float(d), _eq.parameter_vector(self, 0.0, "bistable"))
 
     # -- derived quantities (MODEL.md) ---------------------------------------------
     @property

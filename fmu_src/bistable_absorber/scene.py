@@ -89,20 +89,17 @@ def run_scene(mass_kg: float, velocity_m_per_s: float, material: str = "bistable
                       rtol=float(rtol), energy_error=sim.energy_error_max, wall_s=wall,
                       stats=sim.stats)
     if "ke_mid_max" in outputs or "ke_max" in outputs:
-        res.ke_mid_max_J = float(sim.ke_max[sim.mid - 1])
-        res.t_mid_max_s = float(sim.t_at_max[sim.mid - 1])
+        res.ke_mid_max_J = float(sim.ke_max[sim.mid_body])
+        res.t_mid_max_s = float(sim.t_at_max[sim.mid_body])
     if "ke_max" in outputs:
         res.ke_max_J = sim.ke_max.copy()
     if "energy" in outputs:
         res.energies_J = sim.energies()
     if "histories" in outputs:
         t, y = sim.outputs
-        masses = np.full(n + 1, params.m_kg)
-        masses[n] = float(mass_kg)
         res.t_s = t.copy()
-        res.ke_J = 0.5 * masses * y[:, n + 1:2 * n + 2] ** 2
-        pos = y[:, :n]
-        res.strain = np.diff(pos, axis=1, prepend=0.0) / params.a_m
+        res.ke_J = sim.kinetic_energies(y)
+        res.strain = sim.layout.strains(y, params.a_m)
     return res
 
 

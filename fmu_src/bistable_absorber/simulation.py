@@ -2,7 +2,9 @@
 
 ``ChainSimulation`` owns the integrator's arrays; it can be advanced to any time, queried at
 any time inside the last step (dense output), and its complete state can be copied out and
-restored exactly (what an FMU's get/set state needs).
+restored exactly (what an FMU's get/set state needs). Outside code reads it through its public
+attributes and read-only properties (``layout``, ``masses``, ``parameter_vector``, ``t``,
+``t_old``, ``next_step_size``, ``stats``, ``tracked_bodies``, ...), never its private arrays.
 """
 from __future__ import annotations
 
@@ -11,7 +13,9 @@ import math
 import numpy as np
 
 from . import dop853 as _dp
-from .equations import N_PARAMS, P_FEXT, energy_terms, parameter_vector, rhs, state_size
+from .equations import (N_PARAMS, P_FEXT, conserved_energy, contact_force, energy_balance_error,
+                        energy_terms, parameter_vector, rhs)
+from .layout import StateLayout
 from .parameters import MATERIALS, ChainParameters
 
 #: Default relative tolerance of the integrator (see README, "Tolerance policy").
@@ -112,16 +116,16 @@ class ChainSimulation:
         self.clip_steps = False
         n = self.n = params.n_layers
         self.mid = n // 2  # layer N/2, 1-based; body index mid-1
+        lay = self._layout = StateLayout(n)
         self._p = parameter_vector(params, self.mass, material)
-        ns = state_size(n)
         v_scale = max(self.velocity, 1e-3 * params.V0_m_per_s)
         ke_i = 0.5 * self.mass * self.velocity ** 2
-        self._atol = np.empty(ns)
-        self._atol[: n + 1] = self.rtol * abs(params.u2_m)
-        self._atol[n + 1: 2 * n + 2] = self.rtol * v_scale
-        self._atol[2 * n + 2:] = self.rtol * max(ke_i, 1e-6)
+        self._atol = np.empty(lay.size)
+        self._atol[lay.positions] = self.rtol * abs(params.u2_m)
+        self._atol[lay.velocities] = self.rtol * v_scale
+        self._atol[lay.energy_states] = self.rtol * max(ke_i, 1e-6)
         if track == "all":
-            self._lo, self._hi = 0, n + 1
+            self._lo, self._hi = 0, lay.n_bodies
         elif track == "mid":
             self._lo, self._hi = self.mid - 1, self.mid
         else:
@@ -131,12 +135,11 @@ class ChainSimulation:
     # -- lifecycle -------------------------------------------------------------------
     def reset(self, x0: np.ndarray | None = None) -> None:
         """Back to the instant of impact (t = 0), or to the given initial state x0 (tests)."""
-        n = self.n
-        ns = state_size(n)
+        n, lay = self.n, self._layout
+        ns = lay.size
         self._p[P_FEXT] = 0.0
         if x0 is None:
-            self.x = np.zeros(ns)
-            self.x[2 * n + 1] = -self.velocity
+            self.x = lay.impact_state(self.velocity)
         else:
             self.x = np.array(x0, dtype=float, copy=True)
             if self.x.shape != (ns,):
@@ -151,8 +154,7 @@ class ChainSimulation:
         self.sv[_dp.SV_T_STOP] = self.t_stop
         self.sv[_dp.SV_RTOL] = self.rtol
         self.sv[_dp.SV_MAX_STEPS] = self.max_steps
-        ek, es, ec, ed, ew = energy_terms(self.x, self._p, n)
-        self.sv[_dp.SV_E0] = ek + es + ec + ed - ew
+        self.sv[_dp.SV_E0] = conserved_energy(self.x, self._p, n)
         self.sv[_dp.SV_H_NEXT] = _dp.initial_step(self.x, self.f, self._atol, self.rtol,
                                                   self._p, n, self.t_stop)
         self.sv[_dp.SV_NFEV] = 2
@@ -164,14 +166,12 @@ class ChainSimulation:
                 f"V = {self.velocity!r} m/s): initial energy {e0!r} J, first step {h0!r} s, "
                 f"derivatives {'finite' if np.all(np.isfinite(self.f)) else 'not finite'}; "
                 "the parameters overflow")
-        masses = np.full(n + 1, self.params.m_kg)
-        masses[n] = self.mass
-        self.ke_max = np.zeros(n + 1)
-        self.ke_max[self._lo:self._hi] = (0.5 * masses * self.x[n + 1:2 * n + 2] ** 2)[self._lo:self._hi]
-        self.t_at_max = np.zeros(n + 1)
+        masses = self._masses = lay.masses(self.params.m_kg, self.mass)
+        self.ke_max = np.zeros(lay.n_bodies)
+        self.ke_max[self._lo:self._hi] = lay.kinetic_energies(self.x, masses)[self._lo:self._hi]
+        self.t_at_max = np.zeros(lay.n_bodies)
         self.ke_max_prev = self.ke_max.copy()
         self.t_at_max_prev = self.t_at_max.copy()
-        self._masses = masses
         self._t_out = np.empty(0)
         self._y_out = np.empty((0, ns))
         self._out_pos = np.zeros(1, dtype=np.int64)
@@ -188,15 +188,64 @@ class ChainSimulation:
             self._y_out[self._out_pos[0]] = self.state_at(times[self._out_pos[0]])
             self._out_pos[0] += 1
 
+    # -- read-only views for outside code -----------------------------------------------
+    @property
+    def layout(self) -> StateLayout:
+        """Where each quantity lives in a state vector of this chain (layout.StateLayout)."""
+        return self._layout
+
+    @property
+    def masses(self) -> np.ndarray:
+        """Mass of every body [kg]: the N layers, then the impactor (a copy)."""
+        return self._masses.copy()
+
+    @property
+    def parameter_vector(self) -> np.ndarray:
+        """The compiled code's parameter vector p (equations.P_*; a copy), e.g. for
+        equations.rhs(x, sim.parameter_vector, sim.n, out)."""
+        return self._p.copy()
+
+    @property
+    def external_force(self) -> float:
+        """F_ext on the impactor now [N] (set_external_force)."""
+        return float(self._p[P_FEXT])
+
+    @property
+    def tracked_bodies(self) -> range:
+        """The bodies (0-based; layer n is n - 1, the impactor N) whose KE maxima are tracked."""
+        return range(self._lo, self._hi)
+
+    @property
+    def mid_body(self) -> int:
+        """Body index (0-based) of layer N/2, the paper's metric layer."""
+        return self.mid - 1
+
     @property
     def t(self) -> float:
         """The integrator's time (the end of its last step) [s]."""
         return float(self.sv[_dp.SV_T])
 
+    time = t
+
     @property
     def t_old(self) -> float:
         """The start of the integrator's last step [s] (dense output covers [t_old, t])."""
         return float(self.sv[_dp.SV_T_OLD])
+
+    @property
+    def last_step_size(self) -> float:
+        """Size of the last accepted step [s] (0 before the first)."""
+        return float(self.sv[_dp.SV_H_LAST])
+
+    @property
+    def next_step_size(self) -> float:
+        """The step size the integrator will try next [s]."""
+        return float(self.sv[_dp.SV_H_NEXT])
+
+    @property
+    def initial_energy(self) -> float:
+        """E_0, the energy balance's initial value [J]."""
+        return float(self.sv[_dp.SV_E0])
 
     def set_external_force(self, force_N: float) -> None:
         """Set F_ext on the impactor from now on (held constant until changed).
@@ -227,12 +276,17 @@ class ChainSimulation:
             status = _dp.REACHED_TARGET
         return status
 
+    # The compiled code's argument groups (dop853.Integrator, Peaks, Outputs), as plain tuples:
+    # numba dispatches those in C, a namedtuple costs ~5 us more per call.
+    def _integrator(self) -> tuple:
+        return (self.x, self.xc, self.x_old, self.f, self.K, self.F, self._atol, self.sv)
+
     def _advance(self, t_target: float) -> int:
         status = _dp.advance(
-            float(t_target), self.x, self.xc, self.x_old, self.f, self.K, self.F, self._atol, self._p,
-            self.n, self.sv, _dp.A, _dp.B, _dp.E3, _dp.E5, _dp.D,
-            self.ke_max, self.t_at_max, self.ke_max_prev, self.t_at_max_prev,
-            self._lo, self._hi, self._t_out, self._y_out, self._out_pos)
+            float(t_target), self._integrator(), self._p, self.n,
+            (self.ke_max, self.t_at_max, self.ke_max_prev, self.t_at_max_prev, self._masses,
+             self._lo, self._hi),
+            (self._t_out, self._y_out, self._out_pos))
         if status < 0:
             raise IntegrationError(
                 f"integration failed at t = {self.t:.9g} s ({self.material}, M = {self.mass:g} kg, "
@@ -247,12 +301,14 @@ class ChainSimulation:
     # -- queries -----------------------------------------------------------------------
     def state_at(self, t_query: float) -> np.ndarray:
         """State vector at t_query, which must lie in the last step [t_old, t]."""
+        self._check_in_last_step(t_query)
         out = np.empty_like(self.x)
+        _dp.interpolate(float(t_query), self._integrator(), self._p, self.n, out)
+        return out
+
+    def _check_in_last_step(self, t_query: float) -> None:
         if t_query < self.sv[_dp.SV_T_OLD] - 1e-15 * max(1.0, abs(t_query)):
             raise ValueError(f"t = {t_query} precedes the last step [{self.sv[_dp.SV_T_OLD]}, {self.t}]")
-        _dp.interpolate(float(t_query), self.x, self.x_old, self.f, self.K, self.F, self._p,
-                        self.n, self.sv, _dp.A, _dp.D, out)
-        return out
 
     def ke_max_until(self, t_query: float, body: int) -> tuple[float, float]:
         """(max KE, time of it) of a tracked body (0-based) over [0, t_query]; t_query in the last step."""
@@ -261,10 +317,11 @@ class ChainSimulation:
         if t_query >= self.t or self.sv[_dp.SV_NACC] == 0:
             return float(self.ke_max[body]), float(self.t_at_max[body])
         best, t_best = float(self.ke_max_prev[body]), float(self.t_at_max_prev[body])
-        self.state_at(t_query)  # makes sure the interpolant of the last step exists
+        self._check_in_last_step(t_query)
+        _dp.ensure_dense(self._integrator(), self._p, self.n)  # the last step's interpolant
         h = self.sv[_dp.SV_H_LAST]
         theta_hi = (t_query - self.sv[_dp.SV_T_OLD]) / h
-        vpk, th = _dp.interval_peak(self.F, self.x_old, self.n + 1 + body, theta_hi)
+        vpk, th = _dp.interval_peak(self.F, self.x_old, self._layout.velocity_index(body), theta_hi)
         ke = 0.5 * self._masses[body] * vpk * vpk
         if ke > best:
             best, t_best = ke, self.sv[_dp.SV_T_OLD] + th * h
@@ -277,7 +334,16 @@ class ChainSimulation:
         e0 = self.sv[_dp.SV_E0]
         return {"kinetic": ek, "spring": es, "contact": ec, "dissipated": ed, "external_work": ew,
                 "initial": e0,
-                "balance_error": abs(ek + es + ec + ed - ew - e0) / (e0 if e0 > 0 else 1.0)}
+                "balance_error": energy_balance_error(conserved_energy(x, self._p, self.n), e0)}
+
+    def kinetic_energies(self, x: np.ndarray | None = None) -> np.ndarray:
+        """KE of every body [J] (layers, then the impactor) of state x (default: the current)."""
+        return self._layout.kinetic_energies(self.x if x is None else x, self._masses)
+
+    def contact(self, x: np.ndarray | None = None) -> tuple[float, float]:
+        """(overlap d = y_N - y_{N+1} [m], Hertz force K_c [d]_+^{3/2} [N]) of state x."""
+        d = float(self._layout.overlap(self.x if x is None else x))
+        return d, float(contact_force(d, self._p))
 
     @property
     def energy_error_max(self) -> float:
@@ -326,13 +392,13 @@ class ChainSimulation:
         if missing or unknown:
             raise ValueError(f"the integrator state has missing arrays {missing} and unknown "
                              f"ones {unknown}")
-        n, ns = self.n, state_size(self.n)
+        n, ns, nb = self.n, self._layout.size, self._layout.n_bodies
         n_out = np.shape(state["_t_out"])
         n_out = n_out if len(n_out) == 1 else (-1,)  # output times: one axis
         shapes = {"x": (ns,), "xc": (ns,), "x_old": (ns,), "f": (ns,),
                   "K": (_dp.N_STAGES_EXTENDED, ns), "F": (_dp.INTERPOLATOR_POWER, ns), "sv": (_dp.N_SV,), "_p": (N_PARAMS,),
-                  "ke_max": (n + 1,), "t_at_max": (n + 1,), "ke_max_prev": (n + 1,),
-                  "t_at_max_prev": (n + 1,), "_t_out": n_out, "_y_out": n_out + (ns,),
+                  "ke_max": (nb,), "t_at_max": (nb,), "ke_max_prev": (nb,),
+                  "t_at_max_prev": (nb,), "_t_out": n_out, "_y_out": n_out + (ns,),
                   "_out_pos": (1,)}
         out = {}
         for name in self._STATE_ARRAYS:
