@@ -27,10 +27,20 @@ import numpy as np
 from bistable_absorber import UNDAMPED
 from bistable_absorber.scene import run_scene
 
+from .paper import DAMPING, PAPER_CASES
+
+def _cell(damping: str, case_prefix: str) -> tuple:
+    """(M/M0, V/V0, eta) of one of the paper's named cases (harness/paper.py)."""
+    for d, case, lm, lv, _, _ in PAPER_CASES:
+        if d == damping and case.startswith(case_prefix):
+            return 10.0 ** lm, 10.0 ** lv, DAMPING[d]
+    raise KeyError(case_prefix)
+
+
 CONDITIONS = {
-    "nominal": (1.0, 1.0, 0.0),
-    "worst_undamped": (10 ** -1, 10 ** 0.75, 0.0),
-    "damped_best": (10 ** -0.25, 10 ** 0.25, 0.164),
+    "nominal": _cell("undamped", "nominal"),
+    "worst_undamped": _cell("undamped", "worst"),
+    "damped_best": _cell("damped", "best (Fig. 5b)"),
 }
 CORE_RTOLS = [1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12, 1e-13]
 FMU_RTOLS = [1e-6, 1e-8, 1e-10, 1e-11, 1e-12]
