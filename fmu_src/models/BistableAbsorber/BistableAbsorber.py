@@ -284,17 +284,16 @@ class BistableAbsorber(_base.SlaveBase):
         sim = self._sim
         n = self.n_layers
         x = sim.state_at(t)
-        masses = sim._masses
-        ke = 0.5 * masses * x[n + 1:2 * n + 2] ** 2
+        ke = sim.kinetic_energies(x)
         e = sim.energies(x)
-        d = x[n - 1] - x[n]
-        ke_mid_max, t_mid_max = sim.ke_max_until(t, sim.mid - 1)
+        d = float(sim.layout.overlap(x))
+        ke_mid_max, t_mid_max = sim.ke_max_until(t, sim.mid_body)
         out = {"x": x, "ke": ke, "ke_mid_max": ke_mid_max, "t_ke_mid_max": t_mid_max + self._t_start,
                "d": d, "fc": self.K_c * d ** 1.5 if d > 0 else 0.0,
                "ek": e["kinetic"], "es": e["spring"], "ec": e["contact"], "ed": e["dissipated"],
                "ew": e["external_work"], "eerr": sim.energy_error_max}
         if self.scene["strain_per_layer"]:
-            out["strain"] = np.diff(x[:n], prepend=0.0) / self.a
+            out["strain"] = sim.layout.strains(x, self.a)
         if self.scene["ke_max_per_layer"]:
             out["ke_max"] = np.array([sim.ke_max_until(t, b)[0] for b in range(n)])
         self._out = out
