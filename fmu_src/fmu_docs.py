@@ -20,7 +20,6 @@ import csv
 import html
 import io
 import json
-import os
 import re
 import subprocess
 import sys
