@@ -24,7 +24,6 @@ import shutil
 import site
 import subprocess
 import sys
-import sysconfig
 import tempfile
 import zipfile
 from dataclasses import dataclass, field
@@ -69,29 +68,27 @@ class CHostError(RuntimeError):
 
 
 def find_libpython() -> Path:
-    """The shared libpython of the running interpreter's base installation.
+    """The shared libpython of the running interpreter's base installation (the status shim's
+    own probe, fmu_src/status_shim/python_env.py, finds it; CHostUnavailable if there is none)."""
+    found = _env_probe().find_libpython()
+    if found is None:
+        raise CHostUnavailable(
+            "no shared libpython found for this Python; it was probably built without "
+            "--enable-shared, and a C host cannot run pythonfmu FMUs with it -- use an "
+            "interpreter with a shared libpython")
+    return Path(found)
 
-    Found from the build configuration (``sysconfig``: ``INSTSONAME`` /
-    ``LDLIBRARY`` in ``LIBDIR``), which in a virtual environment describes the
-    base interpreter the venv was made from.
-    """
-    names = [sysconfig.get_config_var(k) for k in ("INSTSONAME", "LDLIBRARY")]
-    names = [n for n in names if n and ".so" in n]  # not a static libpythonX.Y.a
-    libdir = sysconfig.get_config_var("LIBDIR") or os.path.join(sys.base_prefix, "lib")
-    dirs = [libdir, os.path.join(sys.base_prefix, "lib")]
-    multiarch = sysconfig.get_config_var("MULTIARCH")
-    if multiarch:
-        dirs += [os.path.join(d, multiarch) for d in list(dirs)]
-    for d in dirs:
-        for n in names:
-            p = Path(d) / n
-            if p.is_file():
-                return p
-    raise CHostUnavailable(
-        f"no shared libpython found (looked for {names} in {dirs}); this Python was "
-        "probably built without --enable-shared, and a C host cannot run pythonfmu FMUs "
-        "with it -- use an interpreter with a shared libpython"
-    )
+
+def _env_probe():
+    """The shim's environment probe as a module (a file of the FMU sources, not of the package)."""
+    from .fmubuild import ENV_PROBE
+    name = "_bistable_absorber_python_env"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, ENV_PROBE)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
 def find_libllvmlite() -> Path | None:
