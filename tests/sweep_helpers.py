@@ -46,6 +46,11 @@ def group_members(pgid: int) -> list[int]:
     return pids
 
 
+def n_rows(path) -> int:
+    """Data rows of a CSV file (0 if it does not exist)."""
+    return max(0, len(path.read_text().splitlines()) - 1) if path.exists() else 0
+
+
 def wait_for(cond, timeout_s, step_s=0.02):
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
@@ -53,3 +58,37 @@ def wait_for(cond, timeout_s, step_s=0.02):
             return True
         time.sleep(step_s)
     return cond()
+
+
+#: The sweep command with a slow pair (PAIR_DELAY_S seconds; with PAIR_MARKS, each pair call
+#: leaves a file named by its pid there), written to a file and run as a script by the fault
+#: and Dask tests.
+SLOW_SWEEP = '''
+"""The sweep command with a slow pair. Spawned workers run this file's top level too (as
+__mp_main__), so the patch reaches them; each pair call leaves a file named by its pid."""
+import os, sys, time
+from harness.sweep import cell
+
+_pair = cell.pair
+
+def slow_pair(*args):
+    mark = os.environ.get("PAIR_MARKS")
+    if mark:
+        open(os.path.join(mark, str(os.getpid())), "w").close()
+    time.sleep(float(os.environ.get("PAIR_DELAY_S", "0")))
+    return _pair(*args)
+
+cell.pair = slow_pair
+
+if __name__ == "__main__":
+    import argparse
+    from harness import sweep
+    ap = argparse.ArgumentParser()
+    sweep.register(ap.add_subparsers(dest="command", required=True))
+    args = ap.parse_args(sys.argv[1:])
+    try:
+        sys.exit(args.func(args))
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+'''

@@ -23,7 +23,8 @@ from harness.sweep.cell import ALL_COLUMNS
 
 from harness.sweep import dask_runner  # (imports without distributed: it is imported on use)
 from harness.sweep.dask_runner import DaskExecutor
-from sweep_helpers import FAST_ARGS, cli_main, group_members, linux_only, wait_for
+from sweep_helpers import (FAST_ARGS, SLOW_SWEEP, cli_main, group_members, linux_only,
+                           n_rows, wait_for)
 
 needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
                                 reason="the 'distributed' extra is not installed")
@@ -165,33 +166,9 @@ def test_a_worker_killed_mid_sweep_loses_no_cell_and_duplicates_none(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # Ctrl-C: the client in its own process group, as in a terminal; its pair slowed down
 # ---------------------------------------------------------------------------------------------
-SLOW_SWEEP = '''
-"""The sweep command with a slow pair. The LocalCluster's spawned workers run this file's top
-level too (as __mp_main__), so the patch reaches them."""
-import os, sys, time
-from harness.sweep import cell
-
-_pair = cell.pair
-
-def slow_pair(*args):
-    time.sleep(float(os.environ.get("PAIR_DELAY_S", "0")))
-    return _pair(*args)
-
-cell.pair = slow_pair
-
-if __name__ == "__main__":
-    import argparse
-    from harness import sweep
-    ap = argparse.ArgumentParser()
-    sweep.register(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args(sys.argv[1:])
-    sys.exit(args.func(args))
-'''
 GRID4 = ["--log10-mass-ratios=-1,-0.875,-0.75,-0.625", "--log10-velocity-ratios=-1,-0.875"]
 
 
-def n_rows(path) -> int:
-    return max(0, len(path.read_text().splitlines()) - 1) if path.exists() else 0
 
 
 @needs_dask

@@ -12,7 +12,6 @@ import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import pytest
 
@@ -20,7 +19,8 @@ from harness import sweep
 from harness.sweep import CellConfig, read_csv, run_sweep
 from harness.sweep import runner as sweep_runner
 from harness.sweep import store as sweep_store
-from sweep_helpers import EASY_M, EASY_V, FAST_ARGS, cli_main, group_members, linux_only, wait_for
+from sweep_helpers import (EASY_M, EASY_V, FAST_ARGS, SLOW_SWEEP, cli_main,
+                           group_members, linux_only, n_rows, wait_for)
 
 FAST = CellConfig(backend="core", rtols=(1e-7, 1e-8), ensemble=0)
 
@@ -56,35 +56,6 @@ def test_smaller_grid_keeps_the_other_cells(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # 2. Ctrl-C and kill -9: a sweep in its own process group, its pair slowed down
 # ---------------------------------------------------------------------------------------------
-SLOW_SWEEP = '''
-"""The sweep command with a slow pair. Spawned workers run this file's top level too (as
-__mp_main__), so the patch reaches them; each pair call leaves a file named by its pid."""
-import os, sys, time
-from harness.sweep import cell
-
-_pair = cell.pair
-
-def slow_pair(*args):
-    mark = os.environ.get("PAIR_MARKS")
-    if mark:
-        open(os.path.join(mark, str(os.getpid())), "w").close()
-    time.sleep(float(os.environ.get("PAIR_DELAY_S", "0")))
-    return _pair(*args)
-
-cell.pair = slow_pair
-
-if __name__ == "__main__":
-    import argparse
-    from harness import sweep
-    ap = argparse.ArgumentParser()
-    sweep.register(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args(sys.argv[1:])
-    try:
-        sys.exit(args.func(args))
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
-'''
 GRID4 = ["--log10-mass-ratios=-1,-0.875,-0.75,-0.625", "--log10-velocity-ratios=-1,-0.875,-0.75,-0.625"]
 
 
@@ -100,8 +71,6 @@ def start_slow_sweep(tmp_path, out, delay_s, jobs=2):
     return proc, marks
 
 
-def n_rows(path: Path) -> int:
-    return max(0, len(path.read_text().splitlines()) - 1) if path.exists() else 0
 
 
 @linux_only
