@@ -42,19 +42,19 @@ def named_cells() -> list[tuple]:
     return cells
 
 
-def _run(lm: float, lv: float, eta: float):
+def _run(mr: float, vr: float, eta: float):
+    """run(m_scale, v_scale, rtol) at M = mr M0, V = vr V0 (harness/certify.py's Run)."""
     p = UNDAMPED.with_(eta_Ns_per_m=eta)
 
     def run(m_scale: float, v_scale: float, rtol: float) -> dict:
-        return impact_pair(10 ** lm * p.M0_kg * m_scale, 10 ** lv * p.V0_m_per_s * v_scale,
-                           rtol=rtol, params=p)
+        return impact_pair(mr * p.M0_kg * m_scale, vr * p.V0_m_per_s * v_scale, rtol=rtol,
+                           params=p)
     return run
 
 
 def ensemble(mr, vr, eta, rtol=1e-12, ks=ENSEMBLE, scale=1e-9) -> dict:
     """KE ratios of impacts with V scaled by 1 + k*scale: mean, relative spread, values."""
-    import math
-    run = _run(math.log10(mr), math.log10(vr), eta)
+    run = _run(mr, vr, eta)
     vals = [run(1.0, 1.0 + k * scale, rtol)["ke_ratio"] for k in ks]
     mean = sum(vals) / len(vals)
     return {"mean": mean, "spread": spread(vals), "values": vals, "rtol": rtol, "scale": scale}
@@ -63,7 +63,7 @@ def ensemble(mr, vr, eta, rtol=1e-12, ks=ENSEMBLE, scale=1e-9) -> dict:
 def measure(cells=None, rtols=RTOLS, log=print) -> list[dict]:
     rows = []
     for label, lm, lv, eta in cells or named_cells():
-        run = _run(lm, lv, eta)
+        run = _run(10 ** lm, 10 ** lv, eta)
         by_rtol = {f"{r:g}": run(1.0, 1.0, r)["ke_ratio"] for r in rtols}
         spreads = {f"{r:g}": spread([run(1.0, 1.0 + k * 1e-9, r)["ke_ratio"] for k in ENSEMBLE])
                    for r in ENSEMBLE_RTOLS}

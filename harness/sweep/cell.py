@@ -10,16 +10,16 @@ from bistable_absorber import DEFAULT_READING
 from ..certify import (DEFAULT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP, DEFAULT_LADDER, DEFAULT_TARGET,
                        certify, local_distribution, sample_seed)
 from ..certify import relative as _relative  # noqa: F401  (re-exported for compare)
+# "ode45": MATLAB's ode45 (harness/ode45.py) at its default tolerances, rtol 1e-3, atol 1e-6
+from ..backends import ODE45_ATOL, ODE45_RTOL  # noqa: F401  (ODE45_RTOL: for the command)
 from ..fmubuild import default_fmu_path
+from ..paper import DAMPING, PAPER_EXPONENTS  # noqa: F401  (re-exported)
 
 #: The FMU a sweep uses by default: built without per-layer outputs (built on first use, in
 #: dist/ of a checkout, else in the per-user cache: fmubuild.default_fmu_path).
 SWEEP_FMU = default_fmu_path("sweep")
 SWEEP_BACKENDS = ("fmu", "core", "reference", "ode45")
-#: "ode45": MATLAB's ode45 (harness/ode45.py) at its default tolerances, rtol 1e-3, atol 1e-6.
-from ..backends import ODE45_ATOL, ODE45_RTOL  # noqa: E402,F401  (ODE45_RTOL: the command)
 DEFAULT_SWEEP_BACKEND = "fmu"
-from ..paper import DAMPING, PAPER_EXPONENTS  # noqa: E402,F401  (re-exported)
 GRIDS = {"paper": PAPER_EXPONENTS, "quarter": PAPER_EXPONENTS[::2]}
 DEFAULT_RTOLS = DEFAULT_LADDER
 DEFAULT_SAMPLES = 16
