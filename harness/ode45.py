@@ -307,31 +307,14 @@ def simulate_ode45(mass, velocity, *, material="bistable", eta=0.0, n_layers=100
         (kinetic + spring + contact + D), E0 = M V^2 / 2; energy_error_step_ends likewise;
     n_steps, n_failed, nfev, wall_s; t, z (the output) if keep_solution.
     """
-    from .reference import MATERIALS, _Chain, _check_real
+    from .reference import chain_for_scene
 
-    M = _check_real("mass", mass, lo=0.0, valid="finite, > 0 kg")
-    V = _check_real("velocity", velocity, lo=0.0, lo_open=False, valid="finite, >= 0 m/s")
-    eta = _check_real("eta", eta, lo=0.0, lo_open=False, valid="finite, >= 0 N s/m")
-    if material not in MATERIALS:
-        raise ValueError(f"material={material!r} is unknown; valid: {MATERIALS}")
-    if isinstance(n_layers, bool) or not isinstance(n_layers, (int, np.integer)) or n_layers < 2:
-        raise ValueError(f"n_layers={n_layers!r} is invalid; valid: an integer >= 2")
-    N = int(n_layers)
-    m = _check_real("m", m, lo=0.0, valid="finite, > 0 kg")
-    b1 = _check_real("b1", b1, lo=0.0, valid="finite, > 0 N/m")
-    k_lin = 1.77 * b1 if k_lin is None else _check_real("k_lin", k_lin, lo=0.0,
-                                                       valid="finite, > 0 N/m")
-    if duration is None:
-        duration = 1.2 * N * math.sqrt(m / b1)
-    duration = _check_real("duration", duration, lo=0.0, valid="finite, > 0 s")
+    sc = chain_for_scene(mass, velocity, material=material, eta=eta, n_layers=n_layers, b1=b1,
+                         b2=b2, b3=b3, k_lin=k_lin, m=m, K_c=K_c, duration=duration)
+    chain, M, V, N, duration, m = sc.chain, sc.M, sc.V, sc.N, sc.duration, sc.m
     layer = N // 2 if layer is None else int(layer)
     if not 1 <= layer <= N:
         raise ValueError(f"layer={layer!r} is invalid; valid: 1..{N}")
-    if material == "linear":
-        chain = _Chain(N, m, M, float(K_c), eta, k_lin, 0.0, 0.0)
-    else:
-        chain = _Chain(N, m, M, float(K_c), eta, b1, float(b2), float(b3))
-
     z0 = np.zeros(chain.size)
     z0[2 * N + 1] = -V
     e0 = 0.5 * M * V * V

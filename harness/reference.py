@@ -68,6 +68,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import scipy.sparse as sp
@@ -259,6 +260,38 @@ def _check_real(name, value, lo=None, lo_open=True, hi=None, hi_open=True, valid
     return x
 
 
+def chain_for_scene(mass, velocity, *, material, eta, n_layers, b1, b2, b3, k_lin, m, K_c,
+                    duration):
+    """Check one scene's inputs (ValueError naming a bad one and what is valid) and build its
+    chain. Returns a namespace of the checked values (M, V, eta, N, m, K_c, b1, b2, b3, k_lin,
+    duration) and ``chain``; k_lin None is 1.77 b1, duration None is 1.2 N sqrt(m / b1).
+    Shared by simulate_reference and harness/ode45.py."""
+    M = _check_real("mass", mass, lo=0.0, valid="finite, > 0 kg")
+    V = _check_real("velocity", velocity, lo=0.0, lo_open=False, valid="finite, >= 0 m/s")
+    eta = _check_real("eta", eta, lo=0.0, lo_open=False, valid="finite, >= 0 N s/m")
+    if material not in MATERIALS:
+        raise ValueError(f"material={material!r} is unknown; valid: {MATERIALS}")
+    if isinstance(n_layers, bool) or not isinstance(n_layers, (int, np.integer)) or n_layers < 2:
+        raise ValueError(f"n_layers={n_layers!r} is invalid; valid: an integer >= 2")
+    N = int(n_layers)
+    m = _check_real("m", m, lo=0.0, valid="finite, > 0 kg")
+    K_c = _check_real("K_c", K_c, lo=0.0, valid="finite, > 0 N/m^1.5")
+    b1 = _check_real("b1", b1, lo=0.0, valid="finite, > 0 N/m")
+    b2 = _check_real("b2", b2, valid="finite N/m^2")
+    b3 = _check_real("b3", b3, valid="finite N/m^3")
+    k_lin = 1.77 * b1 if k_lin is None else _check_real("k_lin", k_lin, lo=0.0,
+                                                       valid="finite, > 0 N/m")
+    if duration is None:
+        duration = 1.2 * N * math.sqrt(m / b1)
+    duration = _check_real("duration", duration, lo=0.0, valid="finite, > 0 s")
+    if material == "linear":
+        chain = _Chain(N, m, M, K_c, eta, k_lin, 0.0, 0.0)
+    else:
+        chain = _Chain(N, m, M, K_c, eta, b1, b2, b3)
+    return SimpleNamespace(chain=chain, M=M, V=V, eta=eta, N=N, m=m, K_c=K_c, b1=b1, b2=b2,
+                           b3=b3, k_lin=k_lin, duration=duration)
+
+
 def simulate_reference(mass, velocity, *, material="bistable", eta=0.0, n_layers=100,
                        b1=2.257e4, b2=1.187e7, b3=1.524e9, k_lin=None, m=0.011, K_c=8.51e8,
                        duration=None, rtol=1e-12, atol=None, method="DOP853",
@@ -284,26 +317,12 @@ def simulate_reference(mass, velocity, *, material="bistable", eta=0.0, n_layers
     Note: scipy raises any rtol below 100 machine epsilons (MIN_RTOL, 2.2e-14) to that value
     (with a warning), and the result reports that rtol; atol is not changed.
     """
-    M = _check_real("mass", mass, lo=0.0, valid="finite, > 0 kg")
-    V = _check_real("velocity", velocity, lo=0.0, lo_open=False, valid="finite, >= 0 m/s")
-    eta = _check_real("eta", eta, lo=0.0, lo_open=False, valid="finite, >= 0 N s/m")
-    if material not in MATERIALS:
-        raise ValueError(f"material={material!r} is unknown; valid: {MATERIALS}")
     if method not in METHODS:
         raise ValueError(f"method={method!r} is unknown; valid: {METHODS}")
-    if isinstance(n_layers, bool) or not isinstance(n_layers, (int, np.integer)) or n_layers < 2:
-        raise ValueError(f"n_layers={n_layers!r} is invalid; valid: an integer >= 2")
-    N = int(n_layers)
-    m = _check_real("m", m, lo=0.0, valid="finite, > 0 kg")
-    K_c = _check_real("K_c", K_c, lo=0.0, valid="finite, > 0 N/m^1.5")
-    b1 = _check_real("b1", b1, lo=0.0, valid="finite, > 0 N/m")
-    b2 = _check_real("b2", b2, valid="finite N/m^2")
-    b3 = _check_real("b3", b3, valid="finite N/m^3")
-    k_lin = 1.77 * b1 if k_lin is None else _check_real("k_lin", k_lin, lo=0.0,
-                                                       valid="finite, > 0 N/m")
-    if duration is None:
-        duration = 1.2 * N * math.sqrt(m / b1)
-    duration = _check_real("duration", duration, lo=0.0, valid="finite, > 0 s")
+    sc = chain_for_scene(mass, velocity, material=material, eta=eta, n_layers=n_layers, b1=b1,
+                         b2=b2, b3=b3, k_lin=k_lin, m=m, K_c=K_c, duration=duration)
+    chain, M, V, N, duration = sc.chain, sc.M, sc.V, sc.N, sc.duration
+    m, K_c, b1, k_lin = sc.m, sc.K_c, sc.b1, sc.k_lin
     rtol = _check_real("rtol", rtol, lo=0.0, hi=1.0, valid="0 < rtol < 1")
     if layers is None:
         layers = (N // 2,)
@@ -311,10 +330,6 @@ def simulate_reference(mass, velocity, *, material="bistable", eta=0.0, n_layers
     if not layers or any(n < 1 or n > N for n in layers):
         raise ValueError(f"layers={layers!r} is invalid; valid: a non-empty set of 1..{N}")
 
-    if material == "linear":
-        chain = _Chain(N, m, M, K_c, eta, k_lin, 0.0, 0.0)
-    else:
-        chain = _Chain(N, m, M, K_c, eta, b1, b2, b3)
     e0 = 0.5 * M * V * V
 
     if atol is None:
