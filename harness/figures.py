@@ -87,6 +87,16 @@ def _edges(centres: np.ndarray) -> np.ndarray:
     return np.concatenate([[2 * centres[0] - mid[0]], mid, [2 * centres[-1] - mid[-1]]])
 
 
+def _map_axes(ax, xe, ye, xlabel: str, ylabel: str) -> None:
+    """Log axes spanning the cells' edges xe, ye, labelled (every map of the (M, V) plane)."""
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(xe[0], xe[-1])
+    ax.set_ylim(ye[0], ye[-1])
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+
+
 def ratio_colormap(log_min: float, log_max: float):
     """Grey (ratio < 1, bistable worse) through white at 1 to blue (bistable better)."""
     from matplotlib.colors import LinearSegmentedColormap, TwoSlopeNorm
@@ -170,12 +180,8 @@ def plot_ratio_map(rows: list[dict], damping: str, out: Path, formats=("png", "p
     if ok:
         best = max((r for r in ok if math.isfinite(r[column])), key=lambda r: r[column])
         ax.plot(best["mass_ratio"], best["velocity_ratio"], marker="*", color="gold", mec="k", ms=14)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlim(xe[0], xe[-1])
-    ax.set_ylim(ye[0], ye[-1])
-    ax.set_xlabel(r"impactor mass $M/M_0$  ($M_0$ = 0.1878 kg)")
-    ax.set_ylabel(r"impact velocity $V/V_0$  ($V_0$ = 3.590 m/s)")
+    _map_axes(ax, xe, ye, r"impactor mass $M/M_0$  ($M_0$ = 0.1878 kg)",
+              r"impact velocity $V/V_0$  ($V_0$ = 3.590 m/s)")
     cb = fig.colorbar(mesh, ax=ax, pad=0.02)
     cb.set_label("KE ratio (linear / bistable), max KE at layer N/2  [–]")
     ticks = [t for t in (0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50)
@@ -230,12 +236,7 @@ def plot_local_maps(rows: list[dict], damping: str, out: Path, formats=("png", "
                 ax.text(10 ** lm[im], 10 ** lv[iv], f"{v:.2g}" if v < 10 else f"{v:.0f}",
                         ha="center", va="center", fontsize=4.6,
                         color="white" if band[iv, im] > 0.6 * np.nanmax(band) else "0.15")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlim(xe[0], xe[-1])
-    ax.set_ylim(ye[0], ye[-1])
-    ax.set_xlabel(r"impactor mass $M/M_0$")
-    ax.set_ylabel(r"impact velocity $V/V_0$")
+    _map_axes(ax, xe, ye, r"impactor mass $M/M_0$", r"impact velocity $V/V_0$")
     cb = fig.colorbar(mesh, ax=ax, pad=0.02)
     cb.set_label("log10(p90 / p10) of the KE ratio  [–]")
     ax.set_title(f"spread of the KE ratio over M, V within ±{u:.0%}: p90 / p10 per cell, {damping}",
