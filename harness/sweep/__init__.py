@@ -34,7 +34,10 @@ from .cell import *  # noqa: F401,F403
 from .cell import _relative  # noqa: F401
 from .command import register  # noqa: F401
 from .compare import *  # noqa: F401,F403
+from .grid import *  # noqa: F401,F403
 from .runner import *  # noqa: F401,F403
-from .runner import _worker, _worker_init  # noqa: F401
 from .store import *  # noqa: F401,F403
 from .store import _cell_key, _fmt, _parse  # noqa: F401
+from .summary import *  # noqa: F401,F403
+from .workers import *  # noqa: F401,F403
+from .workers import _worker, _worker_init  # noqa: F401

@@ -23,9 +23,10 @@ from .cell import (
     CellConfig,
 )
 from .compare import compare_sweeps, format_compare
-from .runner import (MIN_RTOL, LocalPool, SweepInterrupted, check_config, format_summary,
-                     grid_cells, run_sweep, step_exponents)
+from .grid import MIN_RTOL, check_config, grid_cells, step_exponents
+from .runner import LocalPool, SweepInterrupted, run_sweep
 from .store import _cell_key, ensure_sweep_fmu, sweep_lock, write_combined_csv, write_text
+from .summary import format_summary
 from ..fmubuild import display_path
 from ..io_checks import ensure_writable_dir
 

@@ -41,7 +41,7 @@ import uuid
 from pathlib import Path
 
 from .cell import CellConfig, evaluate_cell
-from .runner import evaluate_failed
+from .workers import evaluate_failed
 
 LOCAL_PREFIX = "local:"
 #: How long start() waits for a scheduler to answer, and for its first worker.
