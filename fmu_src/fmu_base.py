@@ -6,19 +6,22 @@ the rules for their values (``check_value``) and how the FMI lifecycle maps onto
 (``exit_initialization_mode``, ``do_step``, the ``*_model_state`` hooks).  This class owns the
 rest, once for all models:
 
-* the bootstrap: ``load_fixes`` (pythonfmu_fixes.py) and ``load_package`` (a bundled package
-  such as the absorber's core), each imported under a name keyed by its content;
+* the bootstrap: ``load_shared`` (the shared files beside this one: pythonfmu_fixes.py,
+  fmu_library.py, model_description.py) and ``load_package`` (a bundled package such as the
+  absorber's core), each imported under a name keyed by its content;
 * variable registration with units; the modelDescription.xml that pythonfmu leaves out
-  (UnitDefinitions, units, InitialUnknowns, output dependencies): ``to_xml``;
+  (UnitDefinitions, units, InitialUnknowns, output dependencies): ``to_xml``
+  (model_description.py);
 * the value rules FMI 2.0 sets: a parameter is fixed once initialised (``set_parameter``),
   fmi2SetupExperiment's times and tolerance are checked (``setup_experiment``);
 * the complete FMU state: saved values, experiment setup and the model's part, every piece
   checked before anything changes (``_set_fmu_state``); serialised as ``.npz`` bytes with a
   JSON part, no pickle (``_fmu_state_to_bytes``);
-* every pythonfmu 0.7 workaround (pythonfmu_fixes): ``install`` in __init__, ``on_terminate``
-  in terminate, FMI 2.0's call order and communication time (``fmi2_checked``), one slave
-  class per content and the end of pythonfmu's second run of the file
-  (``end_of_slave_file``).
+* every pythonfmu 0.7 workaround: those that need the FMU's own library in the process
+  (fmu_library: ``install`` in __init__, ``on_terminate`` in terminate: the exit guards, the
+  status shim's fmi2Error) and the others (pythonfmu_fixes: FMI 2.0's call order and
+  communication time, ``fmi2_checked``; one slave class per content and the end of
+  pythonfmu's second run of the file, ``end_of_slave_file``).
 
 The first and the last lines of a slave file
 --------------------------------------------
@@ -73,12 +76,22 @@ def load_by_content(path, prefix):
     return sys.modules[name]
 
 
+def load_shared(name):
+    """The shared module ``name`` (a file beside this one: in the FMU's resources, or
+    fmu_src/), imported by content (load_by_content)."""
+    return load_by_content(_HERE / f"{name}.py", name)
+
+
 def load_fixes():
     """pythonfmu_fixes.py: beside this file (in the FMU's resources, or fmu_src/)."""
-    return load_by_content(_HERE / "pythonfmu_fixes.py", "pythonfmu_fixes")
+    return load_shared("pythonfmu_fixes")
 
 
 fixes = load_fixes()
+#: the FMU's own library in this process: the exit guards, the status shim's flag
+library = load_shared("fmu_library")
+#: what pythonfmu leaves out of modelDescription.xml
+model_description = load_shared("model_description")
 
 
 def shared_path(slave_file, name):
@@ -142,7 +155,8 @@ def end_of_slave_file(cls, module_globals, run_locals, *loaded):
     is reused and the run is finished (pythonfmu_fixes.finish_second_run)."""
     if run_locals is module_globals:  # the import
         module_globals["_SLAVE_KEY"] = fixes.content_key(
-            module_globals["__file__"], __name__, fixes.__name__, *(m.__name__ for m in loaded))
+            module_globals["__file__"], __name__, fixes.__name__, library.__name__,
+            model_description.__name__, *(m.__name__ for m in loaded))
     cls = fixes.slave_class(cls, module_globals["_SLAVE_KEY"])
     if run_locals is not module_globals:
         fixes.finish_second_run(module_globals, run_locals, cls.__name__)
@@ -150,16 +164,8 @@ def end_of_slave_file(cls, module_globals, run_locals, *loaded):
 
 
 # -- units ---------------------------------------------------------------------------------------
-#: FMI UnitDefinitions: unit name -> SI base-unit exponents.  A model's modelDescription lists
-#: the ones its variables use, in this order.
-UNITS = {
-    "kg": {"kg": 1}, "m": {"m": 1}, "s": {"s": 1}, "m/s": {"m": 1, "s": -1},
-    "m/s2": {"m": 1, "s": -2}, "N": {"kg": 1, "m": 1, "s": -2}, "J": {"kg": 1, "m": 2, "s": -2},
-    "N/m": {"kg": 1, "s": -2}, "N/m2": {"kg": 1, "m": -1, "s": -2},
-    # kg m^-1/2 s^-2 has a fractional exponent, which BaseUnit (integers) cannot express
-    "N/m3": {"kg": 1, "m": -2, "s": -2}, "N/m1.5": {},
-    "N.s/m": {"kg": 1, "s": -1}, "1": {},
-}
+#: FMI UnitDefinitions: unit name -> SI base-unit exponents (model_description.UNITS).
+UNITS = model_description.UNITS
 
 P, CP, IN, OUT = (Fmi2Causality.parameter, Fmi2Causality.calculatedParameter,
                   Fmi2Causality.input, Fmi2Causality.output)
@@ -187,7 +193,7 @@ class SlaveBase(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        fixes.install(self, self.modelName)
+        library.install(self, self.modelName)
         self.units = {}
         #: fmi2SetupExperiment's arguments (stop and tolerance None where not given)
         self._setup = {"start": 0.0, "stop": None, "tolerance": None}
@@ -272,47 +278,14 @@ class SlaveBase(Fmi2Slave):
         self._setup = {"start": float(start_time), "stop": stop_time, "tolerance": tolerance}
 
     def terminate(self):
-        fixes.on_terminate(self, self.modelName)
+        library.on_terminate(self, self.modelName)
 
     # -- model description: what pythonfmu leaves out --------------------------------------------
     def to_xml(self, model_options=dict()):
         """pythonfmu's modelDescription plus units, UnitDefinitions, InitialUnknowns and the
-        outputs' dependencies (none, or DIRECT_FEEDTHROUGH's inputs)."""
-        from xml.etree.ElementTree import SubElement
-        root = super().to_xml(model_options)
-        used = set(self.units.values())
-        units = SubElement(root, "UnitDefinitions")
-        for name, exps in UNITS.items():
-            if name in used:
-                unit = SubElement(units, "Unit", {"name": name})
-                if exps:
-                    SubElement(unit, "BaseUnit", {k: str(v) for k, v in exps.items()})
-        # FMI 2.0 fixes the order of the children of fmiModelDescription
-        root.remove(units)
-        root.insert(list(root).index(root.find("CoSimulation")) + 1, units)
-        index, initial_unknowns = {}, []
-        for i, sv in enumerate(root.find("ModelVariables"), start=1):
-            index[sv.get("name")] = i
-            real = sv.find("Real")
-            if real is not None and sv.get("name") in self.units:
-                real.set("unit", self.units[sv.get("name")])
-            causality, initial = sv.get("causality"), sv.get("initial")
-            if causality == "calculatedParameter" or (
-                    causality == "output" and initial in (None, "approx", "calculated")):
-                initial_unknowns.append(i)
-        name_of = {str(i): name for name, i in index.items()}
-        structure = root.find("ModelStructure")
-        outputs = structure.find("Outputs")
-        for unknown in ([] if outputs is None else outputs):
-            deps = " ".join(str(index[d]) for d in self.DIRECT_FEEDTHROUGH.get(
-                name_of[unknown.get("index")], ()))
-            unknown.set("dependencies", deps)  # "": on the state only, not directly on inputs
-            if deps:
-                unknown.set("dependenciesKind", " ".join("dependent" for _ in deps.split()))
-        node = SubElement(structure, "InitialUnknowns")  # no dependencies: on every known
-        for i in initial_unknowns:
-            SubElement(node, "Unknown", {"index": str(i)})
-        return root
+        outputs' dependencies (none, or DIRECT_FEEDTHROUGH's inputs): model_description.py."""
+        return model_description.complete(super().to_xml(model_options), self.units,
+                                          self.DIRECT_FEEDTHROUGH)
 
     # -- complete state (rollback by a master) ----------------------------------------------------
     def get_model_state(self):

@@ -109,7 +109,7 @@ def build_command() -> str:
 SRC = source_dir()
 MODELS_DIR = SRC / "models"
 #: bundled into every FMU, beside the slave file in resources/
-SHARED = ("fmu_base.py", "pythonfmu_fixes.py")
+SHARED = ("fmu_base.py", "pythonfmu_fixes.py", "fmu_library.py", "model_description.py")
 SHIM_SOURCE = SRC / "status_shim" / "fmi2_status_shim.c"
 #: the shim's environment probe: bundled into resources/, run by the build (python_env.json)
 #: and by the shim for BISTABLE_ABSORBER_PYTHON
