@@ -2,8 +2,8 @@
 
 Shared by this project's FMUs (each bundles this file beside fmu_base.py; fmu_base.SlaveBase
 calls ``install(self, model_identifier)`` in __init__ and ``on_terminate`` in terminate).
-Each piece was measured and has a test that fails without it (tests/test_fmu_hosting.py,
-tests/test_chost_absorber.py):
+Each piece was measured and has a test that fails without it (tests/hosting/test_fmu_hosting.py,
+tests/hosting/test_chost_absorber.py):
 
 * own_library: the library this instance was created through (None where the slave class
   is used from Python directly, or at build time: then nothing here does anything);

@@ -1,14 +1,14 @@
 """Workarounds for pythonfmu 0.7, shared by this project's FMUs (each bundles this file).
 
-Each was measured and has a test that fails without it (tests/test_fmu_hosting.py,
-tests/test_fmu.py, tests/test_fmu_hostile.py):
+Each was measured and has a test that fails without it (tests/hosting/test_fmu_hosting.py,
+tests/fmu/test_fmu.py, tests/fmu/test_fmu_hostile.py):
 
 * balanced_on_error: an exception leaving a slave method made pythonfmu release its
   references to the instance, its class and its log queue once too often;
 * slave_class / finish_second_run: pythonfmu's library kept every instantiation's slave class
   (and through it the whole module) alive, and released the module's namespace once too often;
 * fmi2_checked: FMI 2.0's Co-Simulation state machine, communication times and value
-  references, which pythonfmu leaves to the slave (tests/test_fmu_hostile.py).
+  references, which pythonfmu leaves to the slave (tests/fmu/test_fmu_hostile.py).
 
 The workarounds that need the FMU's own library in the process (the crashes at exit, the
 status shim's fmi2Error for a refused value) are fmu_library.py's.  fmu_base.SlaveBase
@@ -257,7 +257,7 @@ def slave_class(cls, key):
 
     Root cause of a leak of ~170 kB per fmi2Instantiate (measured: 1,000 instantiate+free
     cycles in one fmpy process grew the resident memory by 169 MB, 73 functions and 2 classes
-    more per cycle, beyond gc's reach; now 2-3 MB, tests/test_fmu_hostile.py): pythonfmu
+    more per cycle, beyond gc's reach; now 2-3 MB, tests/fmu/test_fmu_hostile.py): pythonfmu
     0.7's fmi2Instantiate imports the slave module, executes the file's
     text a second time (globals: the module's namespace, locals: a new dict), and looks for
     the Fmi2Slave subclass among the new locals by listing each class's __mro__

@@ -13,7 +13,7 @@ import pytest
 from harness import chost, fmubuild
 from harness.sweep import store
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _pyproject() -> dict:

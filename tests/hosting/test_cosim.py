@@ -18,7 +18,7 @@ from fmpy.validation import validate_fmu
 from harness import cosim
 from harness.host import Fmi2Status, shared_host
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TARGET = 1e-3
 
 

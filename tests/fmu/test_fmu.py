@@ -80,7 +80,7 @@ def test_fmu_equals_core_at_any_communication_step(fmu, material, n_steps):
     assert res["energy_error"] < 1e-8
 
 
-# (log10 M/M0, log10 V/V0, eta, material): converged cells of tests/test_core_vs_reference.py,
+# (log10 M/M0, log10 V/V0, eta, material): converged cells of tests/unit/test_core_vs_reference.py,
 # where core and reference agree to <= 4e-10 at rtol 1e-11
 FMU_VS_REFERENCE = [(-1.0, -1.0, 0.0, "bistable"), (-1.0, 0.75, 0.164, "bistable"),
                     (0.75, -1.0, 0.0, "bistable"), (-0.125, -0.125, 0.0, "linear")]

@@ -32,7 +32,7 @@ from bistable_absorber import UNDAMPED
 from harness import cosim
 from harness.fmu_backend import AbsorberFMU
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 V0 = UNDAMPED.V0_m_per_s
 
 

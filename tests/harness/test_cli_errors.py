@@ -13,7 +13,7 @@ from harness import cli, figures, table
 from harness.cosim import command as cosim_command
 from harness.io_checks import ensure_writable_dir
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _main(capsys, *argv):

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from harness.host import FMUError, FMUInputError, FMUIntegrationError, Fmi2Status
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 SCRIPT = r'''
 import json, os, sys
