@@ -240,6 +240,11 @@ def run_c_host(
                    finalize=finalize)]
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
 
+    return _result(proc, cmd, env, vr_to_names, check)
+
+
+def _result(proc, cmd: list[str], env: dict[str, str], vr_to_names, check: bool) -> CHostResult:
+    """The host's runs from its output; CHostError where it failed and ``check``."""
     if proc.returncode != 0 and check:
         raise CHostError(
             f"C host failed with exit status {proc.returncode}\n"
