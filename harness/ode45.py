@@ -138,6 +138,97 @@ def ntrp45(s, y, h, F):
     return y[:, None] + (h * F) @ (BI @ powers)
 
 
+def _tolerances(y, rtol, atol, control):
+    """(rtol, threshold seen by the norm, component selection): odearguments.m's checks, RelTol
+    below 100 eps raised to 100 eps with a warning."""
+    neq = y.size
+    rtol = float(rtol)
+    if not rtol > 0.0:
+        raise ValueError("RelTol must be a positive scalar")
+    if rtol < 100 * np.finfo(float).eps:
+        rtol = 100 * np.finfo(float).eps
+        warnings.warn(f"RelTol has been increased to {rtol:g}", stacklevel=3)
+    atol = np.asarray(atol, dtype=float).ravel()
+    if atol.size not in (1, neq) or np.any(~(atol > 0.0)):
+        raise ValueError(f"AbsTol must be positive, a scalar or one per component ({neq})")
+    sel = slice(None) if control is None else np.asarray(control)
+    threshold = atol / rtol
+    return rtol, (threshold if threshold.size == 1 else threshold[sel]), sel
+
+
+def _initial_step(t0, y, f1, hmax, htspan, rtol, thr, sel, first_step):
+    """ode45's first |h|: from y'(t0) unless InitialStep is given."""
+    hmin = 16 * np.spacing(abs(t0))
+    if first_step is not None:
+        return min(hmax, max(hmin, abs(float(first_step))))
+    absh = min(hmax, htspan)
+    rh = np.max(np.abs(f1[sel]) / np.maximum(np.abs(y[sel]), thr)) / (0.8 * rtol ** POW)
+    if absh * rh > 1:
+        absh = 1 / rh
+    return max(absh, hmin)
+
+
+def _dormand_prince(f, t, y, f1, h, tnew):
+    """One Dormand-Prince 5(4) trial step from (t, y) with f1 = f(t, y), ending at tnew (h is
+    purified to tnew - t before the last stage, as ode45.m does): (h, y_new, [f_1 .. f_7])."""
+    y2 = y + h * (B11 * f1)
+    f2 = f(t + h * A2, y2)
+    y3 = y + h * (B21 * f1 + B22 * f2)
+    f3 = f(t + h * A3, y3)
+    y4 = y + h * (B31 * f1 + B32 * f2 + B33 * f3)
+    f4 = f(t + h * A4, y4)
+    y5 = y + h * (B41 * f1 + B42 * f2 + B43 * f3 + B44 * f4)
+    f5 = f(t + h * A5, y5)
+    y6 = y + h * (B51 * f1 + B52 * f2 + B53 * f3 + B54 * f4 + B55 * f5)
+    f6 = f(t + h, y6)
+    h = tnew - t                       # purify h
+    ynew = y + h * (B61 * f1 + B63 * f3 + B64 * f4 + B65 * f5 + B66 * f6)
+    f7 = f(tnew, ynew)
+    return h, ynew, (f1, f2, f3, f4, f5, f6, f7)
+
+
+def _error(absh, y, ynew, stages, sel, thr):
+    """ode45's max-norm error estimate of a trial step (module docstring)."""
+    f1, _, f3, f4, f5, f6, f7 = stages
+    fE = (E[0] * f1 + E[2] * f3 + E[3] * f4 + E[4] * f5 + E[5] * f6 + E[6] * f7)[sel]
+    scale = np.maximum(np.maximum(np.abs(y[sel]), np.abs(ynew[sel])), thr)
+    return absh * np.max(np.abs(fE) / scale)
+
+
+class _Run:
+    """What an ode45 run carries from step to step: the counters, the output and the verdict."""
+
+    def __init__(self, t0, y, refine):
+        self.nfev, self.n_steps, self.n_failed = 1, 0, 0
+        self.refine = refine
+        self.S = np.arange(1, refine) / refine
+        self.t_out, self.y_out = [np.array([t0])], [y[:, None].copy()]
+        self.t_steps = [t0]
+        self.success, self.message = True, "reached tf"
+
+    def record(self, t, y, h, tnew, ynew, stages, F):
+        """Output of an accepted step: the Refine points from ntrp45 and its end."""
+        self.n_steps += 1
+        for i, fi in enumerate(stages):
+            F[:, i] = fi
+        if self.refine > 1:
+            self.t_out.append(np.append(t + (tnew - t) * self.S, tnew))
+            self.y_out.append(np.column_stack((ntrp45(self.S, y, h, F), ynew)))
+        else:
+            self.t_out.append(np.array([tnew]))
+            self.y_out.append(ynew[:, None].copy())
+        self.t_steps.append(tnew)
+
+    def fail(self, message):
+        self.success, self.message = False, message
+
+    def result(self):
+        return ODE45Result(t=np.concatenate(self.t_out), y=np.hstack(self.y_out),
+                           t_steps=np.array(self.t_steps), n_steps=self.n_steps,
+                           n_failed=self.n_failed, nfev=self.nfev, refine=self.refine,
+                           success=self.success, message=self.message)
+
+
 def ode45(fun, tspan, y0, rtol=1e-3, atol=1e-6, refine=4, hmax=None, first_step=None,
           max_steps=DEFAULT_MAX_STEPS, control=None) -> ODE45Result:
     """Solve y' = fun(t, y) on tspan = (t0, tf) from y0 as MATLAB's ode45 does.
@@ -158,21 +249,7 @@ def ode45(fun, tspan, y0, rtol=1e-3, atol=1e-6, refine=4, hmax=None, first_step=
         raise ValueError(f"tspan={tspan!r} is invalid: finite, distinct end points")
     y = np.array(y0, dtype=float).ravel()
     neq = y.size
-    rtol = float(rtol)
-    if not rtol > 0.0:
-        raise ValueError("RelTol must be a positive scalar")
-    if rtol < 100 * np.finfo(float).eps:
-        rtol = 100 * np.finfo(float).eps
-        warnings.warn(f"RelTol has been increased to {rtol:g}", stacklevel=2)
-    atol = np.asarray(atol, dtype=float).ravel()
-    if atol.size not in (1, neq) or np.any(~(atol > 0.0)):
-        raise ValueError(f"AbsTol must be positive, a scalar or one per component ({neq})")
-    refine = max(1, int(refine))
-    S = np.arange(1, refine) / refine
-    sel = slice(None) if control is None else np.asarray(control)
-    threshold = atol / rtol
-    thr = threshold if threshold.size == 1 else threshold[sel]
-
+    rtol, thr, sel = _tolerances(y, rtol, atol, control)
     tdir = math.copysign(1.0, tfinal - t0)
     htspan = abs(tfinal - t0)
     max_step = 0.1 * (tfinal - t0) if hmax is None else float(hmax)
@@ -186,22 +263,9 @@ def ode45(fun, tspan, y0, rtol=1e-3, atol=1e-6, refine=4, hmax=None, first_step=
     f1 = f(t0, y)
     if f1.size != neq:
         raise ValueError(f"fun returned {f1.size} values for {neq} states")
-    nfev, n_steps, n_failed = 1, 0, 0
-
     t = t0
-    hmin = 16 * np.spacing(abs(t))
-    if first_step is None:           # initial step from y'(t0)
-        absh = min(hmax, htspan)
-        rh = np.max(np.abs(f1[sel]) / np.maximum(np.abs(y[sel]), thr)) / (0.8 * rtol ** POW)
-        if absh * rh > 1:
-            absh = 1 / rh
-        absh = max(absh, hmin)
-    else:
-        absh = min(hmax, max(hmin, abs(float(first_step))))
-
-    t_out, y_out = [np.array([t])], [y[:, None].copy()]
-    t_steps = [t]
-    success, message = True, "reached tf"
+    absh = _initial_step(t0, y, f1, hmax, htspan, rtol, thr, sel, first_step)
+    run = _Run(t0, y, max(1, int(refine)))
     F = np.empty((neq, 7))
     done = False
     while not done:
@@ -215,74 +279,42 @@ def ode45(fun, tspan, y0, rtol=1e-3, atol=1e-6, refine=4, hmax=None, first_step=
 
         nofailed = True
         while True:                            # one step, retried until accepted
-            y2 = y + h * (B11 * f1)
-            f2 = f(t + h * A2, y2)
-            y3 = y + h * (B21 * f1 + B22 * f2)
-            f3 = f(t + h * A3, y3)
-            y4 = y + h * (B31 * f1 + B32 * f2 + B33 * f3)
-            f4 = f(t + h * A4, y4)
-            y5 = y + h * (B41 * f1 + B42 * f2 + B43 * f3 + B44 * f4)
-            f5 = f(t + h * A5, y5)
-            y6 = y + h * (B51 * f1 + B52 * f2 + B53 * f3 + B54 * f4 + B55 * f5)
-            f6 = f(t + h, y6)
             tnew = tfinal if done else t + h   # hit the end point exactly
-            h = tnew - t                       # purify h
-            ynew = y + h * (B61 * f1 + B63 * f3 + B64 * f4 + B65 * f5 + B66 * f6)
-            f7 = f(tnew, ynew)
-            nfev += 6
-
-            fE = (E[0] * f1 + E[2] * f3 + E[3] * f4 + E[4] * f5 + E[5] * f6 + E[6] * f7)[sel]
-            scale = np.maximum(np.maximum(np.abs(y[sel]), np.abs(ynew[sel])), thr)
-            err = absh * np.max(np.abs(fE) / scale)
-
-            if err > rtol:                     # failed step
-                n_failed += 1
-                if absh <= hmin:
-                    message = (f"Failure at t={t:e}. Unable to meet integration tolerances "
-                               f"without reducing the step size below the smallest value "
-                               f"allowed ({hmin:e}) at time t.")
-                    warnings.warn(message, stacklevel=2)
-                    success = False
-                    break
-                if nofailed:
-                    nofailed = False
-                    absh = max(hmin, absh * max(0.1, 0.8 * (rtol / err) ** POW))
-                else:
-                    absh = max(hmin, 0.5 * absh)
-                h = tdir * absh
-                done = False
-            else:                              # successful step (a NaN err lands here too)
+            h, ynew, stages = _dormand_prince(f, t, y, f1, h, tnew)
+            run.nfev += 6
+            err = _error(absh, y, ynew, stages, sel, thr)
+            if not err > rtol:                 # successful step (a NaN err lands here too)
                 break
-        if not success:
+            run.n_failed += 1                  # failed step
+            if absh <= hmin:
+                run.fail(f"Failure at t={t:e}. Unable to meet integration tolerances without "
+                         f"reducing the step size below the smallest value allowed "
+                         f"({hmin:e}) at time t.")
+                warnings.warn(run.message, stacklevel=2)
+                break
+            if nofailed:
+                nofailed = False
+                absh = max(hmin, absh * max(0.1, 0.8 * (rtol / err) ** POW))
+            else:
+                absh = max(hmin, 0.5 * absh)
+            h = tdir * absh
+            done = False
+        if not run.success:
             break
-        n_steps += 1
-
-        F[:, 0], F[:, 1], F[:, 2], F[:, 3], F[:, 4], F[:, 5], F[:, 6] = f1, f2, f3, f4, f5, f6, f7
-        if refine > 1:
-            t_out.append(np.append(t + (tnew - t) * S, tnew))
-            y_out.append(np.column_stack((ntrp45(S, y, h, F), ynew)))
-        else:
-            t_out.append(np.array([tnew]))
-            y_out.append(ynew[:, None].copy())
-        t_steps.append(tnew)
-
+        run.record(t, y, h, tnew, ynew, stages, F)
         if not np.all(np.isfinite(ynew)):
-            success, message = False, f"non-finite solution at t={tnew:e}"
+            run.fail(f"non-finite solution at t={tnew:e}")
             break
         if done:
             break
-        if n_steps >= max_steps:
-            success, message = False, f"max_steps={max_steps} reached at t={tnew:e}"
+        if run.n_steps >= max_steps:
+            run.fail(f"max_steps={max_steps} reached at t={tnew:e}")
             break
-
         if nofailed:                           # no failures: compute a new h
             temp = 1.25 * (err / rtol) ** POW
             absh = absh / temp if temp > 0.2 else 5.0 * absh
-        t, y, f1 = tnew, ynew, f7              # advance; FSAL
-
-    return ODE45Result(t=np.concatenate(t_out), y=np.hstack(y_out), t_steps=np.array(t_steps),
-                       n_steps=n_steps, n_failed=n_failed, nfev=nfev, refine=refine,
-                       success=success, message=message)
+        t, y, f1 = tnew, ynew, stages[6]       # advance; FSAL
+    return run.result()
 
 
 # --- the impact chain through ode45 ------------------------------------------------------------
