@@ -293,8 +293,10 @@ def _pythonfmu_version() -> str:
 
 
 # -- model notes -----------------------------------------------------------------------------------
-def absorber_notes(n_layers, outputs, force_input) -> str:
+def absorber_notes(n_layers, outputs, force_input, drive_input=False) -> str:
     """The absorber's coupling recipe (docs/cosim.md, "Wiring the absorber into another master")."""
+    if drive_input:
+        return _DRIVE_NOTES
     if not force_input:
         return """<h2>Use in a system simulation</h2>
 <p>This build has no coupling port: the impact is free (no external force). Build with
@@ -327,7 +329,47 @@ carriage on a suspension) the wiring is:</p>
 """
 
 
-def carriage_notes() -> str:
+_DRIVE_NOTES = """<h2>Use in a system simulation: the kinematic port</h2>
+<p>This build has the kinematic coupling port: the compliant element (a spring
+<code>k_drive</code> [N/m] and a damper <code>c_drive</code> [N s/m], parameters) is inside the
+absorber, between the impactor (striker) and a driving body whose motion the partner gives
+at the start of each communication step: <code>y_drive</code> [m], <code>v_drive</code> [m/s],
+<code>a_drive</code> [m/s2] (positive away from the wall). Inside the step the absorber
+extrapolates it, y + v tau + a tau^2/2, so the coupling is second order in the step. Inputs
+are applied at the first fmi2DoStep after they change (a master may sub-step the absorber with
+them unchanged). <code>F_ext</code> [N] stays for a constant force on the impactor (its weight,
+-M g).</p>
+<p>Outputs for the partner: <code>F_drive</code> [N], the force of the spring and damper on the
+impactor (the partner feels -F_drive), and <code>dF_drive</code> [N/s], its time derivative, both
+at the communication point from the absorber's own state: they do not depend directly on any
+input (ModelStructure lists none), so the result does not depend on the order in which a master
+sets and reads. <code>contact_force_max</code> is the continuous-time peak contact force.</p>
+<table>
+<tr><th>from</th><th>to</th></tr>
+<tr><td><code>DropCarriage.y_carriage</code> [m]</td><td><code>BistableAbsorber.y_drive</code></td></tr>
+<tr><td><code>DropCarriage.v_carriage</code> [m/s]</td><td><code>BistableAbsorber.v_drive</code></td></tr>
+<tr><td><code>DropCarriage.a_carriage</code> [m/s2]</td><td><code>BistableAbsorber.a_drive</code></td></tr>
+<tr><td><code>BistableAbsorber.F_drive</code> [N]</td><td><code>DropCarriage.F_drive</code></td></tr>
+<tr><td><code>BistableAbsorber.dF_drive</code> [N/s]</td><td><code>DropCarriage.dF_drive</code></td></tr>
+</table>
+<p>with the carriage built with <code>--port kinematic</code>; start values: absorber
+<code>F_ext</code> = -M g, <code>y_drive</code> = 0, <code>v_drive</code> = -V, <code>a_drive</code> = -g.
+Measured against the monolithic solution in docs/cosim.md (libcosim's and this project's
+fixed-step masters).</p>
+"""
+
+
+def carriage_notes(port="force") -> str:
+    if port == "kinematic":
+        return """<h2>Use in a system simulation: the kinematic port</h2>
+<p>The partner of the absorber's kinematic port (<code>--drive-input</code>): inputs
+<code>F_drive</code> [N] (the force the absorber's spring and damper exert on its striker; the
+carriage feels -F_drive) and <code>dF_drive</code> [N/s], applied as F + dF tau over the step
+(the carriage is advanced exactly); outputs <code>y_carriage</code>, <code>v_carriage</code>,
+<code>a_carriage</code> (the acceleration with the force extrapolated to the step's end), which
+connect to the absorber's <code>y_drive</code>, <code>v_drive</code>, <code>a_drive</code>. No
+output depends directly on an input. The suspension is the absorber's (k_drive, c_drive).</p>
+"""
     return """<h2>Use in a system simulation: the coupling recipe</h2>
 <p>The carriage drives the absorber's striker through its suspension. Connect
 <code>F_striker</code> [N] to the absorber's <code>F_ext</code> (the absorber built with

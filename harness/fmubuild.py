@@ -146,14 +146,16 @@ class ModelBuild:
     notes: object = None
 
 
-def _absorber_resources(n_layers, outputs, force_input):
-    """scene.json, read by the slave at instantiation: N and which outputs exist."""
+def _absorber_resources(n_layers, outputs, force_input, drive_input):
+    """scene.json, read by the slave at instantiation: N, which outputs and ports exist."""
     scene = {"n_layers": int(n_layers), "force_input": bool(force_input),
              **{flag: (key in outputs) for key, flag in PER_LAYER.items()}}
+    if drive_input:  # only then: the default scene.json stays as it was
+        scene["drive_input"] = True
     return {"scene.json": json.dumps(scene, indent=1)}
 
 
-def _absorber_options(n_layers, outputs, force_input):
+def _absorber_options(n_layers, outputs, force_input, drive_input):
     if isinstance(outputs, str):
         outputs = parse_outputs(outputs)
     if isinstance(n_layers, bool) or int(n_layers) != n_layers or n_layers < 2:
@@ -161,22 +163,43 @@ def _absorber_options(n_layers, outputs, force_input):
     bad = set(outputs) - set(PER_LAYER)
     if bad:
         raise ValueError(f"per-layer outputs {sorted(bad)} are unknown: choose from {sorted(PER_LAYER)}")
-    return {"n_layers": int(n_layers), "outputs": tuple(outputs), "force_input": bool(force_input)}
+    return {"n_layers": int(n_layers), "outputs": tuple(outputs), "force_input": bool(force_input),
+            "drive_input": bool(drive_input)}
 
 
-def _absorber_summary(n_layers, outputs, force_input):
+def _absorber_summary(n_layers, outputs, force_input, drive_input):
     return (f"N = {n_layers}, per-layer outputs {','.join(outputs) or 'none'}"
-            f"{', input F_ext' if force_input else ''}")
+            f"{', input F_ext' if force_input else ''}"
+            f"{', kinematic port (y_drive, v_drive, a_drive; F_ext)' if drive_input else ''}")
+
+
+#: The carriage's coupling ports: "force" (F_striker out, the striker's motion in) or
+#: "kinematic" (its own motion out, the drive's force and rate in).
+CARRIAGE_PORTS = ("force", "kinematic")
+
+
+def _carriage_options(port):
+    if port not in CARRIAGE_PORTS:
+        raise ValueError(f"port = {port!r} is invalid: use one of {', '.join(CARRIAGE_PORTS)}")
+    return {"port": port}
+
+
+def _carriage_resources(port):
+    """port.json, read by the carriage's slave at instantiation (none for the force port: the
+    default FMU is built as before)."""
+    return {} if port == "force" else {"port.json": json.dumps({"port": port})}
 
 
 MODELS = {
     "BistableAbsorber": ModelBuild(
         bundle=("bistable_absorber",),
-        options={"n_layers": 100, "outputs": ("ke",), "force_input": False},
+        options={"n_layers": 100, "outputs": ("ke",), "force_input": False, "drive_input": False},
         check=_absorber_options, resources=_absorber_resources, warm_output="KE_mid_max",
         summary=_absorber_summary, requires=("numpy", "numba"),
         notes=lambda **o: _docs().absorber_notes(**o)),
-    "DropCarriage": ModelBuild(notes=lambda **o: _docs().carriage_notes()),
+    "DropCarriage": ModelBuild(
+        options={"port": "force"}, check=_carriage_options, resources=_carriage_resources,
+        summary=lambda port: f"{port} port", notes=lambda **o: _docs().carriage_notes(**o)),
 }
 
 
@@ -290,7 +313,10 @@ def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bo
     checkout).  ``options``: the model's own (the absorber's: ``n_layers`` = 100,
     ``outputs`` = ("ke",) per-layer output groups from ke, strain, ke_max, ``force_input`` =
     False to add the coupling port F_ext, an external force on the impactor read every
-    communication step); an option the model does not have is a ValueError.  ``warm``: run
+    communication step, ``drive_input`` = False to add the kinematic port: inputs y_drive,
+    v_drive, a_drive, parameters k_drive, c_drive, outputs F_drive, dF_drive, and F_ext; the
+    carriage's: ``port`` = "force" or "kinematic"); an option the model does not have is a
+    ValueError.  ``warm``: run
     the FMU once in a separate process so that numba's compilation (tens of seconds, once per
     version of the core and per user) happens now and not in the first simulation (models
     with compiled code only).  ``status_shim``: put fmu_src/status_shim in front of
@@ -533,10 +559,21 @@ def main(argv=None, prog: str | None = None) -> int:
     group.add_argument("--force-input", action="store_true", default=None,
                        help="add the coupling port: input F_ext [N], an external force on the "
                             "impactor read every communication step (default: no port)")
+    group.add_argument("--drive-input", action="store_true", default=None,
+                       help="add the kinematic coupling port: inputs y_drive, v_drive, a_drive "
+                            "(a driving body's motion, extrapolated over each step), parameters "
+                            "k_drive, c_drive, outputs F_drive, dF_drive; and F_ext (default: no "
+                            "port; docs/cosim.md)")
+    group = ap.add_argument_group("DropCarriage options")
+    group.add_argument("--port", choices=CARRIAGE_PORTS, default=None,
+                       help="force (default: output F_striker, inputs y_striker, v_striker) or "
+                            "kinematic (inputs F_drive, dF_drive; outputs y_carriage, v_carriage, "
+                            "a_carriage: the partner of the absorber's --drive-input)")
     args = ap.parse_args(argv)
     given = {"n_layers": args.n_layers,
              "outputs": None if args.outputs is None else parse_outputs(args.outputs),
-             "force_input": args.force_input}
+             "force_input": args.force_input, "drive_input": args.drive_input,
+             "port": args.port}
     options = {k: v for k, v in given.items() if v is not None}
     try:
         spec = model_build(args.model)

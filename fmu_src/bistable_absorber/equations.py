@@ -26,6 +26,17 @@ contact overlap d = y_N - y_{N+1}:
 F_ext (0 in the paper's scene) is a force on the impactor from outside the block (gravity, a
 vehicle's push), positive away from the wall; the energy balance is then E = E_0 + W.
 
+The drive (the kinematic coupling port, off unless p[P_DRIVE] = 1; layout.StateLayout(n,
+drive=True) then appends the driving body's y_d, v_d to x): a driving body of prescribed
+motion, y_d' = v_d, v_d' = a_d (a_d held over a communication step), joined to the impactor
+by a spring k_d and a damper c_d, pushes it with
+
+    F_drive     = k_d (y_d - y_{N+1}) + c_d (v_d - y'_{N+1})         (drive_force)
+    M y''_{N+1} = K_c [d]_+^{3/2} + F_ext + F_drive
+    W'          = (F_ext + F_drive) y'_{N+1}
+
+so E = E_0 + W still holds (the drive's spring is outside the energy E: its work is in W).
+
 F is the bistable fit F_L(u) = b3 u^3 + b2 u^2 + b1 u (paper eq. 2), or k_lin u for the
 linear control. The parameter vector p is laid out by the P_* indices below.
 """
@@ -34,20 +45,27 @@ import math
 import numpy as np
 from numba import njit
 
-from .layout import dissipated_index, overlap, state_size, velocity_offset, work_index
+from .layout import (dissipated_index, drive_position_index, drive_velocity_index, overlap,
+                     state_size, velocity_offset, work_index)
 
-__all__ = ["N_PARAMS", "P_B1", "P_B2", "P_B3", "P_ETA", "P_FEXT", "P_KC", "P_KLIN", "P_LINEAR",
-           "P_M", "P_MIMP", "conserved_energy", "contact_energy", "contact_force",
-           "energy_balance_error", "energy_terms", "parameter_vector", "rhs", "rhs_into",
+__all__ = ["N_PARAMS", "P_ADRIVE", "P_B1", "P_B2", "P_B3", "P_CDRIVE", "P_DRIVE", "P_ETA",
+           "P_FEXT", "P_KC", "P_KDRIVE", "P_KLIN", "P_LINEAR", "P_M", "P_MIMP", "conserved_energy", "contact_energy", "contact_force",
+           "drive_force", "drive_force_rate", "energy_balance_error", "energy_terms",
+           "parameter_vector", "rhs", "rhs_into",
            "spring_energy", "spring_force", "state_size"]
 
 # Layout of the parameter vector p passed to the compiled functions.
-P_B1, P_B2, P_B3, P_KLIN, P_M, P_KC, P_MIMP, P_ETA, P_LINEAR, P_FEXT = range(10)
-N_PARAMS = 10
+# The drive's entries (P_KDRIVE, P_CDRIVE: its spring and damper; P_ADRIVE: the driving body's
+# acceleration, held; P_DRIVE: 1 when the drive states exist) come last; without the drive they
+# are 0 and the right-hand side is the same, bit for bit.
+P_B1, P_B2, P_B3, P_KLIN, P_M, P_KC, P_MIMP, P_ETA, P_LINEAR, P_FEXT, \
+    P_KDRIVE, P_CDRIVE, P_ADRIVE, P_DRIVE = range(14)
+N_PARAMS = 14
 
 
-def parameter_vector(params, impactor_mass_kg: float, material: str) -> np.ndarray:
-    """Pack a ChainParameters, the impactor mass and the material into p (F_ext = 0)."""
+def parameter_vector(params, impactor_mass_kg: float, material: str, drive=None) -> np.ndarray:
+    """Pack a ChainParameters, the impactor mass and the material into p (F_ext = 0); with
+    ``drive`` = (k_d [N/m], c_d [N s/m]) the drive is on (a_d = 0 until set)."""
     p = np.zeros(N_PARAMS)
     p[P_B1] = params.b1_N_per_m
     p[P_B2] = params.b2_N_per_m2
@@ -58,6 +76,9 @@ def parameter_vector(params, impactor_mass_kg: float, material: str) -> np.ndarr
     p[P_MIMP] = impactor_mass_kg
     p[P_ETA] = params.eta_Ns_per_m
     p[P_LINEAR] = 1.0 if material == "linear" else 0.0
+    if drive is not None:
+        p[P_KDRIVE], p[P_CDRIVE] = drive
+        p[P_DRIVE] = 1.0
     return p
 
 
@@ -96,6 +117,28 @@ def contact_energy(d, p):
     return 0.0
 
 
+@njit(cache=True, inline="always")
+def drive_force(x, p, n):
+    """Force of the drive's spring and damper on the impactor [N], positive away from the
+    wall: k_d (y_d - y_{N+1}) + c_d (v_d - y'_{N+1}); 0 without the drive."""
+    if p[P_DRIVE] == 0.0:
+        return 0.0
+    nv = velocity_offset(n)
+    return (p[P_KDRIVE] * (x[drive_position_index(n)] - x[n])
+            + p[P_CDRIVE] * (x[drive_velocity_index(n)] - x[nv + n]))
+
+
+@njit(cache=True, inline="always")
+def drive_force_rate(x, dxdt, p, n):
+    """d F_drive / dt [N/s] at state x with derivative dxdt (rhs): k_d (v_d - y'_{N+1}) +
+    c_d (a_d - y''_{N+1}), exact on the state (no differencing); 0 without the drive."""
+    if p[P_DRIVE] == 0.0:
+        return 0.0
+    nv = velocity_offset(n)
+    return (p[P_KDRIVE] * (x[drive_velocity_index(n)] - x[nv + n])
+            + p[P_CDRIVE] * (dxdt[drive_velocity_index(n)] - dxdt[nv + n]))
+
+
 @njit(cache=True)
 def rhs_into(x, p, n, out, row):
     """dx/dt for the chain of n layers (the module docstring's equations) into out[row, :].
@@ -118,10 +161,14 @@ def rhs_into(x, p, n, out, row):
         out[row, nv + i - 1] = (t_next - t_prev) * inv_m
         t_prev = t_next
     fc = contact_force(overlap(x, n), p)
+    f_outside = p[P_FEXT] + drive_force(x, p, n)  # + 0.0 without the drive: the same bits
     out[row, nv + n - 1] = (-t_prev - fc) * inv_m
-    out[row, nv + n] = (fc + p[P_FEXT]) / p[P_MIMP]
+    out[row, nv + n] = (fc + f_outside) / p[P_MIMP]
     out[row, dissipated_index(n)] = eta * dissipation
-    out[row, work_index(n)] = p[P_FEXT] * x[nv + n]
+    out[row, work_index(n)] = f_outside * x[nv + n]
+    if p[P_DRIVE] != 0.0:  # the driving body: y_d' = v_d, v_d' = a_d
+        out[row, drive_position_index(n)] = x[drive_velocity_index(n)]
+        out[row, drive_velocity_index(n)] = p[P_ADRIVE]
 
 
 @njit(cache=True)

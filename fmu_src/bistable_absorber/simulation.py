@@ -13,10 +13,16 @@ import math
 import numpy as np
 
 from . import dop853 as _dp
-from .equations import (N_PARAMS, P_FEXT, conserved_energy, contact_force, energy_balance_error,
-                        energy_terms, parameter_vector, rhs)
+from . import validation as _valid
+from .equations import (P_ADRIVE, P_FEXT, conserved_energy, contact_force, drive_force,
+                        drive_force_rate, energy_balance_error, energy_terms, parameter_vector,
+                        rhs)
 from .layout import StateLayout
 from .parameters import MATERIALS, ChainParameters
+# the checks of outside values, re-exported here (their former home); ChainSimulation calls
+# validate_rtol through this module's name, which precision_floor lifts on purpose
+from .validation import (MASS_RANGE_KG, RTOL_FLOOR, VELOCITY_MAX_M_PER_S,  # noqa: F401
+                         validate_impact, validate_rtol)
 
 #: Default relative tolerance of the integrator (see README, "Tolerance policy").
 DEFAULT_RTOL = 1e-12
@@ -29,52 +35,8 @@ _STATUS_TEXT = {
     _dp.NOT_FINITE: "the state or its energy balance became non-finite (NaN or inf)",
 }
 
-#: Physically meaningful impactor masses [kg] and speeds [m/s]: from far below the layer mass
-#: (0.011 kg) to ~5,000 M0, and up to ~280 V0 (70 times the chain's sound speed c0, far past
-#: where a layer model means anything). Beyond them the initial energy or the first step can
-#: overflow (V = 1e300 did, at initialisation).
-MASS_RANGE_KG = (1e-6, 1e3)
-VELOCITY_MAX_M_PER_S = 1e3
-
-
 class IntegrationError(RuntimeError):
     """The integrator could not complete a step (the message says why)."""
-
-
-def validate_impact(mass_kg, velocity_m_per_s) -> None:
-    """Raise ValueError naming a bad impactor mass or velocity and the valid range."""
-    (m_lo, m_hi), v_hi = MASS_RANGE_KG, VELOCITY_MAX_M_PER_S
-    for name, value, ok, rng in (
-        ("impactor mass M [kg]", mass_kg, lambda v: m_lo <= v <= m_hi,
-         f"a finite number > 0, in [{m_lo:g}, {m_hi:g}]"),
-        ("impact velocity V [m/s]", velocity_m_per_s, lambda v: 0 <= v <= v_hi,
-         f"a finite number >= 0, in [0, {v_hi:g}]"),
-    ):
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} = {value!r} is invalid: must be {rng}") from None
-        if not (math.isfinite(v) and ok(v)):
-            raise ValueError(f"{name} = {value!r} is invalid: must be {rng}")
-
-
-#: The tightest tolerance that still converges in double precision (the precision floor).
-#: Measured (docs/numerics.md, "Precision floor"): with the compensated state update, values
-#: keep converging down to rtol 1e-16 and wander at the ~5e-4 level below it; without it they
-#: wandered by ~1 % below 1e-15.
-RTOL_FLOOR = 1e-16
-
-
-def validate_rtol(rtol) -> None:
-    try:
-        r = float(rtol)
-    except (TypeError, ValueError):
-        raise ValueError(f"tolerance rtol = {rtol!r} is invalid: must be in (0, 1)") from None
-    if not (math.isfinite(r) and 0.0 < r < 1.0):
-        raise ValueError(f"tolerance rtol = {rtol!r} is invalid: must be in (0, 1)")
-    if r < RTOL_FLOOR:
-        raise ValueError(f"tolerance rtol = {rtol!r} is invalid: below {RTOL_FLOOR:g} double "
-                         f"precision cannot follow; use a value in [{RTOL_FLOOR:g}, 1)")
 
 
 class ChainSimulation:
@@ -89,16 +51,21 @@ class ChainSimulation:
         t_stop_s: end of the run (default T_s = 1.2 tau_l); steps never pass it.
         track: which bodies' KE maxima are tracked: "all" (layers and impactor), "mid"
             (layer N/2 only) or "none".
+        drive: None (default), or (k_d [N/m], c_d [N s/m]): the kinematic coupling port, a
+            driving body of prescribed motion joined to the impactor by a spring and a damper
+            (equations.drive_force; its y_d, v_d are state components, layout.StateLayout
+            with drive=True); set its motion with set_drive at communication points.
     """
 
     def __init__(self, params: ChainParameters, material: str, impactor_mass_kg: float,
                  impact_velocity_m_per_s: float, rtol: float = DEFAULT_RTOL,
                  t_stop_s: float | None = None, track: str = "all",
-                 max_steps: int = DEFAULT_MAX_STEPS):
+                 max_steps: int = DEFAULT_MAX_STEPS, drive=None):
         if material not in MATERIALS:
             raise ValueError(f"material = {material!r} is invalid: use one of {MATERIALS}")
         validate_impact(impactor_mass_kg, impact_velocity_m_per_s)
         validate_rtol(rtol)
+        self.drive = _valid.validate_drive(drive)
         if t_stop_s is None:
             t_stop_s = params.T_s_s
         if math.isnan(t_stop_s) or t_stop_s <= 0:
@@ -116,14 +83,17 @@ class ChainSimulation:
         self.clip_steps = False
         n = self.n = params.n_layers
         self.mid = n // 2  # layer N/2, 1-based; body index mid-1
-        lay = self._layout = StateLayout(n)
-        self._p = parameter_vector(params, self.mass, material)
+        lay = self._layout = StateLayout(n, drive=self.drive is not None)
+        self._p = parameter_vector(params, self.mass, material, self.drive)
         v_scale = max(self.velocity, 1e-3 * params.V0_m_per_s)
         ke_i = 0.5 * self.mass * self.velocity ** 2
         self._atol = np.empty(lay.size)
         self._atol[lay.positions] = self.rtol * abs(params.u2_m)
         self._atol[lay.velocities] = self.rtol * v_scale
         self._atol[lay.energy_states] = self.rtol * max(ke_i, 1e-6)
+        if lay.drive:  # the driving body: scaled like the chain's positions and velocities
+            self._atol[lay.drive_position] = self.rtol * abs(params.u2_m)
+            self._atol[lay.drive_velocity] = self.rtol * v_scale
         if track == "all":
             self._lo, self._hi = 0, lay.n_bodies
         elif track == "mid":
@@ -137,7 +107,9 @@ class ChainSimulation:
         """Back to the instant of impact (t = 0), or to the given initial state x0 (tests)."""
         n, lay = self.n, self._layout
         ns = lay.size
-        self._p[P_FEXT] = 0.0
+        self._p[P_FEXT] = self._p[P_ADRIVE] = 0.0
+        # the drive inputs last applied (y_d, v_d, a_d): the impact state's until set_drive
+        self._drive_in = np.array([0.0, -self.velocity, 0.0])
         if x0 is None:
             self.x = lay.impact_state(self.velocity)
         else:
@@ -260,16 +232,63 @@ class ChainSimulation:
             rhs(self.x, self._p, self.n, self.f)  # the derivative at t changes with the force
             self.sv[_dp.SV_NFEV] += 1
 
-    def advance_to(self, t_target: float) -> int:
+    def set_drive(self, position_m: float, velocity_m_per_s: float,
+                  acceleration_m_per_s2: float) -> None:
+        """Set the driving body's motion from now on (the kinematic port): y_d, v_d at the
+        current time, and a_d held, so that over the next step y_d(t + tau) = y + v tau +
+        a tau^2 / 2 and v_d = v + a tau exactly (the integrator follows a polynomial of
+        degree 2 without error). Like set_external_force, use clip_steps=True so that steps
+        end where the drive is set."""
+        lay = self._layout
+        if not lay.drive:
+            raise ValueError("set_drive: this simulation has no drive (ChainSimulation(..., "
+                             "drive=(k_drive, c_drive)))")
+        y = _valid.validate_finite("drive position y_drive [m]", position_m)
+        v = _valid.validate_finite("drive velocity v_drive [m/s]", velocity_m_per_s)
+        a = _valid.validate_finite("drive acceleration a_drive [m/s^2]", acceleration_m_per_s2)
+        self.x[lay.drive_position], self.x[lay.drive_velocity] = y, v
+        self.xc[lay.drive_position] = self.xc[lay.drive_velocity] = 0.0  # exact values now
+        self._p[P_ADRIVE] = a
+        self._drive_in[:] = (y, v, a)
+        rhs(self.x, self._p, self.n, self.f)  # the derivative at t changes with the drive
+        self.sv[_dp.SV_NFEV] += 1
+
+    @property
+    def drive_input(self) -> tuple[float, float, float] | None:
+        """(y, v, a) last given to set_drive (before it: the impact state's 0, -V, 0); None
+        without the drive."""
+        return tuple(float(v) for v in self._drive_in) if self._layout.drive else None
+
+    def drive_force(self, x: np.ndarray | None = None) -> tuple[float, float]:
+        """(F_drive [N], dF_drive/dt [N/s]) on the impactor for state x (default: the current
+        one, with its derivative f), both from the state alone: the driving body where the
+        drive put it (extrapolated over the step), not where a later input says it is."""
+        if x is None:
+            x, dxdt = self.x, self.f
+        else:
+            dxdt = np.empty_like(x)
+            rhs(x, self._p, self.n, dxdt)
+        return (float(drive_force(x, self._p, self.n)),
+                float(drive_force_rate(x, dxdt, self._p, self.n)))
+
+    def advance_to(self, t_target: float, on_step=None) -> int:
         """Integrate until t >= t_target (or t_stop). Raises IntegrationError on failure.
 
         With ``clip_steps`` the last step ends exactly at t_target (needed when an input
-        changes at t_target); otherwise steps run on and t_target is served by dense output."""
+        changes at t_target); otherwise steps run on and t_target is served by dense output.
+        ``on_step(sim)``, if given, is called after every accepted step (the steps are the
+        same, bit for bit: the integrator is then asked for one step at a time)."""
         t_stop = self.sv[_dp.SV_T_STOP]
         if self.clip_steps:
             self.sv[_dp.SV_T_STOP] = min(t_stop, float(t_target))
         try:
-            status = self._advance(t_target)
+            if on_step is None:
+                status = self._advance(t_target)
+            else:
+                status = _dp.REACHED_TARGET
+                while status == _dp.REACHED_TARGET and self.t < t_target:
+                    status = self._advance(np.nextafter(self.t, math.inf))  # exactly one step
+                    on_step(self)
         finally:
             self.sv[_dp.SV_T_STOP] = t_stop
         if status == _dp.REACHED_STOP and self.t < t_stop:
@@ -365,9 +384,14 @@ class ChainSimulation:
     _STATE_ARRAYS = ("x", "xc", "x_old", "f", "K", "F", "sv", "_p", "ke_max", "t_at_max", "ke_max_prev",
                      "t_at_max_prev", "_t_out", "_y_out", "_out_pos")
 
+    @property
+    def state_array_names(self) -> tuple:
+        """The arrays of a get_state() dict (with the drive also the inputs last applied)."""
+        return self._STATE_ARRAYS + (("_drive_in",) if self._layout.drive else ())
+
     def get_state(self) -> dict:
         """Deep copy of everything that evolves in time."""
-        return {name: getattr(self, name).copy() for name in self._STATE_ARRAYS}
+        return {name: getattr(self, name).copy() for name in self.state_array_names}
 
     def set_state(self, state: dict) -> None:
         """Restore a get_state() copy (it stays reusable); a state that does not fit this
@@ -376,71 +400,8 @@ class ChainSimulation:
             setattr(self, name, value)
 
     def check_state(self, state) -> dict:
-        """Validate a get_state() dict against this simulation; return C-contiguous copies.
-
-        The compiled integrator indexes its arrays with sizes from N and trusts them: a state
-        of another N wrote past the arrays (heap corruption).  So every array must have this
-        simulation's shape (2N+4 state components, N+1 bodies, the integrator's stages),
-        dtype and finite values, the integrator's scalars must be consistent (times in order
-        within [0, t_stop], counters >= 0, positive step sizes), and the parameter vector
-        must be this simulation's (the external force aside).  Raises ValueError naming the
-        first problem."""
-        if not isinstance(state, dict):
-            raise ValueError(f"the integrator state is a {type(state).__name__}, not a dict")
-        missing = [k for k in self._STATE_ARRAYS if k not in state]
-        unknown = sorted(set(state) - set(self._STATE_ARRAYS))
-        if missing or unknown:
-            raise ValueError(f"the integrator state has missing arrays {missing} and unknown "
-                             f"ones {unknown}")
-        n, ns, nb = self.n, self._layout.size, self._layout.n_bodies
-        n_out = np.shape(state["_t_out"])
-        n_out = n_out if len(n_out) == 1 else (-1,)  # output times: one axis
-        shapes = {"x": (ns,), "xc": (ns,), "x_old": (ns,), "f": (ns,),
-                  "K": (_dp.N_STAGES_EXTENDED, ns), "F": (_dp.INTERPOLATOR_POWER, ns), "sv": (_dp.N_SV,), "_p": (N_PARAMS,),
-                  "ke_max": (nb,), "t_at_max": (nb,), "ke_max_prev": (nb,),
-                  "t_at_max_prev": (nb,), "_t_out": n_out, "_y_out": n_out + (ns,),
-                  "_out_pos": (1,)}
-        out = {}
-        for name in self._STATE_ARRAYS:
-            a = state[name]
-            dtype = np.dtype(np.int64 if name == "_out_pos" else np.float64)
-            if not isinstance(a, np.ndarray) or a.dtype != dtype:
-                raise ValueError(f"integrator array {name} is "
-                                 f"{getattr(a, 'dtype', type(a).__name__)}: expected {dtype}")
-            if a.shape != shapes[name]:
-                raise ValueError(f"integrator array {name} has shape {a.shape}: expected "
-                                 f"{shapes[name]} for N = {n} layers")
-            if name not in ("sv", "_y_out", "_out_pos") and not np.all(np.isfinite(a)):
-                raise ValueError(f"integrator array {name} holds non-finite values")
-            out[name] = np.array(a, dtype=dtype, order="C", copy=True)
-        sv = out["sv"]
-        t, t_old, t_stop = sv[_dp.SV_T], sv[_dp.SV_T_OLD], sv[_dp.SV_T_STOP]
-        if not np.all(np.isfinite(np.delete(sv, _dp.SV_T_STOP))):
-            raise ValueError("integrator scalars sv hold non-finite values")
-        counters = [sv[k] for k in (_dp.SV_NFEV, _dp.SV_NACC, _dp.SV_NREJ, _dp.SV_NCROSS)]
-        problems = [
-            (t_stop != self.t_stop, f"stop time {t_stop!r} is not this run's {self.t_stop!r}"),
-            (sv[_dp.SV_RTOL] != self.rtol,
-             f"rtol {sv[_dp.SV_RTOL]!r} is not this run's {self.rtol!r}"),
-            (sv[_dp.SV_MAX_STEPS] != self.max_steps, "the step budget is not this run's"),
-            (not 0.0 <= t_old <= t <= t_stop, f"times t_old = {t_old!r}, t = {t!r} are not in "
-                                              f"order within [0, {t_stop!r}]"),
-            (not sv[_dp.SV_H_NEXT] >= 0, f"next step size {sv[_dp.SV_H_NEXT]!r} is negative"),
-            (not (sv[_dp.SV_H_LAST] > 0 or (sv[_dp.SV_H_LAST] == 0 and sv[_dp.SV_NACC] == 0)),
-             f"last step size {sv[_dp.SV_H_LAST]!r} is invalid"),
-            (any(c < 0 or c != int(c) for c in counters), "step counters are not integers >= 0"),
-            (sv[_dp.SV_DENSE_OK] not in (0.0, 1.0), "the dense-output flag is not 0 or 1"),
-            (not (sv[_dp.SV_EERR_MAX] >= 0 and sv[_dp.SV_EERR_LAST] >= 0),
-             "energy errors are negative"),
-            (np.any(out["ke_max"] < 0) or np.any(out["ke_max_prev"] < 0), "KE maxima are negative"),
-            (not np.array_equal(np.delete(out["_p"], P_FEXT), np.delete(self._p, P_FEXT)),
-             "the parameter vector is not this run's (chain, impactor mass, material)"),
-            (not 0 <= out["_out_pos"][0] <= n_out[0], "the output position is out of range"),
-            (n_out[0] and (np.any(np.diff(out["_t_out"]) < 0) or out["_t_out"][0] < 0
-                           or out["_t_out"][-1] > t_stop),
-             "output times are not ascending within [0, t_stop]"),
-        ]
-        for bad, what in problems:
-            if bad:
-                raise ValueError(f"the integrator state is invalid: {what}")
-        return out
+        """Validate a get_state() dict against this simulation; return C-contiguous copies
+        (validation.check_state: shapes for this N and layout, dtypes, finite values,
+        consistent scalars, this run's parameters). Raises ValueError naming the first
+        problem."""
+        return _valid.check_state(self, state)

@@ -1,5 +1,9 @@
 """The co-simulation master: absorber FMU + carriage FMU, Jacobi or Gauss-Seidel, with rollback.
 
+Either coupling port (ports.py): the force port (Jacobi or Gauss-Seidel, the carriage's
+feed-through force re-read after its inputs are set), or the kinematic port (Jacobi: every
+output is an FMU's own state, so the values at t go to the inputs and both FMUs step).
+
 Both FMUs are hosted by harness/host.py (one instance per FMU file and process). Peak contact
 force: the absorber FMU reports contact_force at communication points only. The master
 samples it on a fine grid (``sample_dt``, the absorber is sub-stepped with the same held
@@ -18,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..host import FMUError, Fmi2Status, HostedFMU, shared_host
+from .ports import port_of
 from .scenario import Scenario
 
 METHODS = ("jacobi", "gauss-seidel")
@@ -34,8 +39,8 @@ class _Macro:
     t0: float
     h: float
     n_sub: int
-    force: float
-    state: object        # the absorber's FMU state at t0 (before F_ext was set)
+    inputs: dict         # the absorber's inputs held over the step (F_ext, or the drive's)
+    state: object        # the absorber's FMU state at t0 (before its inputs were set)
 
     def sub_points(self):
         return [self.t0 + self.h * j / self.n_sub for j in range(self.n_sub)] + [self.t0 + self.h]
@@ -66,6 +71,9 @@ class CoSimulation:
         if "F_ext" not in self.absorber.vr:
             raise ValueError(f"{absorber_fmu} has no input F_ext: build it with "
                              "harness.fmubuild.build(path, force_input=True)")
+        self.port = port_of(self.absorber.vr, self.carriage.vr)
+        self.kinematic = self.port.name == "kinematic"
+        self._fmus = {"absorber": self.absorber, "carriage": self.carriage}
 
     # -- one run ------------------------------------------------------------------------
     def run(self, sc: Scenario, H: float, method: str = DEFAULT_METHOD,
@@ -79,6 +87,9 @@ class CoSimulation:
             raise ValueError(f"order = {order!r} is invalid: use one of {ORDERS}")
         if not (math.isfinite(H) and H > 0):
             raise ValueError(f"communication step H = {H!r} is invalid: must be > 0 [s]")
+        if self.kinematic and method != "jacobi":
+            raise ValueError(f"method = {method!r} is invalid for the kinematic port: use jacobi "
+                             "(its outputs are the FMUs' states at the start of the step)")
         h_min = H / 1024 if h_min is None else float(h_min)
         a, c = self.absorber, self.carriage
         n = int(a.get_integers("N")[0])
@@ -86,16 +97,17 @@ class CoSimulation:
             raise ValueError(f"the absorber FMU has N = {n} layers, the scenario {sc.n_layers}")
         t_wall = time.perf_counter()
         t_stop = sc.t_stop
-        a.start(0.0, t_stop, tolerance=sc.rtol, reals={"M": sc.M, "V": sc.V, "eta": sc.eta,
-                                                       "F_ext": 0.0},
-                integers={"material": 0 if sc.material == "bistable" else 1})
-        c.start(0.0, t_stop, reals={"Mc": sc.Mc, "k_s": sc.k_s, "c_s": sc.c_s, "g": sc.g,
-                                    "M_striker": sc.M, "V": sc.V,
-                                    "max_step_size": carriage_max_step,
-                                    "y_striker": 0.0, "v_striker": -sc.V})
+        a.start(0.0, t_stop, tolerance=sc.rtol, reals=self.port.absorber_start(sc),
+                integers=self.port.absorber_integers(sc))
+        c.start(0.0, t_stop, reals=self.port.carriage_start(sc, carriage_max_step))
         y_s, v_s = a.get("y_impactor", "v_impactor")
-        c.set(y_striker=y_s, v_striker=v_s)
-        force = c.get("F_striker")[0]
+        if self.kinematic:
+            link = self._link()
+            force = link[self.port.force]
+        else:
+            link = None
+            c.set(y_striker=y_s, v_striker=v_s)
+            force = c.get("F_striker")[0]
         t, k_grid = 0.0, 0
         h_try = H
         samples_t, samples_f = [0.0], [a.get("contact_force")[0]]
@@ -112,8 +124,14 @@ class CoSimulation:
             h = min(h_try, t_grid - t)
             sa, scs = a.get_state(), c.get_state()
             n_samples = len(samples_t)
-            ok, new_force, f_held, n_sub = self._step(t, h, method, order, force, sample_dt,
-                                                       samples_t, samples_f)
+            if self.kinematic:
+                ok, new_link, held, n_sub = self._step_kinematic(t, h, link, sample_dt,
+                                                                 samples_t, samples_f)
+                new_force = new_link[self.port.force]
+            else:
+                ok, new_force, f_held, n_sub = self._step(t, h, method, order, force, sample_dt,
+                                                           samples_t, samples_f)
+                held = {"F_ext": f_held}
             reason = None
             if not ok:
                 reason = "discard"
@@ -135,8 +153,10 @@ class CoSimulation:
                 h_try = h / 2
                 continue
             c.free_state(scs)
-            history.append(_Macro(t, h, n_sub, f_held, sa))
+            history.append(_Macro(t, h, n_sub, held, sa))
             force = new_force
+            if self.kinematic:
+                link = new_link
             t = t + h
             if t >= t_grid * (1 - 1e-13):
                 t, k_grid = t_grid, k_grid + 1
@@ -147,7 +167,8 @@ class CoSimulation:
             if rec is not None:
                 ys, vs = a.get("y_impactor", "v_impactor")
                 yc, vc = c.get("y_carriage", "v_carriage")
-                for key, val in zip(rec, (t, ys, vs, yc, vc, force)):
+                f_out = force - sc.M * sc.g if self.kinematic else force  # total on the striker
+                for key, val in zip(rec, (t, ys, vs, yc, vc, f_out)):
                     rec[key].append(val)
             # candidate peaks of the sampled contact force, refined by replay
             while checked + 1 < len(samples_f):
@@ -164,13 +185,16 @@ class CoSimulation:
             while len(history) > 3:
                 a.free_state(history.pop(0).state)
         ke_mid_max, t_ke, e_err = a.get("KE_mid_max", "t_KE_mid_max", "energy_error")
+        fc_max = a.get("contact_force_max")[0] if "contact_force_max" in a.vr else math.nan
         j = int(np.argmax(samples_f))
         peaks.append((samples_t[j], samples_f[j]))
         t_peak, f_peak = max(peaks, key=lambda p: p[1])
         for m in history:
             a.free_state(m.state)
         out = {"H": H, "method": method, "order": order if method == "gauss-seidel" else None,
+               "port": self.port.name, "master": "project",
                "peak_contact_force": f_peak, "t_peak_contact_force": t_peak,
+               "contact_force_max": fc_max,
                "ke_mid_max": ke_mid_max, "t_ke_mid_max": t_ke, "energy_error": e_err,
                "diverged_at": diverged, "t_end": t, **stats,
                "wall_s": time.perf_counter() - t_wall}
@@ -190,6 +214,28 @@ class CoSimulation:
                 samples_t.append(pts[j + 1])
                 samples_f.append(a.get("contact_force")[0])
         return True
+
+    def _link(self) -> dict:
+        """Every connection's output now: {(FMU, output): value}."""
+        return {src: self._fmus[src[0]].get(src[1])[0] for src, _ in self.port.connections}
+
+    def _step_kinematic(self, t, h, link, sample_dt, samples_t, samples_f):
+        """One Jacobi step of the kinematic port: each input gets its output's value at t,
+        both FMUs step; (ok, the outputs at t + h, the absorber's inputs, n_sub). The
+        absorber's sub-steps see unchanged drive inputs, so it keeps extrapolating them."""
+        held = {}
+        for src, (fmu, name) in self.port.connections:
+            if fmu == "absorber":
+                held[name] = link[src]
+            else:
+                self.carriage.set(**{name: link[src]})
+        self.absorber.set(**held)
+        n_sub = 1 if not sample_dt else max(1, int(math.ceil(h / sample_dt - 1e-9)))
+        if not self._advance_absorber(t, h, n_sub, samples_t, samples_f):
+            return False, link, held, n_sub
+        if self.carriage.do_step(t, h) == Fmi2Status.Discard:
+            return False, link, held, n_sub
+        return True, self._link(), held, n_sub
 
     def _step(self, t, h, method, order, force, sample_dt, samples_t, samples_f):
         """One communication step; (ok, F(t+h), F held by the absorber, n_sub)."""
@@ -225,7 +271,7 @@ class CoSimulation:
         first = macros[0]
         # replay the first macro step up to the sub-point at or before lo, save that state
         a.set_state(first.state)
-        a.set(F_ext=first.force)
+        a.set(**first.inputs)
         pts = first.sub_points()
         j = 0
         while j < first.n_sub and pts[j + 1] <= lo * (1 + 1e-15):
@@ -237,14 +283,14 @@ class CoSimulation:
         def probe(tp):
             stats["probes"] += 1
             a.set_state(base)
-            a.set(F_ext=first.force)
+            a.set(**first.inputs)
             t_here = t_base
             for m in macros:
                 end = m.t0 + m.h
                 if m is not first:
                     if tp <= m.t0:
                         break
-                    a.set(F_ext=m.force)
+                    a.set(**m.inputs)
                     sp = m.sub_points()
                     k = 0
                     while k < m.n_sub and sp[k + 1] <= tp:   # identical sub-steps as in the run

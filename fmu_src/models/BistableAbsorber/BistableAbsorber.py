@@ -16,7 +16,22 @@ Communication steps: the integrator chooses its own steps and never clips them a
 communication points; values at a communication point come from the 7th-order dense output
 and the running maximum is tracked inside the step loop, so results do not depend on the
 communication step size.
+
+Coupling ports (build options, scene.json): ``force_input`` adds the input F_ext, a force on
+the impactor held over each communication step. ``drive_input`` (the kinematic port) adds
+F_ext too, and the inputs y_drive, v_drive, a_drive: a driving body's motion at the start of
+a step, extrapolated inside it (y + v tau + a tau^2/2), joined to the impactor by the
+parameters k_drive, c_drive (a spring and a damper inside the absorber). Its outputs F_drive
+and dF_drive (the force on the impactor and its rate) come from the absorber's own state,
+never from inputs set after the step: no direct feedthrough, whatever order a master reads
+and sets in. The drive inputs are applied at the first fmi2DoStep (or at initialisation)
+after they change; while they stay unchanged the absorber keeps extrapolating from the time
+they were applied (so a master may sub-step the absorber within its partner's step). With
+either port the steps end at every communication point and the outputs contact_force_max,
+t_contact_force_max give the continuous-time maximum of the contact force
+(bistable_absorber.contact_peak).
 """
+import importlib
 import json
 import math
 import numbers
@@ -53,7 +68,11 @@ ChainSimulation = _sim_mod.ChainSimulation
 IntegrationError = _sim_mod.IntegrationError
 DEFAULT_RTOL = _sim_mod.DEFAULT_RTOL
 state_size = sys.modules[_core.__name__ + ".equations"].state_size
+ContactPeak = importlib.import_module(_core.__name__ + ".contact_peak").ContactPeak
 CP, OUT, FIXED = _base.CP, _base.OUT, _base.FIXED
+# dF_drive's unit; fmu_base.UNITS (not this model's file) lacks it: added here, at the end, so
+# that the other units keep their order (TODO: move into fmu_base.UNITS)
+_base.UNITS.setdefault("N/s", {"kg": 1, "m": 1, "s": -3})
 
 MATERIAL_CODES = {0: "bistable", 1: "linear"}
 
@@ -61,7 +80,7 @@ MATERIAL_CODES = {0: "bistable", 1: "linear"}
 def _load_scene(resources):
     """The build-time scene (scene.json in the resources): N and which outputs exist."""
     scene = {"n_layers": 100, "ke_per_layer": True, "strain_per_layer": False,
-             "ke_max_per_layer": False, "force_input": False}
+             "ke_max_per_layer": False, "force_input": False, "drive_input": False}
     if resources:
         path = Path(resources) / "scene.json"
         if path.exists():
@@ -76,8 +95,11 @@ class BistableAbsorber(_base.SlaveBase):
 
     # parameters and inputs (a saved state holds all of them; F_ext also without its port)
     SAVED_VALUES = ("material", "eta", "b1", "b2", "b3", "k_lin", "m", "K_c", "a", "tolerance",
-                    "M", "V", "F_ext")
-    STATE_KEYS = ("n_layers", "tolerance_set", "t_start", "rtol", "t_stop", "t_now", "sim")
+                    "M", "V", "F_ext", "k_drive", "c_drive", "y_drive", "v_drive", "a_drive")
+    STATE_KEYS = ("n_layers", "tolerance_set", "t_start", "rtol", "t_stop", "t_now", "sim",
+                  "contact_peak")
+    #: the drive's inputs, in set_drive's order
+    DRIVE_INPUTS = ("y_drive", "v_drive", "a_drive")
     STATE_ARRAYS = ("sim",)
 
     def __init__(self, **kwargs):
@@ -101,6 +123,11 @@ class BistableAbsorber(_base.SlaveBase):
         self.M = defaults.M0_kg
         self.V = defaults.V0_m_per_s
         self.F_ext = 0.0
+        # the kinematic port (saved in every state, like F_ext; variables only with the port):
+        # the example's suspension, and a driving body at rest at the impact point
+        self.k_drive, self.c_drive = 2.0e4, 4.0
+        self.y_drive = self.v_drive = self.a_drive = 0.0
+        self._peak = ContactPeak()
         self._tolerance_set = False
         self._sim = None
         self._t_start = 0.0
@@ -130,10 +157,12 @@ class BistableAbsorber(_base.SlaveBase):
                        setter=lambda v: self._set_impact("M", v))
         self.add_input("V", "m/s", "impact speed toward the wall (read at initialisation)",
                        setter=lambda v: self._set_impact("V", v))
-        if self.scene["force_input"]:
+        if self._port():
             self.add_input("F_ext", "N", "external force on the impactor, positive away from the "
                            "wall (held constant over each communication step; a push toward the "
                            "wall is negative)")
+        if self.scene["drive_input"]:
+            self._register_drive()
         self.add_integer("N", "number of layers (chosen at build time)", CP, FIXED,
                          getter=lambda: n)
         for name, unit, desc, fn in (
@@ -175,8 +204,36 @@ class BistableAbsorber(_base.SlaveBase):
             for i in range(n):
                 self.add_output(f"strain[{i + 1}]", "1", f"strain u_{i + 1} / a of spring {i + 1}",
                                 lambda i=i: self._o("strain")[i])
+        if self._port():
+            self.add_output("contact_force_max", "N", "running continuous-time maximum of "
+                            "contact_force (on the integrator's dense output, every internal step)",
+                            lambda: self._peak.value)
+            self.add_output("t_contact_force_max", "s", "time of contact_force_max",
+                            lambda: self._peak.time + self._t_start)
         self.add_integer("solver_steps", "accepted integrator steps so far", OUT, _base.DISCRETE,
                          getter=lambda: int(self._sim.stats["n_accepted"]) if self._sim else 0)
+
+    def _port(self):
+        """Whether this build has a coupling port (F_ext, and with the drive also the drive's)."""
+        return bool(self.scene["force_input"] or self.scene["drive_input"])
+
+    def _register_drive(self):
+        """The kinematic port's variables (docs/cosim.md, "Wiring")."""
+        self.add_parameter("k_drive", "N/m", "stiffness of the spring joining the driving body to "
+                                             "the impactor (>= 0)")
+        self.add_parameter("c_drive", "N.s/m", "damping of the damper joining the driving body "
+                                               "to the impactor (>= 0)")
+        for name, unit, what in (("y_drive", "m", "position"), ("v_drive", "m/s", "velocity"),
+                                 ("a_drive", "m/s2", "acceleration")):
+            self.add_input(name, unit, f"the driving body's {what} at the start of each "
+                           "communication step (positive away from the wall; extrapolated "
+                           "inside the step as y + v tau + a tau^2/2; applied when it changes)")
+        self.add_output("F_drive", "N", "force of the drive's spring and damper on the impactor, "
+                        "k_drive (y_d - y_impactor) + c_drive (v_d - v_impactor), at the "
+                        "communication point (the partner feels -F_drive)",
+                        lambda: self._o("drive")[0])
+        self.add_output("dF_drive", "N/s", "time derivative of F_drive at the communication "
+                        "point, exact from the state", lambda: self._o("drive")[1])
 
     # -- values -----------------------------------------------------------------------
     def check_value(self, name, value):
@@ -187,7 +244,8 @@ class BistableAbsorber(_base.SlaveBase):
                     or value not in MATERIAL_CODES):
                 raise ValueError(f"material = {value!r} is invalid: use 0 (bistable) or 1 (linear)")
             return int(value)
-        what = "input F_ext [N]" if name == "F_ext" else f"parameter {name}"
+        what = (f"input {name}" if name in ("F_ext",) + self.DRIVE_INPUTS
+                else f"parameter {name}")
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ValueError(f"{what} = {value!r} is invalid: must be a finite number")
         value = float(value)
@@ -199,9 +257,10 @@ class BistableAbsorber(_base.SlaveBase):
             raise ValueError(f"{what} = {value!r} is invalid: must be a finite number")
         elif name == "tolerance":
             _sim_mod.validate_rtol(value)
-        elif name == "eta" and value < 0:
-            raise ValueError(f"eta = {value!r} is invalid: must be >= 0")
-        elif name not in ("b2", "eta", "F_ext") and value <= 0:
+        elif name in ("eta", "k_drive", "c_drive") and value < 0:
+            raise ValueError(f"parameter {name} = {value!r} is invalid: must be >= 0")
+        elif name not in ("b2", "eta", "F_ext", "k_drive", "c_drive") + self.DRIVE_INPUTS \
+                and value <= 0:
             raise ValueError(f"parameter {name} = {value!r} is invalid: must be > 0")
         return value
 
@@ -247,15 +306,20 @@ class BistableAbsorber(_base.SlaveBase):
             raise ValueError(f"fmi2ExitInitializationMode: the run cannot start "
                              f"({type(exc).__name__}: {exc})") from None
         self._sim, self._t_start = sim, self._setup["start"]
+        self._peak = ContactPeak()
+        if self.scene["drive_input"]:  # F_drive at t = 0 is read before the first step
+            sim.set_external_force(self.F_ext)
+            sim.set_drive(*(getattr(self, k) for k in self.DRIVE_INPUTS))
         self._mark_outputs(0.0)
 
     def _make_sim(self, rtol, t_stop, values=None):
         v = values or {k: getattr(self, k) for k in self.SAVED_VALUES}
         sim = ChainSimulation(self._chain(v), MATERIAL_CODES[v["material"]], v["M"], v["V"],
                               rtol=rtol, t_stop_s=t_stop,
-                              track="all" if self.scene["ke_max_per_layer"] else "mid")
+                              track="all" if self.scene["ke_max_per_layer"] else "mid",
+                              drive=(v["k_drive"], v["c_drive"]) if self.scene["drive_input"] else None)
         # an input that changes at communication points needs steps that end there
-        sim.clip_steps = bool(self.scene["force_input"])
+        sim.clip_steps = self._port()
         return sim
 
     def do_step(self, current_time, step_size):
@@ -266,9 +330,13 @@ class BistableAbsorber(_base.SlaveBase):
             return self.discard(f"fmi2DoStep: t = {current_time + step_size!r} is past stopTime "
                                 f"({sim.t_stop + self._t_start!r}): step discarded")
         try:
-            if self.scene["force_input"]:
+            if self._port():
                 sim.set_external_force(self.F_ext)
-            sim.advance_to(min(t_target, sim.t_stop))
+            if self.scene["drive_input"]:
+                drive = tuple(getattr(self, k) for k in self.DRIVE_INPUTS)
+                if drive != sim.drive_input:  # unchanged: keep extrapolating (sub-steps)
+                    sim.set_drive(*drive)
+            sim.advance_to(min(t_target, sim.t_stop), on_step=self._peak if self._port() else None)
         except IntegrationError as exc:
             return self.discard(str(exc))
         self._mark_outputs(min(t_target, sim.t_stop))
@@ -296,6 +364,8 @@ class BistableAbsorber(_base.SlaveBase):
             out["strain"] = sim.layout.strains(x, self.a)
         if self.scene["ke_max_per_layer"]:
             out["ke_max"] = np.array([sim.ke_max_until(t, b)[0] for b in range(n)])
+        if self.scene["drive_input"]:
+            out["drive"] = sim.drive_force(None if t >= sim.t else x)
         self._out = out
         self._t_now = t
 
@@ -310,9 +380,19 @@ class BistableAbsorber(_base.SlaveBase):
             ke[n] = 0.5 * self.M * self.V ** 2
             early = {"x": x, "ke": ke, "ke_mid_max": 0.0, "t_ke_mid_max": 0.0, "d": 0.0, "fc": 0.0,
                      "ek": ke[n], "es": 0.0, "ec": 0.0, "ed": 0.0, "ew": 0.0, "eerr": 0.0,
-                     "strain": np.zeros(n), "ke_max": ke[:n]}
+                     "strain": np.zeros(n), "ke_max": ke[:n], "drive": self._early_drive()}
             return early[key]
         return self._out[key]
+
+    def _early_drive(self):
+        """(F_drive, dF_drive) before initialisation: the drive inputs against the impactor at
+        the instant of impact (y = 0, v = -V, no contact), as the run will start."""
+        if not self.scene["drive_input"]:
+            return 0.0, 0.0
+        dv = self.v_drive + self.V
+        force = self.k_drive * self.y_drive + self.c_drive * dv
+        a_impactor = (self.F_ext + force) / self.M
+        return force, self.k_drive * dv + self.c_drive * (self.a_drive - a_impactor)
 
     # -- complete state (rollback by a master) ---------------------------------------------
     def get_model_state(self):
@@ -322,7 +402,8 @@ class BistableAbsorber(_base.SlaveBase):
                 "rtol": None if sim is None else sim.rtol,
                 "t_stop": None if sim is None else sim.t_stop,
                 "t_now": None if sim is None else self._t_now,
-                "sim": None if sim is None else sim.get_state()}
+                "sim": None if sim is None else sim.get_state(),
+                "contact_peak": None if sim is None else list(self._peak.state())}
 
     def check_model_state(self, state, values, started):
         """(tolerance_set, t_start, the simulation or None, t_now), checked against this
@@ -337,9 +418,10 @@ class BistableAbsorber(_base.SlaveBase):
             raise ValueError(f"FMI state {state['fmi2']['state']!r} does not fit a state "
                              f"{'without' if started else 'with'} a running simulation")
         if not started:
-            if any(state[k] is not None for k in ("rtol", "t_stop", "t_now")):
-                raise ValueError("rtol, t_stop and t_now must be empty before initialisation")
-            return rest + (None, None)
+            if any(state[k] is not None for k in ("rtol", "t_stop", "t_now", "contact_peak")):
+                raise ValueError("rtol, t_stop, t_now and contact_peak must be empty before "
+                                 "initialisation")
+            return rest + (None, None, None)
         _sim_mod.validate_rtol(state["rtol"])
         t_now = _base.fixes.finite_value(state["t_now"], "saved t_now")
         t_stop = state["t_stop"]  # inf: no stop time; ChainSimulation checks the rest
@@ -350,11 +432,16 @@ class BistableAbsorber(_base.SlaveBase):
         if not sim.t_old - 1e-15 * max(1.0, sim.t) <= t_now <= sim.t:
             raise ValueError(f"saved t_now = {t_now!r} is outside the integrator's last step "
                              f"[{sim.t_old!r}, {sim.t!r}]")
-        return rest + (sim, t_now)
+        peak = state["contact_peak"]
+        if not isinstance(peak, (list, tuple)) or len(peak) != 2:
+            raise ValueError(f"saved contact_peak {peak!r} is not a (force, time) pair")
+        peak = ContactPeak(*(_base.fixes.finite_value(v, "saved contact_peak") for v in peak))
+        return rest + (sim, t_now, peak)
 
     def restore_model_state(self, checked):
-        self._tolerance_set, self._t_start, sim, t_now = checked
+        self._tolerance_set, self._t_start, sim, t_now, peak = checked
         self._sim, self._out = sim, None
+        self._peak = peak or ContactPeak()
         if sim is not None:
             self._mark_outputs(t_now)
 

@@ -20,11 +20,23 @@ current inputs directly (direct feedthrough, declared in ModelStructure): after 
 master sets the striker's new position and velocity and then reads a consistent F_striker.
 The carriage's own position and velocity do not depend directly on the inputs.
 
+The kinematic port (built with ``port="kinematic"``: resources/port.json) is the partner of
+the absorber's drive port (``--drive-input``): the suspension is then inside the absorber
+(its k_drive, c_drive), and the carriage takes the force on the absorber's striker and its
+rate at the start of a step, F_drive and dF_drive, and feels their reaction over the step,
+
+    Mc y_c'' = -(F_drive + dF_drive tau) - Mc g          0 <= tau <= h
+
+advanced exactly (a polynomial in tau). Its outputs y_carriage, v_carriage and a_carriage (the
+acceleration with the force extrapolated to the step's end) are its own state: no output
+depends directly on an input.
+
 A communication step longer than ``max_step_size`` (a parameter; 0 = no limit) is refused
 with fmi2Discard: a master is expected to roll back (fmi2SetFMUstate) and retry shorter.
 The FMI plumbing and pythonfmu 0.7's workarounds are fmu_base.SlaveBase's.
 """
 import cmath
+import json
 import math
 import sys
 from pathlib import Path
@@ -49,6 +61,9 @@ def _load_base():
 
 # pythonfmu runs this file twice; the second run reuses what the import loaded (fmu_base)
 _base = globals().get("_base") or _load_base()
+# dF_drive's unit; fmu_base.UNITS (not this model's file) lacks it: added here, at the end, so
+# that the other units keep their order (TODO: move into fmu_base.UNITS)
+_base.UNITS.setdefault("N/s", {"kg": 1, "m": 1, "s": -3})
 
 
 def _propagate(y, v, h, k, c, mass, forcing):
@@ -80,8 +95,10 @@ class DropCarriage(_base.SlaveBase):
                    "drives the absorber's striker; output F_striker connects to the absorber's F_ext")
 
     PARAMS = ("Mc", "k_s", "c_s", "g", "M_striker", "V", "max_step_size")
-    SAVED_VALUES = PARAMS + ("y_striker", "v_striker")
-    STATE_KEYS = ("y", "v")
+    SAVED_VALUES = PARAMS + ("y_striker", "v_striker", "F_drive", "dF_drive")
+    #: y, v: the carriage's state; a: its acceleration at the last communication point
+    #: (the kinematic port's output)
+    STATE_KEYS = ("y", "v", "a")
     # the force and the extension read the held inputs directly (direct feedthrough)
     DIRECT_FEEDTHROUGH = {"F_striker": ("y_striker", "v_striker"),
                           "F_suspension": ("y_striker", "v_striker"),
@@ -98,8 +115,15 @@ class DropCarriage(_base.SlaveBase):
         self.max_step_size = 0.0
         self.y_striker = 0.0
         self.v_striker = -self.V
-        self._y, self._v = 0.0, -self.V
+        self.F_drive = self.dF_drive = 0.0
+        self._y, self._v, self._a = 0.0, -self.V, -self.g
         self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=0.1, step_size=1e-5)
+        path = Path(self.resources) / "port.json" if self.resources else None
+        self.port = json.loads(path.read_text())["port"] if path and path.exists() else "force"
+        if self.port == "kinematic":
+            self.DIRECT_FEEDTHROUGH = {}  # every output is the carriage's own state
+            self._register_kinematic()
+            return
         for name, unit, desc in (
             ("Mc", "kg", "carriage mass"),
             ("k_s", "N/m", "suspension spring stiffness (> 0)"),
@@ -133,6 +157,30 @@ class DropCarriage(_base.SlaveBase):
         for name, unit, desc, fn in outputs:
             self.add_output(name, unit, desc, fn)
 
+    def _register_kinematic(self):
+        """The kinematic port's variables (module docstring)."""
+        for name, unit, desc in (
+            ("Mc", "kg", "carriage mass"),
+            ("g", "m/s2", "gravity, acting toward the wall (>= 0)"),
+            ("V", "m/s", "speed toward the wall at t = 0 (>= 0)"),
+            ("max_step_size", "s", "longest communication step accepted; longer ones return "
+                                   "fmi2Discard (0 = no limit)"),
+        ):
+            self.add_parameter(name, unit, desc)
+        self.add_input("F_drive", "N", "force the absorber's drive (spring and damper) exerts on "
+                       "its striker at the start of the step; the carriage feels -F_drive")
+        self.add_input("dF_drive", "N/s", "time derivative of F_drive at the start of the step "
+                       "(the force is extrapolated as F_drive + dF_drive tau)")
+        for name, unit, desc, fn in (
+            ("y_carriage", "m", "carriage displacement from t = 0 (positive away from the wall)",
+             lambda: self._state()[0]),
+            ("v_carriage", "m/s", "carriage velocity (negative toward the wall)",
+             lambda: self._state()[1]),
+            ("a_carriage", "m/s2", "carriage acceleration at the communication point, with the "
+                                   "force extrapolated to the step's end", self._acceleration),
+        ):
+            self.add_output(name, unit, desc, fn)
+
     # -- values ---------------------------------------------------------------------------
     def check_value(self, name, value):
         if name not in self.PARAMS:
@@ -153,6 +201,11 @@ class DropCarriage(_base.SlaveBase):
             return 0.0, -self.V
         return self._y, self._v
 
+    def _acceleration(self):
+        if not self.initialised:  # at t = 0: the force as the inputs say now
+            return -self.F_drive / self.Mc - self.g
+        return self._a
+
     def _force(self):
         y, v = self._state()
         return self.k_s * (y - self.y_striker) + self.c_s * (v - self.v_striker)
@@ -160,6 +213,7 @@ class DropCarriage(_base.SlaveBase):
     # -- lifecycle ------------------------------------------------------------------------
     def exit_initialization_mode(self):
         self._y, self._v = 0.0, -self.V
+        self._a = -self.F_drive / self.Mc - self.g
 
     def do_step(self, current_time, step_size):
         # the call order, the time and the step size are checked before (fmi2_checked)
@@ -167,20 +221,31 @@ class DropCarriage(_base.SlaveBase):
             return self.discard(f"fmi2DoStep: step {step_size!r} s at t = {current_time!r} is "
                                 f"longer than max_step_size = {self.max_step_size!r} s: "
                                 "discarded, retry a shorter step")
+        if self.port == "kinematic":
+            self._kinematic_step(step_size)
+            return True
         forcing = self.k_s * self.y_striker + self.c_s * self.v_striker - self.Mc * self.g
         self._y, self._v = _propagate(self._y, self._v, step_size, self.k_s, self.c_s, self.Mc,
                                       forcing)
         return True
 
+    def _kinematic_step(self, h):
+        """Exact over the step: Mc y'' = -(F + dF tau) - Mc g, a polynomial in tau."""
+        f, df, mc, g = self.F_drive, self.dF_drive, self.Mc, self.g
+        y, v = self._y, self._v
+        self._y = y + v * h - 0.5 * g * h * h - (0.5 * f * h * h + df * h ** 3 / 6.0) / mc
+        self._v = v - g * h - (f * h + 0.5 * df * h * h) / mc
+        self._a = -g - (f + df * h) / mc
+
     # -- complete state (rollback) --------------------------------------------------------
     def get_model_state(self):
-        return {"y": self._y, "v": self._v}
+        return {"y": self._y, "v": self._v, "a": self._a}
 
     def check_model_state(self, state, values, started):
-        return tuple(_base.fixes.finite_value(state[k], f"saved {k}") for k in ("y", "v"))
+        return tuple(_base.fixes.finite_value(state[k], f"saved {k}") for k in self.STATE_KEYS)
 
     def restore_model_state(self, checked):
-        self._y, self._v = checked
+        self._y, self._v, self._a = checked
 
 
 DropCarriage = _base.end_of_slave_file(DropCarriage, globals(), locals())
