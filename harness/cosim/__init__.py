@@ -27,16 +27,25 @@ One module per job:
   Gauss-Seidel, inputs held over a communication step, rollback through fmi2Get/SetFMUstate
   when a step is discarded or, optionally, when the interface force jumps too much; the peak
   contact force refined to its continuous-time maximum by replay);
+* ``ports``: ``Port``, ``FORCE``, ``KINEMATIC``: the two coupling ports' build options, start
+  values and connections (one owner of the wiring recipe, used by both masters);
+* ``libcosim_master``: ``run_libcosim``, the example in libcosim's fixed-step master
+  (libcosimpy, a fresh process per run);
 * ``study``: ``error_vs_step``, ``recommend_step``, ``compare``: the error-vs-step study behind
   docs/results/figures/cosim_error_vs_step.png;
+* ``port_study``: ``port_study``, ``convergence_orders``: both ports in both masters against
+  the step (docs/results/figures/cosim_ports_error_vs_step.png);
 * ``plots``: its figures;
 * ``command``: the ``cosim`` sub-command of ``python -m harness`` (``register``).
 """
 from ..host import FMUError, HostedFMU
 from .command import _cmd_cosim, _fmus, register
 from .fmus import build_absorber, build_carriage, build_fmus
+from .libcosim_master import run_libcosim
 from .master import DEFAULT_METHOD, DEFAULT_SAMPLE_DT, METHODS, ORDERS, CoSimulation
-from .plots import plot_error_vs_step, plot_histories
+from .plots import plot_error_vs_step, plot_histories, plot_port_error_vs_step
+from .port_study import COMBINATIONS, MASTERS, convergence_orders, port_study, recommend
+from .ports import FORCE, KINEMATIC, PORTS, Port, port, port_of
 from .scenario import Scenario
 from .study import (DEFAULT_STEPS, QUANTITIES, RECOMMENDED_STEP_S, SCHEMES, compare, error_vs_step,
                     recommend_step)
@@ -45,8 +54,10 @@ from .system_ode import _System, monolithic
 #: The host of one FMU (harness/host.py), under this package's former name for it.
 Slave = HostedFMU
 
-__all__ = ["DEFAULT_METHOD", "DEFAULT_SAMPLE_DT", "DEFAULT_STEPS", "METHODS",
-           "ORDERS", "QUANTITIES", "RECOMMENDED_STEP_S", "SCHEMES", "CoSimulation", "FMUError",
+__all__ = ["COMBINATIONS", "DEFAULT_METHOD", "DEFAULT_SAMPLE_DT", "DEFAULT_STEPS", "FORCE",
+           "KINEMATIC", "MASTERS", "METHODS", "ORDERS", "PORTS", "Port", "QUANTITIES",
+           "RECOMMENDED_STEP_S", "SCHEMES", "CoSimulation", "FMUError", "convergence_orders",
+           "plot_port_error_vs_step", "port", "port_of", "port_study", "recommend", "run_libcosim",
            "Scenario", "Slave", "_System", "_cmd_cosim", "_fmus", "build_absorber",
            "build_carriage", "build_fmus", "compare", "error_vs_step", "monolithic",
            "plot_error_vs_step", "plot_histories", "recommend_step", "register"]

@@ -12,24 +12,29 @@ from ..fmubuild import build_command
 from ..host import check_fmu_file
 from ..io_checks import ensure_writable_dir
 from .fmus import build_absorber, build_carriage
+from .libcosim_master import run_libcosim
 from .master import DEFAULT_METHOD, METHODS, ORDERS, CoSimulation
-from .plots import plot_error_vs_step, plot_histories
+from .plots import plot_error_vs_step, plot_histories, plot_port_error_vs_step
+from .port_study import COMBINATIONS, DEFAULT_PORT_STEPS, MASTERS, port_study, recommend
+from .ports import DEFAULT_PORT, PORTS
 from .scenario import Scenario
 from .study import DEFAULT_STEPS, RECOMMENDED_STEP_S, SCHEMES, compare, error_vs_step, recommend_step
 from .system_ode import monolithic
 
 
-def _fmus(args, build_dir) -> tuple[Path, Path]:
-    """The FMUs given (checked first, to be FMU files), or built into build_dir."""
+def _fmus(args, build_dir, port_name=None) -> tuple[Path, Path]:
+    """The FMUs given (checked first, to be FMU files), or built into build_dir for the port
+    (default: --port)."""
+    port_name = port_name or getattr(args, "port", DEFAULT_PORT)
     absorber = carriage = None
+    flag = "--force-input" if port_name == "force" else "--drive-input"
     if args.absorber_fmu:
-        absorber = check_fmu_file(args.absorber_fmu, "give one built with F_ext "
-                                  f"(`{build_command()} --force-input`), or leave out "
-                                  "--absorber-fmu")
+        absorber = check_fmu_file(args.absorber_fmu, f"give one built with the {port_name} port "
+                                  f"(`{build_command()} {flag}`), or leave out --absorber-fmu")
     if args.carriage_fmu:
         carriage = check_fmu_file(args.carriage_fmu, "leave out --carriage-fmu to build one")
-    return (absorber or build_absorber(build_dir, args.n_layers),
-            carriage or build_carriage(build_dir))
+    return (absorber or build_absorber(build_dir, args.n_layers, port_name),
+            carriage or build_carriage(build_dir, port_name))
 
 
 def _scenario(args) -> Scenario:
@@ -46,10 +51,80 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
+def _sweep_ports(args, sc, out, ref) -> int:
+    """--sweep-ports: both ports in both masters against H (port_study)."""
+    if args.absorber_fmu or args.carriage_fmu:
+        raise ValueError("--sweep-ports builds the FMUs of both ports: leave out --absorber-fmu "
+                         "and --carriage-fmu")
+    steps = tuple(float(s) for s in args.steps.split(",")) if args.steps else DEFAULT_PORT_STEPS
+    with tempfile.TemporaryDirectory(prefix="cosim_fmus_") as build:
+        fmus = {p: _fmus(args, build, p) for p in PORTS}
+
+        def progress(row):
+            if not args.json:
+                print(f"  {row['port']:9s} {row['master']:8s} H = {row['H']:8.1e} s  peak Fc "
+                      f"{row['rel_err_peak_contact_force']:+.3e}  KE_mid_max "
+                      f"{row['rel_err_ke_mid_max']:+.3e}  {'UNSTABLE' if row['unstable'] else ''}"
+                      f"  ({row['wall_s']:.2f} s)", flush=True)
+        study = port_study(sc, fmus, steps, ref=ref, progress=progress)
+    study["recommended_step"] = {f"{p}/{m}": recommend(study, p, m, args.target)
+                                 for p, m in COMBINATIONS}
+    (out / "cosim_ports_error_vs_step.json").write_text(json.dumps(study, indent=1,
+                                                                   default=_json_default))
+    plot = plot_port_error_vs_step(study, out / "cosim_ports_error_vs_step.png", args.target)
+    if args.json:
+        print(json.dumps(study, default=_json_default))
+        return 0
+    print(f"largest step with both errors < {args.target:g} (and at all smaller steps):")
+    for key, h in study["recommended_step"].items():
+        print(f"  {key:20s} {h if h is not None else 'none in the grid'}")
+    print("convergence order between successive steps (peak Fc; KE_mid_max):")
+    for key, orders in sorted(study["orders"].items()):
+        fc, ke = (" ".join(f"{o['order']:.1f}" for o in orders[q])
+                  for q in ("peak_contact_force", "ke_mid_max"))
+        print(f"  {key:20s} {fc};  {ke}")
+    print(f"wrote {plot} and {out / 'cosim_ports_error_vs_step.json'}")
+    return 0
+
+
+def _run_libcosim(args, sc, out, ref, build) -> int:
+    """--master libcosim: one run in libcosim's fixed-step master."""
+    absorber, carriage = _fmus(args, build)
+    res = run_libcosim(sc, args.step, absorber, carriage, args.port)
+    summary = {**res, "scenario": asdict(sc)}
+    if ref is not None:
+        summary["reference"] = {k: ref[k] for k in ("peak_contact_force", "ke_mid_max", "rtol")}
+        summary.update(compare(res, ref, sc))
+    (out / "cosim_result.json").write_text(json.dumps(summary, indent=1, default=_json_default))
+    if args.json:
+        print(json.dumps(summary, default=_json_default))
+        return 0
+    print(f"libcosim fixed-step master, {args.port} port, H = {args.step:g} s, {res['steps']} "
+          f"steps, wall {res['wall_s']:.2f} s")
+    print(f"  peak contact force  {res['peak_contact_force']:.6f} N (the absorber's "
+          f"contact_force_max; sampled at the communication points: "
+          f"{res['contact_force_sampled_max']:.6f} N)")
+    print(f"  max KE at layer N/2 {res['ke_mid_max']:.6e} J")
+    if ref is not None:
+        print(f"  relative error: peak force {summary['rel_err_peak_contact_force']:+.2e}, "
+              f"KE_mid_max {summary['rel_err_ke_mid_max']:+.2e}"
+              f"{'  UNSTABLE' if summary['unstable'] else ''}")
+    print(f"wrote {out / 'cosim_result.json'}")
+    return 0
+
+
 def _cmd_cosim(args) -> int:
     import warnings
     sc = _scenario(args)
     out = ensure_writable_dir(args.out)  # before computing, not after
+    if args.sweep_ports or args.master == "libcosim":
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ref = None if args.no_reference else monolithic(sc, rtol=args.reference_rtol)
+        if args.sweep_ports:
+            return _sweep_ports(args, sc, out, ref)
+        with tempfile.TemporaryDirectory(prefix="cosim_fmus_") as build:
+            return _run_libcosim(args, sc, out, ref, build)
     with tempfile.TemporaryDirectory(prefix="cosim_fmus_") as build:
         absorber, carriage = _fmus(args, build)
         cosim = CoSimulation(absorber, carriage)  # extracts both: the .fmu files are done with
@@ -103,6 +178,7 @@ def _cmd_cosim(args) -> int:
         print(json.dumps(summary, default=_json_default))
         return 0
     print(f"{res['method']}{' (' + res['order'] + ')' if res['order'] else ''} co-simulation, "
+          f"{res['port']} port, "
           f"H = {H:g} s, {res['steps']} steps, {res['rollbacks']} rollbacks, "
           f"wall {res['wall_s']:.2f} s")
     print(f"  peak contact force  {res['peak_contact_force']:.6f} N at t = "
@@ -127,6 +203,12 @@ def register(subparsers) -> None:
                     "monolithic ODE (docs/cosim.md).")
     p.add_argument("--step", type=float, default=RECOMMENDED_STEP_S,
                    help=f"communication step H [s] (default {RECOMMENDED_STEP_S:g})")
+    p.add_argument("--port", choices=PORTS, default=DEFAULT_PORT,
+                   help="coupling port: force (F_ext <- the carriage's F_striker) or kinematic "
+                        "(the absorber's drive <- the carriage's motion; docs/cosim.md)")
+    p.add_argument("--master", choices=MASTERS, default="project",
+                   help="the project's fixed-step master on fmpy, or libcosim's (libcosimpy; "
+                        "Jacobi, no rollback)")
     p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD)
     p.add_argument("--order", choices=ORDERS, default="absorber-first",
                    help="Gauss-Seidel order (default absorber-first)")
@@ -139,7 +221,11 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="out/cosim", help="output folder (default out/cosim)")
     p.add_argument("--sweep", action="store_true",
                    help="error against the step for all schemes: cosim_error_vs_step.png/.json")
-    p.add_argument("--steps", default=None, help="comma-separated steps for --sweep")
+    p.add_argument("--sweep-ports", action="store_true",
+                   help="error against the step for both ports in both masters (Jacobi): "
+                        "cosim_ports_error_vs_step.png/.json")
+    p.add_argument("--steps", default=None,
+                   help="comma-separated steps for --sweep or --sweep-ports")
     p.add_argument("--target", type=float, default=1e-3, help="relative error target (default 1e-3)")
     p.add_argument("--no-reference", action="store_true", help="skip the monolithic reference")
     p.add_argument("--reference-rtol", type=float, default=1e-12)

@@ -83,3 +83,53 @@ def plot_histories(sc: Scenario, cosim_run: dict, ref: dict, path: str | Path) -
     plt.close(fig)
     return path
 
+
+
+def plot_port_error_vs_step(study: dict, path: str | Path, target: float = 1e-3) -> Path:
+    """Error against H per coupling port (colour) and master (line style): port_study."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.3), sharey=True)
+    titles = {"peak_contact_force": "peak contact force", "ke_mid_max": "max KE at layer N/2"}
+    colour = {"force": "C3", "kinematic": "C0"}
+    style = {"project": ("o-", 5), "libcosim": ("s--", 7)}
+    combos = sorted({(r["port"], r["master"]) for r in study["rows"]})
+    top = 10.0
+    for ax, q in zip(axes, QUANTITIES):
+        for port_name, master in combos:
+            rows = sorted((r for r in study["rows"] if r["port"] == port_name
+                           and r["master"] == master), key=lambda r: r["H"])
+            ok = [r for r in rows if not r["unstable"]]
+            marker, ms = style[master]
+            ax.loglog([r["H"] for r in ok], [max(abs(r[f"rel_err_{q}"]), 1e-12) for r in ok],
+                      marker, color=colour[port_name], ms=ms, mfc="none" if master == "libcosim"
+                      else colour[port_name], label=f"{port_name} port, {master} master")
+            bad = [r for r in rows if r["unstable"]]
+            if bad:
+                ax.loglog([r["H"] for r in bad], [top] * len(bad), "x", color=colour[port_name],
+                          ms=9, mew=2)
+        hs = sorted({r["H"] for r in study["rows"]})
+        for order, ls in ((1, ":"), (2, "-.")):
+            ax.loglog(hs, [1e-3 * (h / 1e-4) ** order for h in hs], "k", ls=ls, lw=0.7,
+                      label=f"slope {order}")
+        ax.axhline(target, color="k", lw=0.8, ls="--")
+        ax.axhline(top, color="r", lw=0.5, ls=":")
+        ax.text(hs[0], top * 1.25, "x: unstable (diverged or energy created)", fontsize=8,
+                color="r")
+        ax.set_xlabel("communication step H [s]")
+        ax.set_title(f"relative error of the {titles[q]}")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("|co-simulation / monolithic - 1|")
+    axes[0].set_ylim(1e-9, 60)
+    axes[0].legend(fontsize=7, loc="lower right")
+    sc = study["scenario"]
+    fig.suptitle(f"coupling ports in two fixed-step masters (Jacobi) vs one monolithic ODE: "
+                 f"M = {sc['M']:g} kg, Mc = {sc['Mc']:g} kg, k_s = {sc['k_s']:g} N/m, "
+                 f"c_s = {sc['c_s']:g} N s/m, N = {sc['n_layers']}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
