@@ -78,9 +78,11 @@ def _sweep_ports(args, sc, out, ref) -> int:
     print(f"largest step with both errors < {args.target:g} (and at all smaller steps):")
     for key, h in study["recommended_step"].items():
         print(f"  {key:20s} {h if h is not None else 'none in the grid'}")
-    print("convergence order between successive steps (peak Fc; KE_mid_max):")
+    print("convergence order between successive steps [least-squares slope over all] "
+          "(peak Fc; KE_mid_max):")
     for key, orders in sorted(study["orders"].items()):
-        fc, ke = (" ".join(f"{o['order']:.1f}" for o in orders[q])
+        fc, ke = (" ".join(f"{o['order']:.1f}" for o in orders[q]["pairs"])
+                  + (f" [{orders[q]['slope']:.2f}]" if orders[q]["slope"] is not None else "")
                   for q in ("peak_contact_force", "ke_mid_max"))
         print(f"  {key:20s} {fc};  {ke}")
     print(f"wrote {plot} and {out / 'cosim_ports_error_vs_step.json'}")

@@ -68,18 +68,26 @@ def _rows(study, port_name, master):
 
 
 def convergence_orders(study: dict) -> dict:
-    """log(e_i / e_{i+1}) / log(H_i / H_{i+1}) between successive stable steps (largest
-    first), per "port/master" and quantity."""
+    """Per "port/master" and quantity: ``pairs``, the order log(e_i / e_{i+1}) / log(H_i /
+    H_{i+1}) between successive stable steps (largest first), and ``slope``, the
+    least-squares slope of log|e| against log H over all of them (robust where the error
+    changes sign between two steps, which makes one pair's order meaningless)."""
     out = {}
     for port_name, master in {(r["port"], r["master"]) for r in study["rows"]}:
         rows = [r for r in _rows(study, port_name, master) if not r["unstable"]]
-        out[f"{port_name}/{master}"] = {
-            q: [{"H": [a["H"], b["H"]],
-                 "order": math.log(abs(a[f"rel_err_{q}"]) / abs(b[f"rel_err_{q}"]))
-                 / math.log(a["H"] / b["H"])}
-                for a, b in zip(rows, rows[1:])
-                if a[f"rel_err_{q}"] != 0 and b[f"rel_err_{q}"] != 0]
-            for q in QUANTITIES}
+        out[f"{port_name}/{master}"] = per_q = {}
+        for q in QUANTITIES:
+            pts = [(math.log(r["H"]), math.log(abs(r[f"rel_err_{q}"]))) for r in rows
+                   if r[f"rel_err_{q}"] != 0 and math.isfinite(r[f"rel_err_{q}"])]
+            pairs = [{"H": [math.exp(a[0]), math.exp(b[0])],
+                      "order": (a[1] - b[1]) / (a[0] - b[0])} for a, b in zip(pts, pts[1:])]
+            slope = None
+            if len(pts) >= 2:
+                mx = sum(p[0] for p in pts) / len(pts)
+                my = sum(p[1] for p in pts) / len(pts)
+                slope = (sum((p[0] - mx) * (p[1] - my) for p in pts)
+                         / sum((p[0] - mx) ** 2 for p in pts))
+            per_q[q] = {"pairs": pairs, "slope": slope}
     return out
 
 
