@@ -240,12 +240,8 @@ class ChainSimulation:
         degree 2 without error). Like set_external_force, use clip_steps=True so that steps
         end where the drive is set."""
         lay = self._layout
-        if not lay.drive:
-            raise ValueError("set_drive: this simulation has no drive (ChainSimulation(..., "
-                             "drive=(k_drive, c_drive)))")
-        y = _valid.validate_finite("drive position y_drive [m]", position_m)
-        v = _valid.validate_finite("drive velocity v_drive [m/s]", velocity_m_per_s)
-        a = _valid.validate_finite("drive acceleration a_drive [m/s^2]", acceleration_m_per_s2)
+        y, v, a = _valid.validate_drive_input(lay.drive, position_m, velocity_m_per_s,
+                                              acceleration_m_per_s2)
         self.x[lay.drive_position], self.x[lay.drive_velocity] = y, v
         self.xc[lay.drive_position] = self.xc[lay.drive_velocity] = 0.0  # exact values now
         self._p[P_ADRIVE] = a
@@ -263,10 +259,10 @@ class ChainSimulation:
         """(F_drive [N], dF_drive/dt [N/s]) on the impactor for state x (default: the current
         one, with its derivative f), both from the state alone: the driving body where the
         drive put it (extrapolated over the step), not where a later input says it is."""
+        dxdt = self.f if x is None else np.empty_like(x)
         if x is None:
-            x, dxdt = self.x, self.f
+            x = self.x
         else:
-            dxdt = np.empty_like(x)
             rhs(x, self._p, self.n, dxdt)
         return (float(drive_force(x, self._p, self.n)),
                 float(drive_force_rate(x, dxdt, self._p, self.n)))

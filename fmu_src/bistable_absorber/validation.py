@@ -85,6 +85,16 @@ def validate_finite(name: str, value) -> float:
     return v
 
 
+def validate_drive_input(has_drive: bool, y, v, a) -> tuple[float, float, float]:
+    """set_drive's (y, v, a) as floats; ValueError without a drive or for a non-finite value."""
+    if not has_drive:
+        raise ValueError("set_drive: this simulation has no drive (ChainSimulation(..., "
+                         "drive=(k_drive, c_drive)))")
+    return (validate_finite("drive position y_drive [m]", y),
+            validate_finite("drive velocity v_drive [m/s]", v),
+            validate_finite("drive acceleration a_drive [m/s^2]", a))
+
+
 def check_state(sim, state) -> dict:
     """Validate a get_state() dict against the simulation ``sim``; return C-contiguous copies.
 

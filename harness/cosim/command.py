@@ -33,8 +33,9 @@ def _fmus(args, build_dir, port_name=None) -> tuple[Path, Path]:
                                   f"(`{build_command()} {flag}`), or leave out --absorber-fmu")
     if args.carriage_fmu:
         carriage = check_fmu_file(args.carriage_fmu, "leave out --carriage-fmu to build one")
-    return (absorber or build_absorber(build_dir, args.n_layers, port_name),
-            carriage or build_carriage(build_dir, port_name))
+    extra = () if port_name == DEFAULT_PORT else (port_name,)  # the force port: as before
+    return (absorber or build_absorber(build_dir, args.n_layers, *extra),
+            carriage or build_carriage(build_dir, *extra))
 
 
 def _scenario(args) -> Scenario:

@@ -21,7 +21,7 @@ from .system_ode import monolithic
 MASTERS = ("project", "libcosim")
 #: (port, master) pairs compared, in the figure's order.
 COMBINATIONS = tuple((p, m) for p in PORTS for m in MASTERS)
-DEFAULT_PORT_STEPS = (1e-3, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5, 1e-5, 5e-6)
+DEFAULT_PORT_STEPS = (2e-3, 1e-3, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5, 1e-5, 5e-6, 2e-6, 1e-6)
 
 
 def run_one(sc: Scenario, H: float, port_name: str, master: str, fmus: dict) -> dict:

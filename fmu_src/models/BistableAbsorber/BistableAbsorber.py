@@ -17,19 +17,13 @@ communication points; values at a communication point come from the 7th-order de
 and the running maximum is tracked inside the step loop, so results do not depend on the
 communication step size.
 
-Coupling ports (build options, scene.json): ``force_input`` adds the input F_ext, a force on
-the impactor held over each communication step. ``drive_input`` (the kinematic port) adds
-F_ext too, and the inputs y_drive, v_drive, a_drive: a driving body's motion at the start of
-a step, extrapolated inside it (y + v tau + a tau^2/2), joined to the impactor by the
-parameters k_drive, c_drive (a spring and a damper inside the absorber). Its outputs F_drive
-and dF_drive (the force on the impactor and its rate) come from the absorber's own state,
-never from inputs set after the step: no direct feedthrough, whatever order a master reads
-and sets in. The drive inputs are applied at the first fmi2DoStep (or at initialisation)
-after they change; while they stay unchanged the absorber keeps extrapolating from the time
-they were applied (so a master may sub-step the absorber within its partner's step). With
-either port the steps end at every communication point and the outputs contact_force_max,
-t_contact_force_max give the continuous-time maximum of the contact force
-(bistable_absorber.contact_peak).
+Coupling ports (build options, scene.json): ``force_input`` adds F_ext, a force on the
+impactor held over each step; ``drive_input`` (the kinematic port) adds F_ext, the drive's
+parameters k_drive, c_drive and inputs y_drive, v_drive, a_drive, applied when they change
+(unchanged, the absorber keeps extrapolating them), and the outputs F_drive, dF_drive, from
+the absorber's own state (no direct feedthrough). With either port steps end at every
+communication point and contact_force_max is the contact force's continuous-time maximum.
+README.md and docs/cosim.md have the details.
 """
 import importlib
 import json
@@ -218,20 +212,18 @@ class BistableAbsorber(_base.SlaveBase):
         return bool(self.scene["force_input"] or self.scene["drive_input"])
 
     def _register_drive(self):
-        """The kinematic port's variables (docs/cosim.md, "Wiring")."""
-        self.add_parameter("k_drive", "N/m", "stiffness of the spring joining the driving body to "
-                                             "the impactor (>= 0)")
-        self.add_parameter("c_drive", "N.s/m", "damping of the damper joining the driving body "
-                                               "to the impactor (>= 0)")
+        """The kinematic port's variables (README.md, docs/cosim.md "Wiring")."""
+        for name, unit in (("k_drive", "N/m"), ("c_drive", "N.s/m")):
+            self.add_parameter(name, unit, f"{'stiffness' if name[0] == 'k' else 'damping'} of "
+                               "the element joining the driving body to the impactor (>= 0)")
         for name, unit, what in (("y_drive", "m", "position"), ("v_drive", "m/s", "velocity"),
                                  ("a_drive", "m/s2", "acceleration")):
             self.add_input(name, unit, f"the driving body's {what} at the start of each "
                            "communication step (positive away from the wall; extrapolated "
                            "inside the step as y + v tau + a tau^2/2; applied when it changes)")
-        self.add_output("F_drive", "N", "force of the drive's spring and damper on the impactor, "
-                        "k_drive (y_d - y_impactor) + c_drive (v_d - v_impactor), at the "
-                        "communication point (the partner feels -F_drive)",
-                        lambda: self._o("drive")[0])
+        self.add_output("F_drive", "N", "force of the drive on the impactor, k_drive (y_d - "
+                        "y_impactor) + c_drive (v_d - v_impactor), at the communication point "
+                        "(the partner feels -F_drive)", lambda: self._o("drive")[0])
         self.add_output("dF_drive", "N/s", "time derivative of F_drive at the communication "
                         "point, exact from the state", lambda: self._o("drive")[1])
 
