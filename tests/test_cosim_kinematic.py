@@ -127,6 +127,53 @@ def test_kinematic_discarded_steps_roll_back_exactly(fmus, tmp_path):
         assert rolled[q] == pytest.approx(plain[q], rel=1e-12), q
 
 
+_STATE_SCRIPT = r"""
+import json, sys
+from fmpy.fmi1 import FMICallException
+from harness.host import shared_host
+a = shared_host(sys.argv[1], "absorber")
+a.start(0.0, 0.01, tolerance=1e-12, reals={"M": 0.05, "V": 5.0, "F_ext": -0.49, "y_drive": 0.0,
+        "v_drive": -5.0, "a_drive": -9.81, "k_drive": 2e4, "c_drive": 4.0})
+out = {"initial": a.get("F_drive", "dF_drive")}
+try:
+    a.fmu.setReal([a.vr["v_drive"]], [float("nan")])
+except FMICallException as e:
+    out["refused"] = [int(e.status), a.messages[-1][1]]
+a.set(v_drive=-5.0)
+s0 = a.get_state()
+names = ("y_impactor", "F_drive", "dF_drive", "contact_force_max", "KE_mid_max")
+def run():
+    for k in range(40):
+        a.set(y_drive=-5.0 * k * 1e-4 - 1e-6 * k, v_drive=-5.0 + 0.1 * k, a_drive=-9.81)
+        a.do_step(k * 1e-4, 1e-4)
+    return a.get(*names)
+out["first"] = run()
+blob = a.fmu.serializeFMUstate(a.get_state())
+a.set_state(s0)
+out["replay"] = run()
+a.set_state(a.fmu.deSerializeFMUstate(blob))
+out["restored"] = a.get(*names)
+print(json.dumps(out))
+"""
+
+
+def test_kinematic_absorber_refuses_bad_input_and_restores_its_state(fmus):
+    """F_drive, dF_drive at t = 0 from the start values (dF = c (a_d - a_s), a_s = F_ext / M);
+    a non-finite drive input is fmi2Error naming it; a replay from a saved state (drive
+    states, the inputs last applied, the running peak) and a deserialised state give the same
+    bits."""
+    proc = subprocess.run([sys.executable, "-c", _STATE_SCRIPT, str(fmus[0])], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["initial"][0] == 0.0
+    assert out["initial"][1] == pytest.approx(4.0 * (-9.81 + 0.49 / 0.05), rel=1e-12)
+    assert out["refused"][0] == Fmi2Status.Error
+    assert "input v_drive [m/s] = nan is invalid" in out["refused"][1]
+    assert out["first"] == out["replay"] == out["restored"]
+    assert out["first"][1] != 0.0 and out["first"][3] > 0.0
+
+
 def test_cosim_command_takes_port_and_master(fmus, tmp_path):
     from harness.cli import build_parser
     args = build_parser().parse_args(["cosim", "--port", "kinematic", "--master", "libcosim"])

@@ -94,6 +94,8 @@ class BistableAbsorber(_base.SlaveBase):
                   "contact_peak")
     #: the drive's inputs, in set_drive's order
     DRIVE_INPUTS = ("y_drive", "v_drive", "a_drive")
+    #: the inputs check_value takes any finite number for (its messages name their units)
+    FREE_INPUTS = {"F_ext": "N", "y_drive": "m", "v_drive": "m/s", "a_drive": "m/s2"}
     STATE_ARRAYS = ("sim",)
 
     def __init__(self, **kwargs):
@@ -236,8 +238,8 @@ class BistableAbsorber(_base.SlaveBase):
                     or value not in MATERIAL_CODES):
                 raise ValueError(f"material = {value!r} is invalid: use 0 (bistable) or 1 (linear)")
             return int(value)
-        what = (f"input {name}" if name in ("F_ext",) + self.DRIVE_INPUTS
-                else f"parameter {name}")
+        unit = self.FREE_INPUTS.get(name)
+        what = f"input {name} [{unit}]" if unit else f"parameter {name}"
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ValueError(f"{what} = {value!r} is invalid: must be a finite number")
         value = float(value)
@@ -251,8 +253,7 @@ class BistableAbsorber(_base.SlaveBase):
             _sim_mod.validate_rtol(value)
         elif name in ("eta", "k_drive", "c_drive") and value < 0:
             raise ValueError(f"parameter {name} = {value!r} is invalid: must be >= 0")
-        elif name not in ("b2", "eta", "F_ext", "k_drive", "c_drive") + self.DRIVE_INPUTS \
-                and value <= 0:
+        elif name not in ("b2", "eta", "k_drive", "c_drive", *self.FREE_INPUTS) and value <= 0:
             raise ValueError(f"parameter {name} = {value!r} is invalid: must be > 0")
         return value
 
