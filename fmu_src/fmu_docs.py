@@ -325,7 +325,11 @@ carriage on a suspension) the wiring is:</p>
 <code>c_s</code> = 4 N s/m, <code>g</code> = 9.81 m/s2, <code>M_striker</code> = the absorber's
 <code>M</code>, <code>V</code> = the absorber's <code>V</code>; duration T_s = 83.8 ms. Explicit
 (Jacobi) coupling at H = 5e-6 s stays within 1e-3 of the monolithic solution for
-<code>KE_mid_max</code> and the peak contact force; it is unstable beyond H ~ 2e-3 s.</p>
+<code>KE_mid_max</code> and the peak contact force in this project's master, which re-reads
+<code>F_striker</code> after setting the striker's motion; a master that does not (libcosim's
+fixed-step algorithm) needs H = 1e-6 s. The kinematic port (<code>--drive-input</code>) reaches
+1e-3 at H = 1e-4 s in either master (docs/cosim.md). Unstable beyond H ~ 2e-3 s.
+<code>contact_force_max</code> is the continuous-time peak contact force.</p>
 """
 
 
