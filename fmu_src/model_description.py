@@ -15,6 +15,7 @@ UNITS = {
     # kg m^-1/2 s^-2 has a fractional exponent, which BaseUnit (integers) cannot express
     "N/m3": {"kg": 1, "m": -2, "s": -2}, "N/m1.5": {},
     "N.s/m": {"kg": 1, "s": -1}, "1": {},
+    "N/s": {"kg": 1, "m": 1, "s": -3},  # dF_drive, the kinematic port's force rate
 }
 
 

@@ -37,7 +37,7 @@ def test_absorber_runs_in_a_c_host_and_matches_fmpy(small_fmu):
 
 def test_c_host_that_never_calls_finalize_exits_cleanly(small_fmu):
     # A generic host (fmusim, OMSimulator) does not call pythonfmu's finalizePythonInterpreter
-    # before exiting.  Without the FMU's own exit handler (pythonfmu_fixes.guard_c_host_exit)
+    # before exiting.  Without the FMU's own exit handler (fmu_library.guard_c_host_exit)
     # 20 of 20 such processes aborted at exit (status 134) after a correct simulation.
     p = UNDAMPED.with_(n_layers=10)
     for _ in range(3):

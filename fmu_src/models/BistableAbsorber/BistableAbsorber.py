@@ -64,9 +64,6 @@ DEFAULT_RTOL = _sim_mod.DEFAULT_RTOL
 state_size = sys.modules[_core.__name__ + ".equations"].state_size
 ContactPeak = importlib.import_module(_core.__name__ + ".contact_peak").ContactPeak
 CP, OUT, FIXED = _base.CP, _base.OUT, _base.FIXED
-# dF_drive's unit; fmu_base.UNITS (not this model's file) lacks it: added here, at the end, so
-# that the other units keep their order (TODO: move into fmu_base.UNITS)
-_base.UNITS.setdefault("N/s", {"kg": 1, "m": 1, "s": -3})
 
 MATERIAL_CODES = {0: "bistable", 1: "linear"}
 
@@ -285,7 +282,7 @@ class BistableAbsorber(_base.SlaveBase):
                                a_m=v["a"], eta_Ns_per_m=v["eta"], n_layers=self.n_layers)
 
     def exit_initialization_mode(self):
-        # A ValueError here names the bad value: fmi2Error (pythonfmu_fixes.refused_input_flag),
+        # A ValueError here names the bad value: fmi2Error (fmu_library.refused_input_flag),
         # and so does any numerical failure in setting up the run; the instance stays in
         # initialization mode.
         rtol = self.tolerance

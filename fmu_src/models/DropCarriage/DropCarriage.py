@@ -61,9 +61,6 @@ def _load_base():
 
 # pythonfmu runs this file twice; the second run reuses what the import loaded (fmu_base)
 _base = globals().get("_base") or _load_base()
-# dF_drive's unit; fmu_base.UNITS (not this model's file) lacks it: added here, at the end, so
-# that the other units keep their order (TODO: move into fmu_base.UNITS)
-_base.UNITS.setdefault("N/s", {"kg": 1, "m": 1, "s": -3})
 
 
 def _propagate(y, v, h, k, c, mass, forcing):
