@@ -1,4 +1,10 @@
-"""Bistable-metamaterial impact absorber: the discrete element chain of the paper (MODEL.md)."""
+"""Bistable-metamaterial impact absorber: the discrete element chain of the paper (docs/model.md)."""
+from pathlib import Path as _Path
+
+from .numba_cache import clear_if_stale as _clear_if_stale
+
+_clear_if_stale(_Path(__file__).resolve().parent)  # before any compiled function loads
+
 from .parameters import (DAMPED, DEFAULT_READING, MATERIALS, READINGS, UNDAMPED, ChainParameters,
                          reading)
 from .layout import StateLayout
