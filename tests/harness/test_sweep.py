@@ -124,7 +124,7 @@ def test_a_stale_default_fmu_is_rebuilt_and_a_stale_named_one_warned_about(sweep
     import shutil
     import zipfile
 
-    from harness import fmubuild
+    from harness import fmu_builder, fmu_paths, fmubuild
     from harness.sweep import store
     assert not fmubuild.is_stale(sweep_fmu)
     old = tmp_path / "old.fmu"              # the same FMU with another digest
@@ -137,7 +137,7 @@ def test_a_stale_default_fmu_is_rebuilt_and_a_stale_named_one_warned_about(sweep
     assert fmubuild.is_stale(old)
     assert store.ensure_sweep_fmu(old) == old                       # named: used, with a warning
     assert "built from other sources" in capsys.readouterr().err
-    monkeypatch.setattr(fmubuild, "fmu_dir", lambda: tmp_path / "dist")
+    monkeypatch.setattr(fmu_paths, "fmu_dir", lambda: tmp_path / "dist")
     default = fmubuild.default_fmu_path("sweep")                    # the default: rebuilt
     assert default == tmp_path / "dist" / "BistableAbsorber_sweep.fmu"
     default.parent.mkdir()
@@ -148,7 +148,7 @@ def test_a_stale_default_fmu_is_rebuilt_and_a_stale_named_one_warned_about(sweep
         built.append((Path(path).parent, kw))
         shutil.copy(sweep_fmu, path)
         return Path(path)
-    monkeypatch.setattr(fmubuild, "build", fake_build)
+    monkeypatch.setattr(fmu_builder, "build", fake_build)
     assert store.ensure_sweep_fmu() == default
     assert built == [(default.parent, {"outputs": ()})] and not fmubuild.is_stale(default)
     assert "built from older sources" in capsys.readouterr().err
@@ -161,6 +161,6 @@ def test_a_stale_default_fmu_is_rebuilt_and_a_stale_named_one_warned_about(sweep
     assert "missing" in capsys.readouterr().err
     shutil.copy(old, point)
     assert fmubuild.ensure_default_fmu("default") == point and len(built) == 2
-    monkeypatch.setattr(fmubuild, "checkout_root", lambda: None)
+    monkeypatch.setattr(fmu_paths, "checkout_root", lambda: None)
     assert fmubuild.ensure_default_fmu("default") == point and len(built) == 3
     assert not fmubuild.is_stale(point)

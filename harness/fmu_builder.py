@@ -1,0 +1,252 @@
+"""The FMU build itself (harness/fmubuild.py's third job): ``build`` stages a model folder
+with the shared pieces and its bundle, has pythonfmu build the FMU, puts the status shim in
+front of pythonfmu's library (``add_status_shim``), runs the reference experiment (or a
+warm-up, ``warm_up``) and writes the documentation into the FMU (``rewrite_fmu``).
+
+Each step is one function, called by ``build`` in this order: ``_checked_options``,
+``_write_resources``, ``_pythonfmu_build``, ``add_status_shim``, ``_reference_run``,
+``_write_documentation``.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+from .fmu_models import (DEFAULT_MODEL, SHARED, SOURCE_DIGEST, ModelBuild, _docs, model_build,
+                         source_digest, source_files)
+from .fmu_paths import ENV_PROBE, MODELS_DIR, SHIM_SOURCE, display_path, fmu_dir
+
+ENV_RECORD = "python_env.json"
+MODEL_IDENTIFIER = DEFAULT_MODEL  # the default of add_status_shim (callers pass their own)
+#: the FMI model options of every FMU (what SlaveBase implements)
+FMI_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True,
+               "canHandleVariableCommunicationStepSize": True, "needsExecutionTool": True}
+
+
+def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bool = True,
+          status_shim: bool = True, reference: bool = True, verbose: bool = False,
+          **options) -> Path:
+    """Build the FMU of ``model`` (a folder of fmu_src/models/) and return its path.
+
+    ``out``: the .fmu file to write (default fmu_dir()/<model>.fmu: dist/<model>.fmu in a
+    checkout).  ``options``: the model's own (the absorber's: ``n_layers`` = 100,
+    ``outputs`` = ("ke",) per-layer output groups from ke, strain, ke_max, ``force_input`` =
+    False to add the coupling port F_ext, an external force on the impactor read every
+    communication step, ``drive_input`` = False to add the kinematic port: inputs y_drive,
+    v_drive, a_drive, parameters k_drive, c_drive, outputs F_drive, dF_drive, and F_ext; the
+    carriage's: ``port`` = "force" or "kinematic"); an option the model does not have is a
+    ValueError.  ``warm``: run
+    the FMU once in a separate process so that numba's compilation (tens of seconds, once per
+    version of the core and per user) happens now and not in the first simulation (models
+    with compiled code only).  ``status_shim``: put fmu_src/status_shim in front of
+    pythonfmu's Linux library, so that refused input gives fmi2Error rather than pythonfmu's
+    fmi2Fatal (needs gcc; without it the FMU is built without the shim and says so; Linux
+    only: elsewhere pythonfmu's library stays the binary).  ``reference``: run the default
+    experiment through fmpy in a child process and store its outputs as
+    documentation/<model>_ref.csv (this run also fills numba's cache, so ``warm`` then
+    changes nothing).  Every FMU carries resources/python_env.json (the building interpreter,
+    which the shim starts in a host without Python) and documentation/index.html.
+    ``verbose``: progress messages on stderr."""
+    spec, options = _checked_options(model, options)
+    out = Path(fmu_dir() / f"{model}.fmu" if out is None else out)
+    if out.suffix != ".fmu":
+        raise ValueError(f"out = {str(out)!r} is invalid: the FMU's path must end in .fmu")
+    say = _progress(verbose)
+    say(f"building {model}{f' ({spec.summary(**options)})' if spec.summary else ''} -> {out}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        env, resources = _write_resources(model, spec, options, Path(tmp), say)
+        path = _pythonfmu_build(model, spec, out, Path(tmp), resources, say)
+        shimmed = False
+        if status_shim:
+            say(f"compiling the status shim ({display_path(SHIM_SOURCE)}, gcc) as "
+                f"binaries/linux64/{model}.so")
+            shimmed = add_status_shim(path, model)
+        ref_text = _reference_run(path, model, spec, Path(tmp), reference, warm, say)
+        _write_documentation(path, model, spec, options, env, ref_text, shimmed, say)
+    say(f"done: {path}")
+    return path
+
+
+def _checked_options(model: str, options: dict) -> tuple[ModelBuild, dict]:
+    """The build description of ``model`` and its options, defaults filled in and checked
+    (ValueError naming an option the model does not have, or a bad value)."""
+    spec = model_build(model)
+    unknown = set(options) - set(spec.options)
+    if unknown:
+        raise ValueError(f"option(s) {sorted(unknown)} do not apply to {model} (its options: "
+                         f"{', '.join(spec.options) or 'none'})")
+    options = {**spec.options, **options}
+    if spec.check:
+        options = spec.check(**options)
+    return spec, options
+
+
+def _progress(verbose: bool):
+    """say(msg): a progress line on stderr with the seconds since the build started (nothing
+    unless ``verbose``)."""
+    t0 = time.perf_counter()
+
+    def say(msg):
+        if verbose:
+            print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", file=sys.stderr, flush=True)
+    return say
+
+
+def _write_resources(model: str, spec: ModelBuild, options: dict, tmp: Path, say):
+    """The build's record of this Python and the model's build-time settings, written into
+    ``tmp`` for the FMU's resources/: (the Python record, the files: the model's resources,
+    python_env.json, source_digest.txt and the environment probe)."""
+    say(f"recording this Python ({sys.executable}) and where it finds "
+        f"{', '.join(spec.requires)}: resources/{ENV_RECORD}")
+    env = _docs().python_env_record(spec.requires)
+    resources = dict(spec.resources(**options) if spec.resources else {})
+    resources[ENV_RECORD] = json.dumps(env, indent=1, ensure_ascii=False) + "\n"
+    resources[SOURCE_DIGEST] = source_digest(model) + "\n"
+    files = []
+    for name, text in resources.items():
+        (tmp / name).write_text(text)
+        files.append(tmp / name)
+    return env, files + [ENV_PROBE]
+
+
+def _stage(model: str, dest: Path) -> Path:
+    """The Python sources of ``model`` (source_files) copied into ``dest`` in fmu_src/'s layout
+    (models/<NAME>/<NAME>.py two levels below fmu_base.py and the bundle, where the slave finds
+    them when pythonfmu imports it), wherever each comes from; returns the slave file."""
+    for name, f in source_files(model).items():
+        if name.startswith("status_shim/"):
+            continue  # compiled or bundled from where they are
+        target = dest / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(f, target)
+    return dest / "models" / model / f"{model}.py"
+
+
+def _pythonfmu_build(model: str, spec: ModelBuild, out: Path, tmp: Path, extra: list,
+                     say) -> Path:
+    """pythonfmu's FMU of the staged slave, with the shared pieces, the bundle and ``extra``
+    (the resources written by _write_resources) beside it in resources/."""
+    from pythonfmu import FmuBuilder
+    bundled = [*SHARED, *spec.bundle]
+    staged = tmp / "src"
+    slave = _stage(model, staged)
+    say(f"writing sources: {model}.py with {', '.join(bundled + [p.name for p in extra])}; "
+        "pythonfmu instantiates the slave for modelDescription.xml")
+    sys_path = list(sys.path)
+    try:
+        return Path(FmuBuilder.build_FMU(
+            slave, dest=out, project_files=[staged / name for name in bundled] + extra,
+            **FMI_OPTIONS))
+    finally:
+        sys.path[:] = sys_path  # pythonfmu leaves the (temporary) slave folder on it
+
+
+def _reference_run(path: Path, model: str, spec: ModelBuild, tmp: Path, reference: bool,
+                   warm: bool, say) -> str | None:
+    """The reference result's text (the default experiment through fmpy in a child process),
+    or None without ``reference``; then, with ``warm``, the warm-up run of a model with
+    compiled code (both fill numba's cache)."""
+    if reference:
+        say("running the default experiment through fmpy in a child process for "
+            f"documentation/{model}_ref.csv" + (
+                " (also warming the numba cache: compiles the core once per version and "
+                "user, tens of seconds; then ~1 s)" if spec.warm_output else ""))
+        return _docs().reference_result(path, str(tmp))
+    if warm and spec.warm_output:
+        say("warming the numba cache: one short run in a child process (compiles the core "
+            "once per version and user, tens of seconds; then ~1 s)")
+        warm_up(path, spec.warm_output)
+    return None
+
+
+def _write_documentation(path: Path, model: str, spec: ModelBuild, options: dict, env: dict,
+                         ref_text: str | None, shimmed: bool, say) -> None:
+    """documentation/index.html (from the built modelDescription) and the reference result
+    documentation/<model>_ref.csv, written into the FMU."""
+    ref_name = f"{model}_ref.csv"
+    with zipfile.ZipFile(path) as z:
+        model_description = z.read("modelDescription.xml")
+    page = _docs().index_html(
+        model_description, readme=MODELS_DIR / model / "README.md",
+        notes_html=spec.notes(**options) if spec.notes else "",
+        build_summary=spec.summary(**options) if spec.summary else "",
+        env=env, reference_name=ref_name if ref_text else None, reference_text=ref_text,
+        status_shim=shimmed)
+    added = {"documentation/index.html": page.encode()}
+    if ref_text:
+        added[f"documentation/{ref_name}"] = ref_text.encode()
+    say(f"writing documentation/index.html{f' and documentation/{ref_name}' if ref_text else ''}")
+    rewrite_fmu(path, added)
+
+
+def rewrite_fmu(fmu_path, add: dict, rename: dict | None = None) -> None:
+    """Rewrite the FMU (a zip file) with the entries ``add`` (name -> bytes or a file Path;
+    replacing entries of that name) and the entries of ``rename`` (old name -> new name)."""
+    rename = rename or {}
+    fmu_path = Path(fmu_path)
+    with tempfile.TemporaryDirectory() as tmp:
+        rebuilt = Path(tmp) / "rebuilt.fmu"
+        with zipfile.ZipFile(fmu_path) as src, \
+                zipfile.ZipFile(rebuilt, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                if info.filename in add and info.filename not in rename:
+                    continue
+                data = src.read(info.filename)
+                if info.filename in rename:
+                    dst.writestr(rename[info.filename], data)
+                else:
+                    dst.writestr(info, data)
+            for name, data in add.items():
+                if isinstance(data, Path):
+                    dst.write(data, name)
+                else:
+                    dst.writestr(name, data)
+        shutil.move(str(rebuilt), str(fmu_path))
+
+
+def add_status_shim(fmu_path, model_identifier: str = MODEL_IDENTIFIER) -> bool:
+    """Compile the status shim and make it the FMU's Linux binary (pythonfmu's library is kept
+    beside it as <id>_pythonfmu.so); False, with a message, where gcc is missing or the build
+    is not on Linux (the shim is Linux-only; the FMU then keeps pythonfmu's library)."""
+    import subprocess
+    if not sys.platform.startswith("linux"):
+        print(f"note: the status shim is Linux-only: on {sys.platform} the FMU keeps pythonfmu's "
+              "library (refused input gives fmi2Fatal, and a host must provide Python)",
+              file=sys.stderr)
+        return False
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        print("warning: gcc not found: the FMU is built without its status shim, so refused "
+              "input gives pythonfmu's fmi2Fatal instead of fmi2Error, and a host without Python "
+              "must preload libpython itself", file=sys.stderr)
+        return False
+    binary = f"binaries/linux64/{model_identifier}.so"
+    real = f"{model_identifier}_pythonfmu.so"
+    with tempfile.TemporaryDirectory() as tmp:
+        shim = Path(tmp) / "shim.so"
+        cmd = [gcc, "-shared", "-fPIC", "-O2", "-pthread", "-fvisibility=hidden", "-o", str(shim),
+               str(SHIM_SOURCE), "-ldl", f'-DREAL_LIBRARY="{real}"']
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            print(f"warning: compiling the status shim failed ({' '.join(cmd)}):\n{proc.stderr}"
+                  "the FMU is built without it: refused input gives fmi2Fatal", file=sys.stderr)
+            return False
+        with zipfile.ZipFile(fmu_path) as src:
+            if binary not in src.namelist():
+                raise RuntimeError(f"{fmu_path} has no {binary} to put the status shim in front of")
+        rewrite_fmu(fmu_path, {binary: shim}, rename={binary: f"binaries/linux64/{real}"})
+    return True
+
+
+def warm_up(fmu_path, output: str = "KE_mid_max") -> None:
+    """Instantiate the FMU and run a few steps in a child process (fills the compile cache)."""
+    import subprocess
+    code = ("import fmpy, sys; fmpy.simulate_fmu(sys.argv[1], stop_time=1e-4, output_interval=1e-4, "
+            "output=[sys.argv[2]])")
+    subprocess.run([sys.executable, "-c", code, str(fmu_path), output], check=True)
