@@ -17,8 +17,17 @@ import time
 import zipfile
 from pathlib import Path
 
-from .fmu_models import (DEFAULT_MODEL, SHARED, SOURCE_DIGEST, ModelBuild, _docs, model_build,
-                         source_digest, source_files)
+from .fmu_models import (
+    DEFAULT_MODEL,
+    SHARED,
+    SOURCE_DIGEST,
+    ModelBuild,
+    _docs,
+    model_build,
+    model_modules,
+    source_digest,
+    source_files,
+)
 from .fmu_paths import ENV_PROBE, MODELS_DIR, SHIM_SOURCE, display_path, fmu_dir
 
 ENV_RECORD = "python_env.json"
@@ -130,19 +139,20 @@ def _stage(model: str, dest: Path) -> Path:
 
 def _pythonfmu_build(model: str, spec: ModelBuild, out: Path, tmp: Path, extra: list,
                      say) -> Path:
-    """pythonfmu's FMU of the staged slave, with the shared pieces, the bundle and ``extra``
-    (the resources written by _write_resources) beside it in resources/."""
+    """pythonfmu's FMU of the staged slave, with its folder's other modules, the shared pieces,
+    the bundle and ``extra`` (the resources written by _write_resources) beside it in
+    resources/."""
     from pythonfmu import FmuBuilder
-    bundled = [*SHARED, *spec.bundle]
     staged = tmp / "src"
     slave = _stage(model, staged)
-    say(f"writing sources: {model}.py with {', '.join(bundled + [p.name for p in extra])}; "
+    bundled = [slave.parent / name for name in model_modules(model)]
+    bundled += [staged / name for name in (*SHARED, *spec.bundle)]
+    say(f"writing sources: {model}.py with {', '.join(p.name for p in bundled + extra)}; "
         "pythonfmu instantiates the slave for modelDescription.xml")
     sys_path = list(sys.path)
     try:
-        return Path(FmuBuilder.build_FMU(
-            slave, dest=out, project_files=[staged / name for name in bundled] + extra,
-            **FMI_OPTIONS))
+        return Path(FmuBuilder.build_FMU(slave, dest=out, project_files=bundled + extra,
+                                         **FMI_OPTIONS))
     finally:
         sys.path[:] = sys_path  # pythonfmu leaves the (temporary) slave folder on it
 

@@ -4,7 +4,8 @@ check, the resources they write, its bundle), and the source files an FMU of it 
 with their digest (``source_files``, ``source_digest``, ``is_stale``).
 
 A model folder without an entry in ``MODELS`` builds with ``ModelBuild()``: no options, no
-bundle beyond the shared pieces (``SHARED``).
+bundle beyond the shared pieces (``SHARED``).  Its other modules (``model_modules``: e.g. the
+absorber's absorber_outputs.py) are bundled beside the slave, in resources/ as in the folder.
 """
 from __future__ import annotations
 
@@ -155,11 +156,27 @@ def bundle_path(name: str) -> Path:
     raise FileNotFoundError(f"{name}, which the FMU bundles, is neither in {SRC} nor installed")
 
 
+def model_modules(model: str) -> list[str]:
+    """The modules of ``model``'s folder besides its slave (fmu_src/models/<NAME>/*.py): the
+    FMU has them beside the slave in resources/, so the slave finds each beside itself there
+    as in the source tree; ValueError for one named like a file the FMU bundles already."""
+    spec = model_build(model)
+    names = sorted(f.name for f in (MODELS_DIR / model).glob("*.py") if f.name != f"{model}.py")
+    taken = {*SHARED, *(PurePosixPath(name).name for name in spec.bundle), "pythonfmu"}
+    clash = [name for name in names if name in taken or name[:-3] in taken]
+    if clash:
+        raise ValueError(f"fmu_src/models/{model}/ has {', '.join(clash)}, named like what every "
+                         f"FMU of it bundles in resources/ ({', '.join(sorted(taken))}): rename it")
+    return names
+
+
 def source_files(model: str = DEFAULT_MODEL) -> dict[str, Path]:
     """Every source file an FMU of ``model`` is built from, by its name relative to fmu_src/
-    (the slave, the shared pieces, its bundle, the status shim, the environment probe)."""
+    (the slave and its folder's other modules, the shared pieces, its bundle, the status
+    shim, the environment probe)."""
     spec = model_build(model)
-    files = {f"models/{model}/{model}.py": MODELS_DIR / model / f"{model}.py"}
+    files = {f"models/{model}/{name}": MODELS_DIR / model / name
+             for name in (f"{model}.py", *model_modules(model))}
     for f in (SHIM_SOURCE, *SHIM_SOURCE.parent.glob("*.c"), ENV_PROBE):
         files[f"status_shim/{f.name}"] = f
     for name in (*SHARED, *spec.bundle):

@@ -3,10 +3,11 @@ default FMUs.  In a checkout: ``python build_fmu.py [--model NAME] [--out PATH]`
 (an installed package): ``python -m harness.fmubuild [--model NAME] [--out PATH]``.
 
 Every model is one folder, fmu_src/models/<NAME>/, holding its slave <NAME>.py (a subclass of
-fmu_base.SlaveBase) and a README.md.  The FMU bundles the slave with the shared pieces beside
-the model folders: fmu_src/fmu_base.py, fmu_src/pythonfmu_fixes.py, the model's bundle (the
-absorber's: the core package bistable_absorber) and, as the FMU's Linux binary, the status
-shim compiled from fmu_src/status_shim/ (refused input gives fmi2Error).
+fmu_base.SlaveBase), any modules it loads from beside itself, and a README.md.  The FMU
+bundles the slave and those modules with the shared pieces beside the model folders:
+fmu_src/fmu_base.py, fmu_src/pythonfmu_fixes.py, the model's bundle (the absorber's: the core
+package bistable_absorber) and, as the FMU's Linux binary, the status shim compiled from
+fmu_src/status_shim/ (refused input gives fmi2Error).
 
 Every FMU also carries ``resources/python_env.json`` (the building interpreter: the status shim
 starts that Python in a host process that has none; ``BISTABLE_ABSORBER_PYTHON`` names another),
@@ -29,11 +30,12 @@ Where things are: this module is the build's one entry point and its command lin
 the work is done by four modules, each importing only those above it in this list, and every
 name of theirs is importable from here (``from harness import fmubuild``):
 
-* harness/fmu_paths.py: ``source_dir()`` (the checkout's fmu_src/, else the
-  copy the installed package ships), ``fmu_dir()`` (the checkout's dist/, else the per-user
-  cache ``cache_dir()/fmus``), ``checkout_root``, ``display_path``, ``build_command``;
+* harness/fmu_paths.py: ``source_dir()`` (the checkout's fmu_src/, else the copy the
+  installed package ships), ``fmu_dir()`` (the checkout's dist/, else the per-user cache
+  ``cache_dir()/fmus``), ``checkout_root``, ``display_path``, ``build_command``;
 * harness/fmu_models.py: the models (``ModelBuild``, ``MODELS``, ``available_models``,
-  ``model_build``) and the sources an FMU of one is built from (``SHARED``, ``bundle_path``: a
+  ``model_build``; ``model_modules``: a model folder's modules besides its slave, bundled
+  beside it) and the sources an FMU of one is built from (``SHARED``, ``bundle_path``: a
   bundled package missing from the sources is the installed one; ``source_files``,
   ``source_digest``, ``is_stale``);
 * harness/fmu_builder.py: the build: ``build(out, model="BistableAbsorber", **options)``
@@ -48,16 +50,53 @@ import argparse
 import sys
 
 # the names of the build, from their owners (the public interface stays harness.fmubuild)
-from .fmu_builder import ENV_RECORD, FMI_OPTIONS, MODEL_IDENTIFIER  # noqa: F401
-from .fmu_builder import _stage, add_status_shim, build, rewrite_fmu, warm_up  # noqa: F401
-from .fmu_defaults import DEFAULT_FMUS, default_fmu_path  # noqa: F401
-from .fmu_defaults import ensure_default_fmu, owns_default_fmu  # noqa: F401
-from .fmu_models import CARRIAGE_PORTS, DEFAULT_MODEL, MODELS, PER_LAYER, SHARED  # noqa: F401
-from .fmu_models import SOURCE_DIGEST, ModelBuild, _docs, available_models  # noqa: F401
-from .fmu_models import built_digest, bundle_path, is_stale, model_build  # noqa: F401
-from .fmu_models import parse_outputs, source_digest, source_files  # noqa: F401
-from .fmu_paths import ENV_PROBE, MODELS_DIR, SHIM_SOURCE, SRC, build_command  # noqa: F401
-from .fmu_paths import cache_dir, checkout_root, display_path, fmu_dir, source_dir  # noqa: F401
+from .fmu_builder import (  # noqa: F401
+    ENV_RECORD,
+    FMI_OPTIONS,
+    MODEL_IDENTIFIER,
+    _stage,
+    add_status_shim,
+    build,
+    rewrite_fmu,
+    warm_up,
+)
+from .fmu_defaults import (  # noqa: F401
+    DEFAULT_FMUS,
+    default_fmu_path,
+    ensure_default_fmu,
+    owns_default_fmu,
+)
+from .fmu_models import (  # noqa: F401
+    CARRIAGE_PORTS,
+    DEFAULT_MODEL,
+    MODELS,
+    PER_LAYER,
+    SHARED,
+    SOURCE_DIGEST,
+    ModelBuild,
+    _docs,
+    available_models,
+    built_digest,
+    bundle_path,
+    is_stale,
+    model_build,
+    model_modules,
+    parse_outputs,
+    source_digest,
+    source_files,
+)
+from .fmu_paths import (  # noqa: F401
+    ENV_PROBE,
+    MODELS_DIR,
+    SHIM_SOURCE,
+    SRC,
+    build_command,
+    cache_dir,
+    checkout_root,
+    display_path,
+    fmu_dir,
+    source_dir,
+)
 
 
 # -- the command line -----------------------------------------------------------------------------

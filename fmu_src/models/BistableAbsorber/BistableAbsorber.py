@@ -3,7 +3,8 @@
 This class only declares variables and maps the FMI lifecycle onto
 ``bistable_absorber.simulation.ChainSimulation``; the numerics live in the core package,
 which the FMU bundles in its resources, and the FMI plumbing and pythonfmu 0.7's workarounds
-in fmu_base.SlaveBase (fmu_src/fmu_base.py).
+in fmu_base.SlaveBase (fmu_src/fmu_base.py); the outputs of the chain's state (which exist,
+their values) in absorber_outputs.py, a module of this folder bundled beside this file.
 
 When inputs are read: M and V are read once, at fmi2ExitInitializationMode (the instant of
 impact). A later fmi2SetReal that changes either is rejected: the value in use is kept, and
@@ -32,7 +33,6 @@ import numbers
 import sys
 from pathlib import Path
 
-import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Initial
 
@@ -52,9 +52,16 @@ def _load_base():
     return sys.modules[name]
 
 
+def _load_beside(name):
+    """``<name>.py`` of this model folder: beside this file in the FMU (resources/) and in the
+    source tree (fmu_src/models/BistableAbsorber/), imported by content like fmu_base."""
+    return _base.load_by_content(Path(__file__).resolve().parent / f"{name}.py", name)
+
+
 # pythonfmu runs this file twice; the second run reuses what the import loaded (fmu_base)
 _base = globals().get("_base") or _load_base()
 _core = globals().get("_core") or _base.load_package(__file__, "bistable_absorber")
+_outputs = globals().get("_outputs") or _load_beside("absorber_outputs")
 _params_mod = sys.modules[_core.__name__ + ".parameters"]
 _sim_mod = sys.modules[_core.__name__ + ".simulation"]
 ChainParameters = _params_mod.ChainParameters
@@ -165,38 +172,7 @@ class BistableAbsorber(_base.SlaveBase):
             ("T_s", "s", "the paper's duration 1.2 tau_l", lambda: self._chain().T_s_s),
         ):
             self.add_real(name, unit, desc, CP, FIXED, getter=fn, initial=Fmi2Initial.calculated)
-        outputs = [
-            ("KE_mid", "J", f"kinetic energy of layer N/2 = {n // 2}", lambda: self._o("ke")[n // 2 - 1]),
-            ("KE_mid_max", "J", "running continuous-time maximum of KE_mid", lambda: self._o("ke_mid_max")),
-            ("t_KE_mid_max", "s", "time of KE_mid_max", lambda: self._o("t_ke_mid_max")),
-            ("KE_impactor", "J", "kinetic energy of the impactor", lambda: self._o("ke")[n]),
-            ("y_impactor", "m", "impactor displacement (positive away from the wall)", lambda: self._o("x")[n]),
-            ("v_impactor", "m/s", "impactor velocity (negative toward the wall)", lambda: self._o("x")[2 * n + 1]),
-            ("contact_force", "N", "Hertz contact force K_c [d]_+^{3/2}", lambda: self._o("fc")),
-            ("contact_overlap", "m", "overlap d = y_N - y_impactor (contact if > 0)", lambda: self._o("d")),
-            ("E_kinetic", "J", "kinetic energy of layers and impactor", lambda: self._o("ek")),
-            ("E_spring", "J", "energy stored in the layer springs", lambda: self._o("es")),
-            ("E_contact", "J", "energy stored in the contact, 2/5 K_c d^{5/2}", lambda: self._o("ec")),
-            ("E_dissipated", "J", "energy dissipated by the dashpots", lambda: self._o("ed")),
-            ("W_external", "J", "work done on the impactor by F_ext (0 without the force port)",
-             lambda: self._o("ew")),
-            ("energy_error", "1", "largest relative departure of the energy balance over the "
-                                  "integrator's completed steps", lambda: self._o("eerr")),
-        ]
-        for name, unit, desc, fn in outputs:
-            self.add_output(name, unit, desc, fn)
-        if self.scene["ke_per_layer"]:
-            for i in range(n):
-                self.add_output(f"KE[{i + 1}]", "J", f"kinetic energy of layer {i + 1} (1 = at the wall)",
-                                lambda i=i: self._o("ke")[i])
-        if self.scene["ke_max_per_layer"]:
-            for i in range(n):
-                self.add_output(f"KE_max[{i + 1}]", "J", f"running maximum of KE[{i + 1}]",
-                                lambda i=i: self._o("ke_max")[i])
-        if self.scene["strain_per_layer"]:
-            for i in range(n):
-                self.add_output(f"strain[{i + 1}]", "1", f"strain u_{i + 1} / a of spring {i + 1}",
-                                lambda i=i: self._o("strain")[i])
+        _outputs.declare(self.add_output, self._o, n, self.scene)
         if self._port():
             self.add_output("contact_force_max", "N", "running continuous-time maximum of "
                             "contact_force (on the integrator's dense output, every internal step)",
@@ -338,51 +314,21 @@ class BistableAbsorber(_base.SlaveBase):
         self._out = None
         self._t_now = t
 
-    def _update_outputs(self, t):
-        sim = self._sim
-        n = self.n_layers
-        x = sim.state_at(t)
-        ke = sim.kinetic_energies(x)
-        e = sim.energies(x)
-        d = float(sim.layout.overlap(x))
-        ke_mid_max, t_mid_max = sim.ke_max_until(t, sim.mid_body)
-        out = {"x": x, "ke": ke, "ke_mid_max": ke_mid_max, "t_ke_mid_max": t_mid_max + self._t_start,
-               "d": d, "fc": self.K_c * d ** 1.5 if d > 0 else 0.0,
-               "ek": e["kinetic"], "es": e["spring"], "ec": e["contact"], "ed": e["dissipated"],
-               "ew": e["external_work"], "eerr": sim.energy_error_max}
-        if self.scene["strain_per_layer"]:
-            out["strain"] = sim.layout.strains(x, self.a)
-        if self.scene["ke_max_per_layer"]:
-            out["ke_max"] = np.array([sim.ke_max_until(t, b)[0] for b in range(n)])
-        if self.scene["drive_input"]:
-            out["drive"] = sim.drive_force(None if t >= sim.t else x)
-        self._out = out
-        self._t_now = t
-
     def _o(self, key):
+        """The output value ``key`` (absorber_outputs.values_at) at the communication point,
+        computed on the first read after a step; before initialisation the instant of impact
+        (not kept: the inputs may still change)."""
         if self._out is None and self._sim is not None:
-            self._update_outputs(self._t_now)
-        if self._out is None:  # before initialisation: the instant of impact
-            n = self.n_layers
-            x = np.zeros(state_size(n))
-            x[2 * n + 1] = -self.V
-            ke = np.zeros(n + 1)
-            ke[n] = 0.5 * self.M * self.V ** 2
-            early = {"x": x, "ke": ke, "ke_mid_max": 0.0, "t_ke_mid_max": 0.0, "d": 0.0, "fc": 0.0,
-                     "ek": ke[n], "es": 0.0, "ec": 0.0, "ed": 0.0, "ew": 0.0, "eerr": 0.0,
-                     "strain": np.zeros(n), "ke_max": ke[:n], "drive": self._early_drive()}
-            return early[key]
+            self._out = _outputs.values_at(self._sim, self._t_now, self._t_start, self.scene,
+                                           self.K_c, self.a)
+        if self._out is None:
+            drive = None
+            if self.scene["drive_input"]:
+                drive = tuple(getattr(self, k) for k in ("F_ext", "k_drive", "c_drive",
+                                                         *self.DRIVE_INPUTS))
+            return _outputs.values_before_start(self.n_layers, state_size(self.n_layers),
+                                                self.M, self.V, drive)[key]
         return self._out[key]
-
-    def _early_drive(self):
-        """(F_drive, dF_drive) before initialisation: the drive inputs against the impactor at
-        the instant of impact (y = 0, v = -V, no contact), as the run will start."""
-        if not self.scene["drive_input"]:
-            return 0.0, 0.0
-        dv = self.v_drive + self.V
-        force = self.k_drive * self.y_drive + self.c_drive * dv
-        a_impactor = (self.F_ext + force) / self.M
-        return force, self.k_drive * dv + self.c_drive * (self.a_drive - a_impactor)
 
     # -- complete state (rollback by a master) ---------------------------------------------
     def get_model_state(self):
@@ -436,4 +382,4 @@ class BistableAbsorber(_base.SlaveBase):
             self._mark_outputs(t_now)
 
 
-BistableAbsorber = _base.end_of_slave_file(BistableAbsorber, globals(), locals(), _core)
+BistableAbsorber = _base.end_of_slave_file(BistableAbsorber, globals(), locals(), _core, _outputs)

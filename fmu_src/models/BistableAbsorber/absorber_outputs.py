@@ -1,0 +1,103 @@
+"""The absorber's outputs of the chain's state: which exist (``declare``) and their values at a
+communication point (``values_at``) or before initialisation (``values_before_start``).
+
+A module of the model folder, bundled beside the slave (resources/ in the FMU,
+fmu_src/models/BistableAbsorber/ in the source tree) and loaded by it by content
+(fmu_base.load_by_content).  The outputs read one dict of values, computed on the first
+fmi2Get after a step (BistableAbsorber._o); its keys are those of ``values_at``:
+
+    x       the state at t (positions y_1..y_N, y_impactor, then the velocities)
+    ke      kinetic energy of each body (layers 1..N, the impactor last)
+    ke_mid_max, t_ke_mid_max   the running maximum of KE at layer N/2 and its time
+    d, fc   the contact overlap and the Hertz force K_c [d]_+^{3/2}
+    ek, es, ec, ed, ew, eerr   the energy terms and the balance error
+    strain, ke_max, drive      per layer and the kinematic port's (F_drive, dF_drive), where
+                               the scene has them
+
+The coupling ports' other outputs (contact_force_max, and solver_steps) are the slave's:
+they read its own state, not the chain's.
+"""
+import numpy as np
+
+
+def declare(add_output, value, n, scene):
+    """Register the outputs of the chain's state, in the FMU's variable order:
+    ``add_output(name, unit, description, getter)``, each getter reading ``value(key)`` (the
+    values at the current communication point); the per-layer ones as ``scene`` has them."""
+    outputs = [
+        ("KE_mid", "J", f"kinetic energy of layer N/2 = {n // 2}", lambda: value("ke")[n // 2 - 1]),
+        ("KE_mid_max", "J", "running continuous-time maximum of KE_mid", lambda: value("ke_mid_max")),
+        ("t_KE_mid_max", "s", "time of KE_mid_max", lambda: value("t_ke_mid_max")),
+        ("KE_impactor", "J", "kinetic energy of the impactor", lambda: value("ke")[n]),
+        ("y_impactor", "m", "impactor displacement (positive away from the wall)", lambda: value("x")[n]),
+        ("v_impactor", "m/s", "impactor velocity (negative toward the wall)", lambda: value("x")[2 * n + 1]),
+        ("contact_force", "N", "Hertz contact force K_c [d]_+^{3/2}", lambda: value("fc")),
+        ("contact_overlap", "m", "overlap d = y_N - y_impactor (contact if > 0)", lambda: value("d")),
+        ("E_kinetic", "J", "kinetic energy of layers and impactor", lambda: value("ek")),
+        ("E_spring", "J", "energy stored in the layer springs", lambda: value("es")),
+        ("E_contact", "J", "energy stored in the contact, 2/5 K_c d^{5/2}", lambda: value("ec")),
+        ("E_dissipated", "J", "energy dissipated by the dashpots", lambda: value("ed")),
+        ("W_external", "J", "work done on the impactor by F_ext (0 without the force port)",
+         lambda: value("ew")),
+        ("energy_error", "1", "largest relative departure of the energy balance over the "
+                              "integrator's completed steps", lambda: value("eerr")),
+    ]
+    for name, unit, desc, fn in outputs:
+        add_output(name, unit, desc, fn)
+    if scene["ke_per_layer"]:
+        for i in range(n):
+            add_output(f"KE[{i + 1}]", "J", f"kinetic energy of layer {i + 1} (1 = at the wall)",
+                       lambda i=i: value("ke")[i])
+    if scene["ke_max_per_layer"]:
+        for i in range(n):
+            add_output(f"KE_max[{i + 1}]", "J", f"running maximum of KE[{i + 1}]",
+                       lambda i=i: value("ke_max")[i])
+    if scene["strain_per_layer"]:
+        for i in range(n):
+            add_output(f"strain[{i + 1}]", "1", f"strain u_{i + 1} / a of spring {i + 1}",
+                       lambda i=i: value("strain")[i])
+
+
+def values_at(sim, t, t_start, scene, K_c, a):
+    """The output values at run time t (a ChainSimulation ``sim`` whose last step ends at or
+    after t; ``t_start``: the FMU time of t = 0; ``K_c``, ``a``: the contact constant and the
+    cell length in use)."""
+    x = sim.state_at(t)
+    ke = sim.kinetic_energies(x)
+    e = sim.energies(x)
+    d = float(sim.layout.overlap(x))
+    ke_mid_max, t_mid_max = sim.ke_max_until(t, sim.mid_body)
+    out = {"x": x, "ke": ke, "ke_mid_max": ke_mid_max,
+           "t_ke_mid_max": t_mid_max + t_start, "d": d, "fc": K_c * d ** 1.5 if d > 0 else 0.0,
+           "ek": e["kinetic"], "es": e["spring"], "ec": e["contact"], "ed": e["dissipated"],
+           "ew": e["external_work"], "eerr": sim.energy_error_max}
+    if scene["strain_per_layer"]:
+        out["strain"] = sim.layout.strains(x, a)
+    if scene["ke_max_per_layer"]:
+        out["ke_max"] = np.array([sim.ke_max_until(t, b)[0] for b in range(sim.layout.n_layers)])
+    if scene["drive_input"]:
+        out["drive"] = sim.drive_force(None if t >= sim.t else x)
+    return out
+
+
+def values_before_start(n, state_size, M, V, drive=None):
+    """The output values before initialisation: the instant of impact (the layers at rest,
+    the impactor at y = 0 moving at -V); ``drive``: (F_ext, k_drive, c_drive, y_drive,
+    v_drive, a_drive) with the kinematic port, else None."""
+    x = np.zeros(state_size)
+    x[2 * n + 1] = -V
+    ke = np.zeros(n + 1)
+    ke[n] = 0.5 * M * V ** 2
+    return {"x": x, "ke": ke, "ke_mid_max": 0.0, "t_ke_mid_max": 0.0, "d": 0.0, "fc": 0.0,
+            "ek": ke[n], "es": 0.0, "ec": 0.0, "ed": 0.0, "ew": 0.0, "eerr": 0.0,
+            "strain": np.zeros(n), "ke_max": ke[:n],
+            "drive": (0.0, 0.0) if drive is None else drive_before_start(M, V, *drive)}
+
+
+def drive_before_start(M, V, F_ext, k_drive, c_drive, y_drive, v_drive, a_drive):
+    """(F_drive, dF_drive) before initialisation: the drive inputs against the impactor at
+    the instant of impact (y = 0, v = -V, no contact), as the run will start."""
+    dv = v_drive + V
+    force = k_drive * y_drive + c_drive * dv
+    a_impactor = (F_ext + force) / M
+    return force, k_drive * dv + c_drive * (a_drive - a_impactor)
