@@ -102,6 +102,30 @@ from .fmu_paths import (  # noqa: F401
 # -- the command line -----------------------------------------------------------------------------
 def main(argv=None, prog: str | None = None) -> int:
     """The command line (``prog``: its name in the help; build_fmu.py passes its own)."""
+    args = _parser(prog).parse_args(argv)
+    given = {"n_layers": args.n_layers,
+             "outputs": None if args.outputs is None else parse_outputs(args.outputs),
+             "force_input": args.force_input, "drive_input": args.drive_input,
+             "port": args.port}
+    options = {k: v for k, v in given.items() if v is not None}
+    try:
+        spec = model_build(args.model)
+        wrong = [f"--{k.replace('_', '-')}" for k in options if k not in spec.options]
+        if wrong:
+            raise ValueError(f"{', '.join(wrong)} {'does' if len(wrong) == 1 else 'do'} not apply "
+                             f"to {args.model}")
+        path = build(args.out, args.model, warm=not args.no_warm,
+                     status_shim=not args.no_status_shim, reference=not args.no_reference,
+                     verbose=not args.quiet, **options)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(path)
+    return 0
+
+
+def _parser(prog: str | None) -> argparse.ArgumentParser:
+    """The options of the command line: the build's, then each model's (None: not given)."""
     absorber = MODELS["BistableAbsorber"].options
     default_out = display_path(fmu_dir() / "NAME.fmu")
     ap = argparse.ArgumentParser(prog=prog or "python -m harness.fmubuild",
@@ -149,26 +173,7 @@ def main(argv=None, prog: str | None = None) -> int:
                        help="force (default: output F_striker, inputs y_striker, v_striker) or "
                             "kinematic (inputs F_drive, dF_drive; outputs y_carriage, v_carriage, "
                             "a_carriage: the partner of the absorber's --drive-input)")
-    args = ap.parse_args(argv)
-    given = {"n_layers": args.n_layers,
-             "outputs": None if args.outputs is None else parse_outputs(args.outputs),
-             "force_input": args.force_input, "drive_input": args.drive_input,
-             "port": args.port}
-    options = {k: v for k, v in given.items() if v is not None}
-    try:
-        spec = model_build(args.model)
-        wrong = [f"--{k.replace('_', '-')}" for k in options if k not in spec.options]
-        if wrong:
-            raise ValueError(f"{', '.join(wrong)} {'does' if len(wrong) == 1 else 'do'} not apply "
-                             f"to {args.model}")
-        path = build(args.out, args.model, warm=not args.no_warm,
-                     status_shim=not args.no_status_shim, reference=not args.no_reference,
-                     verbose=not args.quiet, **options)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(path)
-    return 0
+    return ap
 
 
 if __name__ == "__main__":
