@@ -289,6 +289,10 @@ def plot(results, out: Path) -> None:
 
 
 def _cmd_bench(args) -> int:
+    if args.profile_step:
+        from .step_profile import profile_step
+        profile_step()
+        return 0
     res = run_bench(args.out, quick=args.quick, fmu_path=args.fmu)
     table = format_table(res)
     (Path(args.out) / "speed_ratios.md").write_text(table + "\n")
@@ -303,4 +307,6 @@ def register(sub) -> None:
     p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
     p.add_argument("--fmu", default=None, help="FMU to time (default: a sweep build made in --out)")
     p.add_argument("--quick", action="store_true", help="fewer solve_ivp tolerances")
+    p.add_argument("--profile-step", action="store_true",
+                   help="only profile one core step part by part (harness/step_profile.py)")
     p.set_defaults(func=_cmd_bench)
