@@ -11,7 +11,14 @@ Solvers: the core's compiled DOP853; the FMU through fmpy at one communication s
 and at 100 and 1000 steps; scipy.integrate.solve_ivp (RK45, DOP853, Radau, LSODA) on the
 independent reference right-hand side (numpy); solve_ivp(DOP853) on the core's compiled
 (numba) right-hand side. The table gives, at equal error (1e-3, 1e-5 and 1e-6 in the KE ratio),
-each solver's wall time per pair relative to the core's, interpolated along its curve.
+each solver's wall time per pair relative to the core's, interpolated along its curve, and
+each solver's seconds per accepted step and per right-hand side (where the solver says how
+many it took).
+
+``--baseline DIR`` also times another checkout's core (e.g. the core before a change:
+``git worktree add /tmp/before 50df1de``) in a child process, in the same session, at the same
+tolerances: the before/after ratio side by side. ``--profile-step`` instead profiles one core
+step part by part (harness/step_profile.py) and measures the flop rate (harness/flops.py).
 """
 from __future__ import annotations
 
@@ -63,8 +70,56 @@ def _condition(name):
 
 
 def _core(M, V, eta, p, material, rtol):
+    """(max KE at N/2, wall s, accepted steps, right-hand sides) of one core run; every
+    solver below returns the same (None where it does not say)."""
     r = run_scene(M, V, material, eta_Ns_per_m=eta, rtol=rtol, params=p)
-    return r.ke_mid_max_J, r.wall_s
+    return r.ke_mid_max_J, r.wall_s, r.stats["n_accepted"], r.stats["nfev"]
+
+
+#: The child process that runs another checkout's core: one JSON request per line in, one
+#: JSON answer per line out (the same numbers as _core, timed in the child).
+_BASELINE_SERVER = """
+import json, sys
+from bistable_absorber import UNDAMPED
+from bistable_absorber.scene import run_scene
+for line in sys.stdin:
+    q = json.loads(line)
+    p = UNDAMPED.with_(eta_Ns_per_m=q["eta"])
+    r = run_scene(q["M"], q["V"], q["material"], eta_Ns_per_m=q["eta"], rtol=q["rtol"], params=p)
+    print(json.dumps([r.ke_mid_max_J, r.wall_s, r.stats["n_accepted"], r.stats["nfev"]]),
+          flush=True)
+"""
+
+
+class BaselineCore:
+    """Another checkout's core (DIR/fmu_src), run in a child process kept for the session."""
+
+    def __init__(self, checkout):
+        import os
+        import subprocess
+        import sys
+        src = Path(checkout) / "fmu_src" / "bistable_absorber"
+        if not src.is_dir():
+            raise ValueError(f"--baseline {checkout!r} is invalid: no fmu_src/bistable_absorber "
+                             "there (give a checkout, e.g. `git worktree add DIR 50df1de`)")
+        env = dict(os.environ, PYTHONPATH=str(Path(checkout).resolve() / "fmu_src"))
+        self.label = f"core DOP853 (numba), baseline {Path(checkout).name}"
+        self._proc = subprocess.Popen([sys.executable, "-c", _BASELINE_SERVER], env=env,
+                                      cwd=str(checkout), stdin=subprocess.PIPE,
+                                      stdout=subprocess.PIPE, text=True)
+
+    def __call__(self, M, V, eta, p, material, rtol):
+        self._proc.stdin.write(json.dumps({"M": M, "V": V, "eta": eta, "material": material,
+                                           "rtol": rtol}) + "\n")
+        self._proc.stdin.flush()
+        line = self._proc.stdout.readline()
+        if not line:
+            raise RuntimeError("the baseline core's process ended")
+        return tuple(json.loads(line))
+
+    def close(self):
+        self._proc.stdin.close()
+        self._proc.wait(timeout=30)
 
 
 def _reference_rhs(M, V, eta, p, material, rtol, method):
@@ -72,7 +127,7 @@ def _reference_rhs(M, V, eta, p, material, rtol, method):
     r = simulate_reference(M, V, material=material, eta=eta, n_layers=p.n_layers, b1=p.b1_N_per_m,
                            b2=p.b2_N_per_m2, b3=p.b3_N_per_m3, k_lin=p.k_lin_N_per_m, m=p.m_kg,
                            K_c=p.K_c_N_per_m1p5, rtol=rtol, method=method)
-    return float(r.ke_max[0]), r.wall_s
+    return float(r.ke_max[0]), r.wall_s, None, r.nfev
 
 
 def _compiled_rhs_dop853(M, V, eta, p, material, rtol):
@@ -102,8 +157,9 @@ def _compiled_rhs_dop853(M, V, eta, p, material, rtol):
     f(0.0, x0)  # compile outside the timing
     start = time.perf_counter()
     sol = solve_ivp(f, (0.0, p.T_s_s), x0, method="DOP853", rtol=rtol, atol=atol, events=accel)
+    wall = time.perf_counter() - start
     vmax = max(np.max(np.abs(sol.y[j])), np.max(np.abs(sol.y_events[0][:, j])) if sol.y_events[0].size else 0.0)
-    return 0.5 * p.m_kg * vmax ** 2, time.perf_counter() - start
+    return 0.5 * p.m_kg * vmax ** 2, wall, sol.t.size - 1, int(sol.nfev)
 
 
 def _fmu_runner(path):
@@ -112,71 +168,107 @@ def _fmu_runner(path):
 
     def run(M, V, eta, p, material, rtol, steps):
         start = time.perf_counter()
-        res = fmu.run(M, V, material, eta=eta, rtol=rtol, step_size=p.T_s_s / steps)
-        return res["KE_mid_max"], time.perf_counter() - start
+        res = fmu.run(M, V, material, eta=eta, rtol=rtol, step_size=p.T_s_s / steps,
+                      outputs=("KE_mid_max", "solver_steps"))
+        return res["KE_mid_max"], time.perf_counter() - start, int(res["solver_steps"]), None
     return run
 
 
-def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False, log=print) -> dict:
-    """Measure all solvers at all conditions; write bench.json and the plots into out_dir."""
+def _solvers(M, V, eta, p, fmu_run, scipy_rtols, baseline) -> dict:
+    """label -> [(rtol, run(material)), ...] for one condition."""
+    solvers = {"core DOP853 (numba)": [(r, lambda mat, r=r: _core(M, V, eta, p, mat, r))
+                                       for r in CORE_RTOLS]}
+    if baseline is not None:
+        solvers[baseline.label] = [(r, lambda mat, r=r: baseline(M, V, eta, p, mat, r))
+                                   for r in CORE_RTOLS]
+    for steps in FMU_STEPS:
+        solvers[f"FMU via fmpy, {steps} comm. step{'s' if steps > 1 else ''}"] = [
+            (r, lambda mat, r=r, s=steps: fmu_run(M, V, eta, p, mat, r, s)) for r in FMU_RTOLS]
+    solvers["solve_ivp DOP853, numba rhs"] = [
+        (r, lambda mat, r=r: _compiled_rhs_dop853(M, V, eta, p, mat, r)) for r in COMPILED_RTOLS]
+    for method, rtols in scipy_rtols.items():
+        solvers[f"solve_ivp {method}, numpy rhs"] = [
+            (r, lambda mat, r=r, m=method: _reference_rhs(M, V, eta, p, mat, r, m)) for r in rtols]
+    return solvers
+
+
+def _sum_or_none(a, b):
+    return None if a is None or b is None else a + b
+
+
+def _measure(label, rtol, fn, ref, ratio_ref, log) -> dict:
+    """One row: both materials at one tolerance, errors against the reference, wall times
+    (short runs: best of REPEATS, for the timer's noise), steps and right-hand sides."""
+    vals, walls, steps, nfev = {}, {}, {}, {}
+    for mat in MATERIALS:
+        try:
+            vals[mat], walls[mat], steps[mat], nfev[mat] = fn(mat)
+            for _ in range(REPEATS - 1):
+                if walls[mat] > REPEAT_BELOW_S:
+                    break
+                walls[mat] = min(walls[mat], fn(mat)[1])
+        except Exception as exc:  # a failed solver run is recorded, the rest go on
+            vals[mat], walls[mat], steps[mat], nfev[mat] = float("nan"), float("nan"), None, None
+            log(f"  {label} rtol {rtol:g} {mat}: failed: {exc}")
+    ratio = vals["linear"] / vals["bistable"]
+    row = {"rtol": rtol,
+           "err_bistable": abs(vals["bistable"] - ref["bistable"]) / ref["bistable"],
+           "err_linear": abs(vals["linear"] - ref["linear"]) / ref["linear"],
+           "err_ratio": abs(ratio - ratio_ref) / ratio_ref,
+           "wall_bistable": walls["bistable"], "wall_linear": walls["linear"],
+           "wall_pair": walls["bistable"] + walls["linear"],
+           "steps_pair": _sum_or_none(steps["bistable"], steps["linear"]),
+           "nfev_pair": _sum_or_none(nfev["bistable"], nfev["linear"])}
+    row["s_per_step"] = row["wall_pair"] / row["steps_pair"] if row["steps_pair"] else None
+    row["s_per_rhs"] = row["wall_pair"] / row["nfev_pair"] if row["nfev_pair"] else None
+    log(f"  {label:38s} rtol {rtol:7.0e}: ratio err {row['err_ratio']:.1e}, "
+        f"pair {row['wall_pair'] * 1e3:9.1f} ms"
+        + (f", {row['s_per_step'] * 1e6:.2f} us/step" if row["s_per_step"] else ""))
+    return row
+
+
+def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False, log=print,
+              baseline=None) -> dict:
+    """Measure all solvers at all conditions; write bench.json and the plots into out_dir.
+    baseline: a checkout whose core is timed beside this one (BaselineCore)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if fmu_path is None:
         from .fmubuild import build
         fmu_path = build(out / "BistableAbsorber_sweep.fmu", outputs=())
     fmu_run = _fmu_runner(fmu_path)
+    base = BaselineCore(baseline) if baseline else None
     scipy_rtols = {k: v[:2] for k, v in SCIPY_RTOLS.items()} if quick else SCIPY_RTOLS
-    results = {"machine": _machine(), "reference_rtol": REFERENCE_RTOL, "conditions": {}}
+    results = {"machine": _machine(), "reference_rtol": REFERENCE_RTOL, "conditions": {},
+               "baseline": str(baseline) if baseline else None}
     _core(*_condition("nominal"), "bistable", 1e-6)  # load compiled code outside the timing
     fmu_run(*_condition("nominal"), "bistable", 1e-6, 1)  # and the FMU's (its own copy)
-    for name in conditions:
-        M, V, eta, p = _condition(name)
-        ref = {mat: _core(M, V, eta, p, mat, REFERENCE_RTOL)[0] for mat in MATERIALS}
-        ref_13 = {mat: _core(M, V, eta, p, mat, 1e-13)[0] for mat in MATERIALS}
-        unc = {mat: abs(ref[mat] - ref_13[mat]) / ref[mat] for mat in MATERIALS}
-        ratio_ref = ref["linear"] / ref["bistable"]
-        ratio_unc = abs(ratio_ref - ref_13["linear"] / ref_13["bistable"]) / ratio_ref
-        log(f"[{name}] reference (core, rtol {REFERENCE_RTOL:g}): KE ratio {ratio_ref:.7g} "
-            f"(uncertainty {ratio_unc:.1e} = distance to rtol 1e-13)")
-        solvers = {"core DOP853 (numba)": [(r, lambda mat, r=r: _core(M, V, eta, p, mat, r)) for r in CORE_RTOLS]}
-        for steps in FMU_STEPS:
-            solvers[f"FMU via fmpy, {steps} comm. step{'s' if steps > 1 else ''}"] = [
-                (r, lambda mat, r=r, s=steps: fmu_run(M, V, eta, p, mat, r, s)) for r in FMU_RTOLS]
-        solvers["solve_ivp DOP853, numba rhs"] = [
-            (r, lambda mat, r=r: _compiled_rhs_dop853(M, V, eta, p, mat, r)) for r in COMPILED_RTOLS]
-        for method, rtols in scipy_rtols.items():
-            solvers[f"solve_ivp {method}, numpy rhs"] = [
-                (r, lambda mat, r=r, m=method: _reference_rhs(M, V, eta, p, mat, r, m)) for r in rtols]
-        cond = {"mass_ratio": CONDITIONS[name][0], "velocity_ratio": CONDITIONS[name][1], "eta": eta,
-                "reference": {"ke_mid_max": ref, "ke_ratio": ratio_ref, "uncertainty_ke": unc,
-                              "uncertainty_ratio": ratio_unc}, "solvers": {}}
-        for label, runs in solvers.items():
-            rows = []
-            for rtol, fn in runs:
-                vals, walls = {}, {}
-                for mat in MATERIALS:
-                    try:
-                        vals[mat], walls[mat] = fn(mat)
-                        for _ in range(REPEATS - 1):  # short runs: best of REPEATS (timer noise)
-                            if walls[mat] > REPEAT_BELOW_S:
-                                break
-                            walls[mat] = min(walls[mat], fn(mat)[1])
-                    except Exception as exc:  # a failed solver run is recorded, the rest go on
-                        vals[mat], walls[mat] = float("nan"), float("nan")
-                        log(f"  {label} rtol {rtol:g} {mat}: failed: {exc}")
-                ratio = vals["linear"] / vals["bistable"]
-                rows.append({"rtol": rtol,
-                             "err_bistable": abs(vals["bistable"] - ref["bistable"]) / ref["bistable"],
-                             "err_linear": abs(vals["linear"] - ref["linear"]) / ref["linear"],
-                             "err_ratio": abs(ratio - ratio_ref) / ratio_ref,
-                             "wall_bistable": walls["bistable"], "wall_linear": walls["linear"],
-                             "wall_pair": walls["bistable"] + walls["linear"]})
-                log(f"  {label:38s} rtol {rtol:7.0e}: ratio err {rows[-1]['err_ratio']:.1e}, "
-                    f"pair {rows[-1]['wall_pair'] * 1e3:9.1f} ms")
-            cond["solvers"][label] = rows
-        results["conditions"][name] = cond
+    if base is not None:
+        base(*_condition("nominal"), "bistable", 1e-6)  # and the baseline's
+    try:
+        for name in conditions:
+            M, V, eta, p = _condition(name)
+            ref = {mat: _core(M, V, eta, p, mat, REFERENCE_RTOL)[0] for mat in MATERIALS}
+            ref_13 = {mat: _core(M, V, eta, p, mat, 1e-13)[0] for mat in MATERIALS}
+            unc = {mat: abs(ref[mat] - ref_13[mat]) / ref[mat] for mat in MATERIALS}
+            ratio_ref = ref["linear"] / ref["bistable"]
+            ratio_unc = abs(ratio_ref - ref_13["linear"] / ref_13["bistable"]) / ratio_ref
+            log(f"[{name}] reference (core, rtol {REFERENCE_RTOL:g}): KE ratio {ratio_ref:.7g} "
+                f"(uncertainty {ratio_unc:.1e} = distance to rtol 1e-13)")
+            cond = {"mass_ratio": CONDITIONS[name][0], "velocity_ratio": CONDITIONS[name][1],
+                    "eta": eta, "reference": {"ke_mid_max": ref, "ke_ratio": ratio_ref,
+                                              "uncertainty_ke": unc,
+                                              "uncertainty_ratio": ratio_unc}, "solvers": {}}
+            for label, runs in _solvers(M, V, eta, p, fmu_run, scipy_rtols, base).items():
+                cond["solvers"][label] = [_measure(label, rtol, fn, ref, ratio_ref, log)
+                                          for rtol, fn in runs]
+            results["conditions"][name] = cond
+    finally:
+        if base is not None:
+            base.close()
     results["speed_ratios"] = speed_ratios(results)
     (out / "bench.json").write_text(json.dumps(results, indent=1))
+    from .bench_plot import plot
     plot(results, out)
     return results
 
@@ -254,38 +346,26 @@ def format_table(results) -> str:
                 lines.append("")
                 lines.append(f"solve_ivp DOP853 (numba rhs) / FMU (1 comm. step): {ivp / fmu:.1f}x")
             lines.append("")
+        lines += per_step_table(name, results["conditions"][name]) + [""]
     return "\n".join(lines)
 
 
-def plot(results, out: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    conds = list(results["conditions"])
-    fig, axes = plt.subplots(2, len(conds), figsize=(5.2 * len(conds), 8.5), squeeze=False)
-    for c, name in enumerate(conds):
-        cond = results["conditions"][name]
-        for r, (key, what, wall) in enumerate((("err_bistable", "max KE$_{N/2}$ (bistable)", "wall_bistable"),
-                                               ("err_ratio", "KE ratio", "wall_pair"))):
-            ax = axes[r, c]
-            for label, rows in cond["solvers"].items():
-                pts = [(row[wall], max(row[key], 1e-16)) for row in rows if math.isfinite(row[key])]
-                if pts:
-                    ax.loglog(*zip(*pts), marker="o", ms=3, label=label)
-            refc = cond["reference"]
-            floor = refc["uncertainty_ratio"] if key == "err_ratio" else refc["uncertainty_ke"]["bistable"]
-            ax.axhline(max(floor, 1e-16), color="grey", ls=":", lw=1, label="reference uncertainty")
-            ax.set_xlabel("wall time per run [s]" if wall != "wall_pair" else "wall time per pair (both materials) [s]")
-            ax.set_ylabel(f"relative error of {what}")
-            mr, vr = cond["mass_ratio"], cond["velocity_ratio"]
-            ax.set_title(f"{name}: M/M0 = {mr:.3g}, V/V0 = {vr:.3g}, eta = {cond['eta']:g}", fontsize=9)
-            ax.grid(True, which="both", alpha=0.3)
-    axes[0, 0].legend(fontsize=7, loc="lower left")
-    fig.suptitle(f"Work-precision, {results['machine']['cpu']} ({results['machine']['cores']} cores)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out / "work_precision.png", dpi=110)
-    fig.savefig(out / "work_precision.pdf")
-    plt.close(fig)
+def _median(values):
+    values = sorted(v for v in values if v is not None and math.isfinite(v))
+    return values[len(values) // 2] if values else None
+
+
+def per_step_table(name, cond) -> list[str]:
+    """Each solver's seconds per accepted step and per right-hand side (median over its
+    tolerances; both materials together), where it reports its step and evaluation counts."""
+    lines = [f"### {name}: cost per accepted step and per right-hand side (median over the "
+             "tolerances)", "| solver | us per accepted step | us per right-hand side |",
+             "|---|---|---|"]
+    for label, rows in cond["solvers"].items():
+        st, rh = (_median(r.get(k) for r in rows) for k in ("s_per_step", "s_per_rhs"))
+        lines.append(f"| {label} | {'-' if st is None else f'{st * 1e6:.2f}'} | "
+                     f"{'-' if rh is None else f'{rh * 1e6:.3f}'} |")
+    return lines
 
 
 def _cmd_bench(args) -> int:
@@ -293,7 +373,11 @@ def _cmd_bench(args) -> int:
         from .step_profile import profile_step
         profile_step()
         return 0
-    res = run_bench(args.out, quick=args.quick, fmu_path=args.fmu)
+    if args.recheck_sweeps:
+        from .sweep_recheck import recheck
+        recheck(args.recheck_sweeps)
+        return 0
+    res = run_bench(args.out, quick=args.quick, fmu_path=args.fmu, baseline=args.baseline)
     table = format_table(res)
     (Path(args.out) / "speed_ratios.md").write_text(table + "\n")
     print(table)
@@ -307,6 +391,12 @@ def register(sub) -> None:
     p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
     p.add_argument("--fmu", default=None, help="FMU to time (default: a sweep build made in --out)")
     p.add_argument("--quick", action="store_true", help="fewer solve_ivp tolerances")
+    p.add_argument("--baseline", default=None, metavar="DIR",
+                   help="also time the core of the checkout DIR (e.g. an older commit's "
+                        "worktree) side by side, in a child process")
+    p.add_argument("--recheck-sweeps", type=int, default=None, metavar="K",
+                   help="only rerun K cells of each committed sweep with this core and compare "
+                        "(harness/sweep_recheck.py)")
     p.add_argument("--profile-step", action="store_true",
                    help="only profile one core step part by part (harness/step_profile.py)")
     p.set_defaults(func=_cmd_bench)

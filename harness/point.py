@@ -10,6 +10,14 @@ the cell is sensitive; a sensitive or unconverged result prints a one-line warni
 adds to the pair's keys: convergence, converged, rtol_used, verdict, robustness, evidence,
 warning, and with --uncertainty: local = {uncertainty, n, median, p10, p90, min, max,
 n_converged}. --no-check runs the pair once at --rtol.
+
+A timing knob: --repeat K runs the pair K more times at the tolerance used, after everything
+else; the JSON then has first_wall_s (the first run of the pair, at --rtol: it includes
+loading the compiled code), wall_s (the best of the K warm runs: the pair itself, without
+point's own checks), warm_walls_s (all K), repeat (K) and total_wall_s (the whole command;
+without --repeat that is wall_s).
+
+    python -m harness point --no-check --repeat 5 --json
 """
 from __future__ import annotations
 
@@ -38,10 +46,13 @@ def certified_point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0,
                     backend: str | None = None, rtol: float | None = None, fmu_path=None,
                     reading: str | None = None, check: bool = True,
                     target: float = DEFAULT_TARGET, uncertainty: float | None = None,
-                    samples: int = DEFAULT_SAMPLES) -> dict:
+                    samples: int = DEFAULT_SAMPLES, repeat: int = 0) -> dict:
     """backends.point plus its certificate (and local distribution): the keys above."""
     from . import backends
     backend = backend or backends.DEFAULT_BACKEND
+    if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 0:
+        raise ValueError(f"repeat = {repeat!r} is invalid: give a whole number of warm runs "
+                         ">= 0 (0: none)")
     if not (isinstance(target, (int, float)) and math.isfinite(target) and target > 0):
         raise ValueError(f"target = {target!r} is invalid: give a relative difference > 0, "
                          "e.g. 1e-3")
@@ -82,6 +93,10 @@ def certified_point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0,
         res["local"] = {k: loc[k] for k in ("uncertainty", "n", "median", "p10", "p90", "min",
                                             "max", "n_converged")}
     res["wall_s"] = time.perf_counter() - start
+    if repeat:
+        warm = [run(1.0, 1.0, res["rtol_used"])["wall_s"] for _ in range(repeat)]
+        res.update(repeat=repeat, first_wall_s=first["wall_s"], warm_walls_s=warm,
+                   wall_s=min(warm), total_wall_s=time.perf_counter() - start)
     return res
 
 
@@ -115,7 +130,8 @@ def _cmd_point(args) -> int:
     res = certified_point(args.mass_ratio, args.velocity_ratio, eta=args.eta,
                           backend=args.backend, rtol=args.rtol, fmu_path=args.fmu,
                           reading=args.reading, check=not args.no_check, target=args.target,
-                          uncertainty=args.uncertainty, samples=args.samples)
+                          uncertainty=args.uncertainty, samples=args.samples,
+                          repeat=args.repeat)
     if args.json:
         print(json.dumps(_finite_or_none(res)))
         return 0
@@ -128,12 +144,16 @@ def _cmd_point(args) -> int:
         f"  backend {res['backend']}, rtol {res['rtol_used']:g}, convergence "
         f"{_fmt(res['convergence'], '.2g')} ({res['verdict']}), ensemble spread "
         f"{_fmt(res['robustness'], '.2g')}, energy-balance error {res['energy_error']:.2e}, "
-        f"wall {res['wall_s']:.3f} s"]
+        f"wall {res.get('total_wall_s', res['wall_s']):.3f} s"]
     if "local" in res:
         loc = res["local"]
         lines.append(f"  over M, V * (1 +- {loc['uncertainty']:g}), {loc['n']} samples: median "
                      f"{loc['median']:.4g}, p10 {loc['p10']:.4g}, p90 {loc['p90']:.4g}, min "
                      f"{loc['min']:.4g}, max {loc['max']:.4g}")
+    if res.get("repeat"):
+        lines.append(f"  timing: first run {res['first_wall_s']:.4f} s, best of {res['repeat']} "
+                     f"warm runs {res['wall_s']:.4f} s (the pair at rtol {res['rtol_used']:g}; "
+                     f"command {res['total_wall_s']:.3f} s)")
     if res.get("warning"):
         lines.append(res["warning"])
     print("\n".join(lines))
@@ -171,5 +191,8 @@ def register(subparsers) -> None:
     p.add_argument("--fmu", default=None,
                    help="FMU for --backend fmu (default "
                         f"{display_path(default_fmu_path('default'))}, built if missing)")
+    p.add_argument("--repeat", type=int, default=0, metavar="K",
+                   help="then run the pair K more times at the tolerance used and report "
+                        "first_wall_s and wall_s = the best warm run (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON line")
     p.set_defaults(func=_cmd_point)

@@ -36,3 +36,89 @@ def test_speed_ratios_relative_to_the_core_and_skip_targets_below_the_reference_
     assert math.isclose(table["0.001"]["other"]["ratio_to_core"], 10.0)
     assert math.isclose(table["1e-05"]["other"]["ratio_to_core"], 20.0)
     assert "note" in table["1e-06"]  # 1e-6 < 10 x 2e-7: not measurable against this reference
+
+
+def test_measure_records_steps_and_right_hand_sides_per_pair():
+    from harness.bench import _measure
+    calls = {"n": 0}
+
+    def fn(mat):  # max KE, wall, steps, nfev
+        calls["n"] += 1
+        return (1.0 if mat == "bistable" else 3.0), 0.5, 100, 1200
+    row = _measure("x", 1e-8, fn, {"bistable": 1.0, "linear": 3.0}, 3.0, log=lambda s: None)
+    assert row["err_ratio"] == 0.0 and row["steps_pair"] == 200 and row["nfev_pair"] == 2400
+    assert math.isclose(row["s_per_step"], 1.0 / 200) and math.isclose(row["s_per_rhs"], 1.0 / 2400)
+    assert calls["n"] == 2  # runs longer than REPEAT_BELOW_S are not repeated
+
+    def no_counts(mat):
+        return 1.0, 0.01, None, None
+    row = _measure("y", 1e-8, no_counts, {"bistable": 1.0, "linear": 1.0}, 1.0, log=lambda s: None)
+    assert row["s_per_step"] is None and row["s_per_rhs"] is None
+
+
+def test_per_step_table_takes_the_median_and_marks_missing_counts():
+    from harness.bench import per_step_table
+    cond = {"solvers": {"a": [{"s_per_step": s, "s_per_rhs": s / 12} for s in (1e-6, 3e-6, 2e-6)],
+                        "b": [{"s_per_step": None, "s_per_rhs": None}]}}
+    lines = per_step_table("c", cond)
+    assert "| a | 2.00 | 0.167 |" in lines and "| b | - | - |" in lines
+
+
+def test_baseline_core_runs_another_checkout_in_a_child(tmp_path):
+    from pathlib import Path
+
+    import pytest
+
+    from harness.bench import BaselineCore, _condition, _core
+    with pytest.raises(ValueError, match="no fmu_src/bistable_absorber"):
+        BaselineCore(tmp_path)
+    here = Path(__file__).resolve().parents[1]
+    base = BaselineCore(here)  # this checkout as its own baseline: the very same numbers
+    try:
+        args = (*_condition("worst_undamped"), "linear", 1e-6)
+        ke, wall, steps, nfev = base(*args)
+        mine = _core(*args)
+        assert (ke, steps, nfev) == (mine[0], mine[2], mine[3]) and wall > 0
+    finally:
+        base.close()
+
+
+def test_profile_step_times_every_part_and_counts_flops(monkeypatch):
+    from harness import flops, step_profile
+    monkeypatch.setattr(step_profile, "REPEATS", 1)
+    monkeypatch.setattr(step_profile, "CALLS", 5)
+    monkeypatch.setattr(flops, "flop_rate", lambda: {"test": 10.0})
+    res = step_profile.profile_step(log=None)
+    assert set(res["parts_per_call_s"]) == set(step_profile._PART_TEXT)
+    assert res["whole_step_s"] > 0 and 1.0 <= res["trials_per_step"] < 2.0
+    # the flops follow the tableau: 50 stage-sum terms and 11 stages, 8 b's, 8 + 8 e's
+    assert res["trial_step_flops"]["stage sums"] == (2 * 50 + 11) * res["state_size"]
+    assert res["trial_step_flops"]["right-hand side (12)"] == 12 * flops.rhs_flops(100)
+    assert flops.update_flops_per_component() == 23 and flops.error_norm_flops_per_component() == 38
+    assert res["flop_bound_s"]["test"] == res["flops_per_step"] / 1e10
+    assert "| sum of the parts |" in step_profile.format_profile(res)
+
+
+def test_the_nystrom_form_needs_more_position_terms_than_this_one():
+    from harness.flops import rkn_position_terms
+    this, nystrom = rkn_position_terms()
+    assert (this, nystrom) == (50, 59)  # A^2 is about as full as A: no saving in the sums
+
+
+def test_recheck_sweeps_samples_evenly_and_refuses_a_bad_count():
+    import pytest
+
+    from harness.sweep_recheck import sample_rows
+    rows = sample_rows(3)
+    assert [name for name, _ in rows] == ["sweep_undamped"] * 3 + ["sweep_damped"] * 3
+    assert all(r["status"] == "ok" for _, r in rows)
+    for bad in (0, -1, 2.0):
+        with pytest.raises(ValueError, match="--recheck-sweeps"):
+            sample_rows(bad)
+
+
+def test_the_committed_sweeps_come_out_of_this_core_unchanged():
+    from harness.sweep_recheck import recheck
+    res = recheck(1, log=None)  # the first cell of each sweep, at its recorded tolerance
+    assert len(res["rows"]) == 2
+    assert res["worst_converged_change"] <= 1e-9  # the bound (measured: 0, to the bit)

@@ -50,3 +50,48 @@ def test_json_has_the_documented_keys_and_no_nan(capsys):
     assert set(out["local"]) == {"uncertainty", "n", "median", "p10", "p90", "min", "max",
                                  "n_converged"}
     assert out["local"]["n"] == 3 and out["local"]["min"] <= out["local"]["median"] <= out["local"]["max"]
+
+
+def _counting_fake(calls):
+    """A backends.point stand-in whose n-th call takes n seconds (so the best is known)."""
+    def fake(mr, vr, rtol=None, **kw):
+        calls.append(rtol)
+        return {"mass_ratio": mr, "velocity_ratio": vr, "M": mr, "V": vr, "eta": 0.0,
+                "ke_mid_max_bistable": 1.0, "ke_mid_max_linear": 2.0, "ke_ratio": 2.0,
+                "rtol": rtol or 1e-12, "backend": "core", "wall_s": float(10 - len(calls)),
+                "energy_error": 0.0, "reading": "exact-roots"}
+    return fake
+
+
+def test_repeat_runs_the_pair_k_more_times_at_the_tolerance_used(monkeypatch):
+    calls = []
+    monkeypatch.setattr(backends, "point", _counting_fake(calls))
+    res = certified_point(1.0, 1.0, rtol=1e-9, check=False, repeat=3)
+    assert calls == [1e-9] * 4  # the first run, then 3 warm runs at rtol_used
+    assert res["repeat"] == 3 and res["first_wall_s"] == 9.0
+    assert res["warm_walls_s"] == [8.0, 7.0, 6.0] and res["wall_s"] == 6.0  # the best warm run
+    assert res["total_wall_s"] >= 0.0
+    plain = certified_point(1.0, 1.0, rtol=1e-9, check=False)
+    assert "first_wall_s" not in plain and "repeat" not in plain
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, "2", True])
+def test_repeat_refuses_a_bad_count(bad):
+    with pytest.raises(ValueError, match=r"repeat = .* is invalid"):
+        certified_point(1.0, 1.0, check=False, repeat=bad)
+
+
+def test_repeat_from_the_command_line(capsys):
+    from harness.cli import main
+    args = ["point", "--mass-ratio", "0.1", "--velocity-ratio", "0.1", "--rtol", "1e-8",
+            "--no-check"]
+    assert main(args + ["--repeat", "2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["repeat"] == 2 and len(out["warm_walls_s"]) == 2
+    assert out["wall_s"] == min(out["warm_walls_s"]) and out["first_wall_s"] > 0
+    assert main(args + ["--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["ke_ratio"] == out["ke_ratio"]  # same pair
+    assert main(args + ["--repeat", "1"]) == 0
+    assert "timing: first run" in capsys.readouterr().out
+    assert main(args + ["--repeat", "-2"]) == 2
+    assert "repeat = -2 is invalid" in capsys.readouterr().err

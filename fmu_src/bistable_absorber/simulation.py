@@ -150,6 +150,7 @@ class ChainSimulation:
         rhs(self.x, self._p, n, self.f)
         self.K = np.zeros((_dp.N_STAGES_EXTENDED, ns))
         self.F = np.zeros((_dp.INTERPOLATOR_POWER, ns))
+        self.W = _dp.new_workspace(ns)  # the integrator's scratch rows (not state)
         self.sv = np.zeros(_dp.N_SV)
         self.sv[_dp.SV_T_STOP] = self.t_stop
         self.sv[_dp.SV_RTOL] = self.rtol
@@ -279,7 +280,8 @@ class ChainSimulation:
     # The compiled code's argument groups (dop853.Integrator, Peaks, Outputs), as plain tuples:
     # numba dispatches those in C, a namedtuple costs ~5 us more per call.
     def _integrator(self) -> tuple:
-        return (self.x, self.xc, self.x_old, self.f, self.K, self.F, self._atol, self.sv)
+        return (self.x, self.xc, self.x_old, self.f, self.K, self.F, self._atol, self.sv,
+                self.W)
 
     def _advance(self, t_target: float) -> int:
         status = _dp.advance(
