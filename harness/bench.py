@@ -34,6 +34,7 @@ import numpy as np
 from bistable_absorber import UNDAMPED
 from bistable_absorber.scene import run_scene
 
+from .bench_baseline import BaselineCore
 from .paper import DAMPING, PAPER_CASES
 
 def _cell(damping: str, case_prefix: str) -> tuple:
@@ -57,7 +58,7 @@ SCIPY_RTOLS = {"RK45": [1e-4, 1e-6, 1e-8], "DOP853": [1e-6, 1e-8, 1e-10, 1e-12],
 COMPILED_RTOLS = [1e-6, 1e-8, 1e-10, 1e-12, 1e-13]
 REFERENCE_RTOL = 1e-14
 #: runs shorter than REPEAT_BELOW_S are timed REPEATS times and the best time kept
-REPEATS, REPEAT_BELOW_S = 5, 0.2
+REPEATS, REPEAT_BELOW_S = 9, 0.2
 #: KE-ratio errors at which times are compared (1e-5: issue 5's "converged pair")
 TARGET_ERRORS = (1e-3, 1e-5, 1e-6)
 MATERIALS = ("bistable", "linear")
@@ -74,52 +75,6 @@ def _core(M, V, eta, p, material, rtol):
     solver below returns the same (None where it does not say)."""
     r = run_scene(M, V, material, eta_Ns_per_m=eta, rtol=rtol, params=p)
     return r.ke_mid_max_J, r.wall_s, r.stats["n_accepted"], r.stats["nfev"]
-
-
-#: The child process that runs another checkout's core: one JSON request per line in, one
-#: JSON answer per line out (the same numbers as _core, timed in the child).
-_BASELINE_SERVER = """
-import json, sys
-from bistable_absorber import UNDAMPED
-from bistable_absorber.scene import run_scene
-for line in sys.stdin:
-    q = json.loads(line)
-    p = UNDAMPED.with_(eta_Ns_per_m=q["eta"])
-    r = run_scene(q["M"], q["V"], q["material"], eta_Ns_per_m=q["eta"], rtol=q["rtol"], params=p)
-    print(json.dumps([r.ke_mid_max_J, r.wall_s, r.stats["n_accepted"], r.stats["nfev"]]),
-          flush=True)
-"""
-
-
-class BaselineCore:
-    """Another checkout's core (DIR/fmu_src), run in a child process kept for the session."""
-
-    def __init__(self, checkout):
-        import os
-        import subprocess
-        import sys
-        src = Path(checkout) / "fmu_src" / "bistable_absorber"
-        if not src.is_dir():
-            raise ValueError(f"--baseline {checkout!r} is invalid: no fmu_src/bistable_absorber "
-                             "there (give a checkout, e.g. `git worktree add DIR 50df1de`)")
-        env = dict(os.environ, PYTHONPATH=str(Path(checkout).resolve() / "fmu_src"))
-        self.label = f"core DOP853 (numba), baseline {Path(checkout).name}"
-        self._proc = subprocess.Popen([sys.executable, "-c", _BASELINE_SERVER], env=env,
-                                      cwd=str(checkout), stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, text=True)
-
-    def __call__(self, M, V, eta, p, material, rtol):
-        self._proc.stdin.write(json.dumps({"M": M, "V": V, "eta": eta, "material": material,
-                                           "rtol": rtol}) + "\n")
-        self._proc.stdin.flush()
-        line = self._proc.stdout.readline()
-        if not line:
-            raise RuntimeError("the baseline core's process ended")
-        return tuple(json.loads(line))
-
-    def close(self):
-        self._proc.stdin.close()
-        self._proc.wait(timeout=30)
 
 
 def _reference_rhs(M, V, eta, p, material, rtol, method):
@@ -163,14 +118,21 @@ def _compiled_rhs_dop853(M, V, eta, p, material, rtol):
 
 
 def _fmu_runner(path):
+    """The FMU's run at some communication steps. Its step and right-hand-side counts are the
+    core's at the same tolerance (the same integrator, whose steps do not depend on the
+    communication steps: dense output serves them), from one untimed core run."""
     from .fmu_backend import AbsorberFMU
     fmu = AbsorberFMU(path, instance_name="bench")
+    counts = {}
 
     def run(M, V, eta, p, material, rtol, steps):
         start = time.perf_counter()
-        res = fmu.run(M, V, material, eta=eta, rtol=rtol, step_size=p.T_s_s / steps,
-                      outputs=("KE_mid_max", "solver_steps"))
-        return res["KE_mid_max"], time.perf_counter() - start, int(res["solver_steps"]), None
+        res = fmu.run(M, V, material, eta=eta, rtol=rtol, step_size=p.T_s_s / steps)
+        wall = time.perf_counter() - start
+        key = (M, V, eta, material, rtol)
+        if key not in counts:
+            counts[key] = _core(M, V, eta, p, material, rtol)[2:]
+        return (res["KE_mid_max"], wall) + counts[key]
     return run
 
 
