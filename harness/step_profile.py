@@ -1,11 +1,14 @@
 """Where one DOP853 step of the core goes, part by part (``python -m harness bench --profile-step``).
 
 A run of the nominal impact (bistable, rtol 1e-12, the mid layer tracked, as in a sweep) is
-stopped a third of the way through; from that state each part of the step is called R times
-in a compiled loop and timed (best of a few repeats), so each row is the cost of that part
-alone with its data in L1. The whole step is timed the same way (``advance`` over the rest of
-the run, per accepted step, rejections and contact cuts included) and must be close to the
-sum of its parts. The parts are the integrator's own functions (dop853.py), not copies.
+stopped a third of the way through; from that state each part of the step is called CALLS
+times in a compiled loop and timed (best of REPEATS loops), so each row is the cost of that
+part alone with its data in L1; the stage sums are the stages' time less that of their
+right-hand sides. The whole step is ``advance`` over the rest of the run, per accepted step
+(rejections, contact cuts and dense output included); the parts done once per trial step
+count 1 + rejections/accepted times in it, and their sum must come close to it. The parts are
+the integrator's own functions (dop853*.py), not copies. The flops and the machine's flop
+rate: harness/flops.py.
 """
 from __future__ import annotations
 

@@ -6,12 +6,12 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
+from bistable_absorber import UNDAMPED
 from bistable_absorber import dop853 as dp
 from bistable_absorber import dop853_codegen as codegen
 from bistable_absorber import dop853_stages as st
 from bistable_absorber.equations import rhs
 from bistable_absorber.simulation import ChainSimulation
-from bistable_absorber import UNDAMPED
 
 # to the bit without fastmath; a few ulps of the largest term with it
 EXACT = not codegen.FAST
@@ -70,7 +70,7 @@ def test_compensated_update_equals_the_generic_twosum(data):
 
 
 def test_error_norm_equals_the_generic_estimate(data):
-    x, xc, K, h = data
+    x, _, K, h = data
     x_new = x + h * _generic_sum(dp.B, K)
     atol, rtol = np.full(x.size, 1e-9), 1e-7
     q5, q3 = np.empty_like(x), np.empty_like(x)

@@ -49,11 +49,11 @@ _jit_reduce = njit(cache=True, error_model="numpy", fastmath=FLAGS_REDUCE)
 '''
 
 
-#: Whether to compile the kernels with fastmath: "contract" (fused multiply-adds) in the stage
-#: sums and the update, "contract" + "reassoc" + "arcp" in the error norm. Measured
-#: (docs/benchmarks.md): ~5 % faster per step, results move at round-off, so that a cell's
-#: value moves by its own convergence error; off, the core reproduces the unrolled-loop-free
-#: core (commit 50df1de) to the bit.
+#: Whether to compile the kernels with fastmath (--fast): "contract" (fused multiply-adds) in
+#: the stage sums and the update, "contract" + "reassoc" + "arcp" in the error norm. Measured
+#: (docs/benchmarks.md): the kernels get faster, the whole step does not (the step sizes change
+#: at round-off), and converged cells move by up to 1.1e-8; off, the core reproduces the
+#: core before the unrolling (commit 50df1de) to the bit.
 FAST = False
 
 
