@@ -193,13 +193,13 @@ def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False,
               baseline=None) -> dict:
     """Measure all solvers at all conditions; write bench.json and the plots into out_dir.
     baseline: a checkout whose core is timed beside this one (BaselineCore)."""
+    base = BaselineCore(baseline) if baseline else None  # a bad checkout fails before the build
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if fmu_path is None:
         from .fmubuild import build
         fmu_path = build(out / "BistableAbsorber_sweep.fmu", outputs=())
     fmu_run = _fmu_runner(fmu_path)
-    base = BaselineCore(baseline) if baseline else None
     scipy_rtols = {k: v[:2] for k, v in SCIPY_RTOLS.items()} if quick else SCIPY_RTOLS
     results = {"machine": _machine(), "reference_rtol": REFERENCE_RTOL, "conditions": {},
                "baseline": str(baseline) if baseline else None}
@@ -335,7 +335,7 @@ def _cmd_bench(args) -> int:
         from .step_profile import profile_step
         profile_step()
         return 0
-    if args.recheck_sweeps:
+    if args.recheck_sweeps is not None:
         from .sweep_recheck import recheck
         recheck(args.recheck_sweeps)
         return 0

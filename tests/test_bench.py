@@ -122,3 +122,11 @@ def test_the_committed_sweeps_come_out_of_this_core_unchanged():
     res = recheck(1, log=None)  # the first cell of each sweep, at its recorded tolerance
     assert len(res["rows"]) == 2
     assert res["worst_converged_change"] <= 1e-9  # the bound (measured: 0, to the bit)
+
+
+def test_bench_command_line_refuses_bad_options_with_one_line(tmp_path, capsys):
+    from harness.cli import main
+    assert main(["bench", "--out", str(tmp_path / "o"), "--baseline", str(tmp_path)]) == 2
+    assert "--baseline" in capsys.readouterr().err and not (tmp_path / "o").exists()
+    assert main(["bench", "--recheck-sweeps", "0"]) == 2
+    assert "--recheck-sweeps 0 is invalid" in capsys.readouterr().err
