@@ -7,6 +7,17 @@ from .scenario import Scenario
 from .study import QUANTITIES, SCHEMES
 
 
+def _error_axes(ax, hs, target, top, title):
+    """An error-against-H panel's furniture: the target line, the line marking unstable runs,
+    labels and grid."""
+    ax.axhline(target, color="k", lw=0.8, ls="--")
+    ax.axhline(top, color="r", lw=0.5, ls=":")
+    ax.text(hs[0], top * 1.25, "x: unstable (diverged or energy created)", fontsize=8, color="r")
+    ax.set_xlabel("communication step H [s]")
+    ax.set_title(f"relative error of the {title}")
+    ax.grid(True, which="both", alpha=0.3)
+
+
 def plot_error_vs_step(study: dict, path: str | Path, target: float = 1e-3) -> Path:
     import matplotlib
     matplotlib.use("Agg")
@@ -29,14 +40,8 @@ def plot_error_vs_step(study: dict, path: str | Path, target: float = 1e-3) -> P
                 ax.loglog([r["H"] * shift[label] for r in bad], [top] * len(bad), "x", color=colours[label],
                           ms=9, mew=2)
         hs = sorted({r["H"] for r in study["rows"]})
-        ax.axhline(target, color="k", lw=0.8, ls="--")
+        _error_axes(ax, hs, target, top, titles[q])
         ax.text(hs[0], target * 1.25, f"{target:g}", fontsize=8)
-        ax.axhline(top, color="r", lw=0.5, ls=":")
-        ax.text(hs[0], top * 1.25, "x: unstable (diverged or energy created)", fontsize=8,
-                color="r")
-        ax.set_xlabel("communication step H [s]")
-        ax.set_title(f"relative error of the {titles[q]}")
-        ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("|co-simulation / monolithic - 1|")
     axes[0].set_ylim(1e-5, 60)
     axes[0].legend(fontsize=8, loc="lower right")
@@ -115,13 +120,7 @@ def plot_port_error_vs_step(study: dict, path: str | Path, target: float = 1e-3)
         for order, ls in ((1, ":"), (2, "-.")):
             ax.loglog(hs, [1e-3 * (h / 1e-4) ** order for h in hs], "k", ls=ls, lw=0.7,
                       label=f"slope {order}")
-        ax.axhline(target, color="k", lw=0.8, ls="--")
-        ax.axhline(top, color="r", lw=0.5, ls=":")
-        ax.text(hs[0], top * 1.25, "x: unstable (diverged or energy created)", fontsize=8,
-                color="r")
-        ax.set_xlabel("communication step H [s]")
-        ax.set_title(f"relative error of the {titles[q]}")
-        ax.grid(True, which="both", alpha=0.3)
+        _error_axes(ax, hs, target, top, titles[q])
     axes[0].set_ylabel("|co-simulation / monolithic - 1|")
     axes[0].set_ylim(1e-9, 60)
     axes[0].legend(fontsize=7, loc="lower right")
