@@ -81,20 +81,9 @@ class CoSimulation:
             refine_peak: bool = True, max_force_change: float | None = None,
             h_min: float | None = None, carriage_max_step: float = 0.0,
             record: bool = False, divergence_force: float = 1e6) -> dict:
-        if method not in METHODS:
-            raise ValueError(f"method = {method!r} is invalid: use one of {METHODS}")
-        if order not in ORDERS:
-            raise ValueError(f"order = {order!r} is invalid: use one of {ORDERS}")
-        if not (math.isfinite(H) and H > 0):
-            raise ValueError(f"communication step H = {H!r} is invalid: must be > 0 [s]")
-        if self.kinematic and method != "jacobi":
-            raise ValueError(f"method = {method!r} is invalid for the kinematic port: use jacobi "
-                             "(its outputs are the FMUs' states at the start of the step)")
+        self._check_run(sc, H, method, order)
         h_min = H / 1024 if h_min is None else float(h_min)
         a, c = self.absorber, self.carriage
-        n = int(a.get_integers("N")[0])
-        if n != sc.n_layers:
-            raise ValueError(f"the absorber FMU has N = {n} layers, the scenario {sc.n_layers}")
         t_wall = time.perf_counter()
         t_stop = sc.t_stop
         a.start(0.0, t_stop, tolerance=sc.rtol, reals=self.port.absorber_start(sc),
@@ -165,32 +154,67 @@ class CoSimulation:
             if not math.isfinite(force) or abs(force) > divergence_force:
                 diverged = t
             if rec is not None:
-                ys, vs = a.get("y_impactor", "v_impactor")
-                yc, vc = c.get("y_carriage", "v_carriage")
-                f_out = force - sc.M * sc.g if self.kinematic else force  # total on the striker
-                for key, val in zip(rec, (t, ys, vs, yc, vc, f_out)):
-                    rec[key].append(val)
-            # candidate peaks of the sampled contact force, refined by replay
-            while checked + 1 < len(samples_f):
-                j = checked
-                checked += 1
-                fj = samples_f[j]
-                if fj > 0 and samples_f[j - 1] < fj >= samples_f[j + 1]:
-                    best = max((p[1] for p in peaks), default=0.0)
-                    if refine_peak and fj >= 0.5 * best:
-                        peaks.append(self._refine(samples_t[j - 1], samples_t[j + 1], history,
-                                                  sample_dt, stats))
-                    else:
-                        peaks.append((samples_t[j], fj))
+                self._record(rec, sc, t, force)
+            checked = self._scan_peaks(samples_t, samples_f, checked, peaks, history,
+                                       refine_peak, sample_dt, stats)
             while len(history) > 3:
                 a.free_state(history.pop(0).state)
+        for m in history:
+            a.free_state(m.state)
+        return self._result(H, method, order, samples_t, samples_f, peaks, diverged, t, stats,
+                            t_wall, rec)
+
+    def _check_run(self, sc: Scenario, H: float, method: str, order: str) -> None:
+        """Refuse a run's bad arguments, naming the value and what is valid."""
+        if method not in METHODS:
+            raise ValueError(f"method = {method!r} is invalid: use one of {METHODS}")
+        if order not in ORDERS:
+            raise ValueError(f"order = {order!r} is invalid: use one of {ORDERS}")
+        if not (math.isfinite(H) and H > 0):
+            raise ValueError(f"communication step H = {H!r} is invalid: must be > 0 [s]")
+        if self.kinematic and method != "jacobi":
+            raise ValueError(f"method = {method!r} is invalid for the kinematic port: use jacobi "
+                             "(its outputs are the FMUs' states at the start of the step)")
+        n = int(self.absorber.get_integers("N")[0])
+        if n != sc.n_layers:
+            raise ValueError(f"the absorber FMU has N = {n} layers, the scenario {sc.n_layers}")
+
+    def _record(self, rec: dict, sc: Scenario, t: float, force: float) -> None:
+        """Append the motion of striker and carriage and the force on the striker at t."""
+        ys, vs = self.absorber.get("y_impactor", "v_impactor")
+        yc, vc = self.carriage.get("y_carriage", "v_carriage")
+        f_out = force - sc.M * sc.g if self.kinematic else force  # total on the striker
+        for key, val in zip(rec, (t, ys, vs, yc, vc, f_out)):
+            rec[key].append(val)
+
+    def _scan_peaks(self, samples_t, samples_f, checked, peaks, history, refine_peak,
+                    sample_dt, stats) -> int:
+        """Candidate peaks of the sampled contact force among the samples from ``checked`` on
+        (one on each side known), refined by replay (_refine) when within half of the best so
+        far; returns the new ``checked``."""
+        while checked + 1 < len(samples_f):
+            j = checked
+            checked += 1
+            fj = samples_f[j]
+            if fj > 0 and samples_f[j - 1] < fj >= samples_f[j + 1]:
+                best = max((p[1] for p in peaks), default=0.0)
+                if refine_peak and fj >= 0.5 * best:
+                    peaks.append(self._refine(samples_t[j - 1], samples_t[j + 1], history,
+                                              sample_dt, stats))
+                else:
+                    peaks.append((samples_t[j], fj))
+        return checked
+
+    def _result(self, H, method, order, samples_t, samples_f, peaks, diverged, t, stats,
+                t_wall, rec) -> dict:
+        """The run's result: the peak contact force (refined, or the largest sample), the
+        absorber's KE_mid_max and energy error, the counters and, if recorded, the series."""
+        a = self.absorber
         ke_mid_max, t_ke, e_err = a.get("KE_mid_max", "t_KE_mid_max", "energy_error")
         fc_max = a.get("contact_force_max")[0] if "contact_force_max" in a.vr else math.nan
         j = int(np.argmax(samples_f))
         peaks.append((samples_t[j], samples_f[j]))
         t_peak, f_peak = max(peaks, key=lambda p: p[1])
-        for m in history:
-            a.free_state(m.state)
         out = {"H": H, "method": method, "order": order if method == "gauss-seidel" else None,
                "port": self.port.name, "master": "project",
                "peak_contact_force": f_peak, "t_peak_contact_force": t_peak,
