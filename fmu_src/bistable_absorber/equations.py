@@ -184,13 +184,10 @@ def rhs_into(x, p, n, out, row):
         t_upper[i] = tension(y_hi[i] - y_lo[i], c1, c2, c3) + eta * (v_hi[i] - v_lo[i])
     t_first = tension(x[0], c1, c2, c3) + eta * x[nv]  # spring 1 joins the wall and layer 1
     t_last = acc[n - 1]
-    acc_first = (acc[1] - t_first) * inv_m if n > 1 else 0.0
+    acc_first = (acc[1] - t_first) * inv_m  # N >= 2 (ChainParameters)
     for i in range(1, n - 1):
         acc[i] = (acc[i + 1] - acc[i]) * inv_m
-    if n > 1:
-        acc[0] = acc_first
-    else:
-        t_last = t_first
+    acc[0] = acc_first
     dissipation = 0.0
     if eta != 0.0:
         du = x[nv]
