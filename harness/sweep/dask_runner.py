@@ -32,6 +32,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import hashlib
+import logging
 import os
 import signal
 import sys
@@ -284,8 +285,17 @@ class DaskExecutor:
 
     def _stop(self, futures: list) -> None:
         """Cancel the futures; kill the worker processes of a LocalCluster started here (a
-        worker inside a compiled call would finish its cell first) and close it."""
+        worker inside a compiled call would finish its cell first) and close it.
+
+        The scheduler's own connections to the killed workers then fail in its event loop,
+        and distributed logs each such failure with a traceback (seen in CI: a
+        CommClosedError from distributed.batched after Ctrl-C); the sweep is being stopped on
+        purpose, so distributed's loggers are switched off from here on (this process is
+        about to report the interruption and exit)."""
         if self.cluster is not None:
+            for name, logger in list(logging.root.manager.loggerDict.items()):
+                if name.split(".")[0] == "distributed" and isinstance(logger, logging.Logger):
+                    logger.disabled = True
             for nanny in list(getattr(self.cluster, "workers", {}).values()):
                 try:
                     nanny.close_gracefully()  # no restart of the process killed next
