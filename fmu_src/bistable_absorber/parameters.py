@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -109,7 +110,11 @@ class ChainParameters:
         return _eq.contact_force(float(d), _eq.parameter_vector(self, 0.0, "bistable"))
 
     # -- derived quantities (MODEL.md) ---------------------------------------------
-    @property
+    # u0 and u2 are roots of polynomials (np.roots: an eigenvalue problem, ~0.1 ms); derived
+    # quantities ask for them again and again (an FMU run did five times), so each is computed
+    # once per instance (cached_property writes the instance's __dict__, which a frozen
+    # dataclass allows; replace() builds a new instance without it).
+    @cached_property
     def u0_m(self) -> float:
         """Stretch where the stiffness K = dF_L/du vanishes first (onset of negative stiffness) [m]."""
         if self.eps_variant == "paper":
@@ -117,7 +122,7 @@ class ChainParameters:
         roots = np.roots([3 * self.b3_N_per_m3, 2 * self.b2_N_per_m2, self.b1_N_per_m])
         return float(max(r.real for r in roots if abs(r.imag) < 1e-12 * abs(r)))
 
-    @property
+    @cached_property
     def u2_m(self) -> float:
         """Second stable point: the compressive zero of F_L beyond the snap [m]."""
         if self.eps_variant == "paper":
