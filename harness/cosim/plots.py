@@ -7,6 +7,23 @@ from .scenario import Scenario
 from .study import QUANTITIES, SCHEMES
 
 
+#: the two compared quantities' names in the panels' titles
+_TITLES = {"peak_contact_force": "peak contact force", "ke_mid_max": "max KE at layer N/2"}
+
+
+def _error_curve(ax, rows, q, top, colour, fmt, label, unstable_shift=1.0, **style):
+    """One error-against-H curve of rows (one scheme, sorted by H): |rel_err_q| of the stable
+    runs, and an x at ``top`` for each unstable one (H scaled by unstable_shift so that several
+    schemes' markers stand side by side)."""
+    ok = [r for r in rows if not r["unstable"]]
+    ax.loglog([r["H"] for r in ok], [max(abs(r[f"rel_err_{q}"]), 1e-12) for r in ok],
+              fmt, color=colour, label=label, **style)
+    bad = [r for r in rows if r["unstable"]]
+    if bad:
+        ax.loglog([r["H"] * unstable_shift for r in bad], [top] * len(bad), "x", color=colour,
+                  ms=9, mew=2)
+
+
 def _error_axes(ax, hs, target, top, title):
     """An error-against-H panel's furniture: the target line, the line marking unstable runs,
     labels and grid."""
@@ -25,22 +42,15 @@ def plot_error_vs_step(study: dict, path: str | Path, target: float = 1e-3) -> P
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.3), sharey=True)
-    titles = {"peak_contact_force": "peak contact force", "ke_mid_max": "max KE at layer N/2"}
     colours = dict(zip((s[0] for s in SCHEMES), ("C0", "C1", "C2")))
     top = 10.0
     shift = dict(zip(colours, (0.9, 1.0, 1.1)))   # unstable markers side by side
     for ax, q in zip(axes, QUANTITIES):
         for label in colours:
             rows = sorted((r for r in study["rows"] if r["scheme"] == label), key=lambda r: r["H"])
-            ok = [r for r in rows if not r["unstable"]]
-            ax.loglog([r["H"] for r in ok], [max(abs(r[f"rel_err_{q}"]), 1e-12) for r in ok],
-                      "o-", color=colours[label], label=label, ms=4)
-            bad = [r for r in rows if r["unstable"]]
-            if bad:
-                ax.loglog([r["H"] * shift[label] for r in bad], [top] * len(bad), "x", color=colours[label],
-                          ms=9, mew=2)
+            _error_curve(ax, rows, q, top, colours[label], "o-", label, shift[label], ms=4)
         hs = sorted({r["H"] for r in study["rows"]})
-        _error_axes(ax, hs, target, top, titles[q])
+        _error_axes(ax, hs, target, top, _TITLES[q])
         ax.text(hs[0], target * 1.25, f"{target:g}", fontsize=8)
     axes[0].set_ylabel("|co-simulation / monolithic - 1|")
     axes[0].set_ylim(1e-5, 60)
@@ -98,7 +108,6 @@ def plot_port_error_vs_step(study: dict, path: str | Path, target: float = 1e-3)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.3), sharey=True)
-    titles = {"peak_contact_force": "peak contact force", "ke_mid_max": "max KE at layer N/2"}
     colour = {"force": "C3", "kinematic": "C0"}
     style = {"project": ("o-", 5), "libcosim": ("s--", 7)}
     combos = sorted({(r["port"], r["master"]) for r in study["rows"]})
@@ -107,20 +116,15 @@ def plot_port_error_vs_step(study: dict, path: str | Path, target: float = 1e-3)
         for port_name, master in combos:
             rows = sorted((r for r in study["rows"] if r["port"] == port_name
                            and r["master"] == master), key=lambda r: r["H"])
-            ok = [r for r in rows if not r["unstable"]]
             marker, ms = style[master]
-            ax.loglog([r["H"] for r in ok], [max(abs(r[f"rel_err_{q}"]), 1e-12) for r in ok],
-                      marker, color=colour[port_name], ms=ms, mfc="none" if master == "libcosim"
-                      else colour[port_name], label=f"{port_name} port, {master} master")
-            bad = [r for r in rows if r["unstable"]]
-            if bad:
-                ax.loglog([r["H"] for r in bad], [top] * len(bad), "x", color=colour[port_name],
-                          ms=9, mew=2)
+            _error_curve(ax, rows, q, top, colour[port_name], marker,
+                         f"{port_name} port, {master} master", ms=ms,
+                         mfc="none" if master == "libcosim" else colour[port_name])
         hs = sorted({r["H"] for r in study["rows"]})
         for order, ls in ((1, ":"), (2, "-.")):
             ax.loglog(hs, [1e-3 * (h / 1e-4) ** order for h in hs], "k", ls=ls, lw=0.7,
                       label=f"slope {order}")
-        _error_axes(ax, hs, target, top, titles[q])
+        _error_axes(ax, hs, target, top, _TITLES[q])
     axes[0].set_ylabel("|co-simulation / monolithic - 1|")
     axes[0].set_ylim(1e-9, 60)
     axes[0].legend(fontsize=7, loc="lower right")
