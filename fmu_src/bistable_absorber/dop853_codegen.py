@@ -3,9 +3,10 @@
     python fmu_src/bistable_absorber/dop853_codegen.py     # rewrites dop853_stages.py beside it
 
 (run as a file: it reads dop853_coefficients.py without importing the package, which imports
-the file it writes). Then delete numba's cache of the package (__pycache__/*.nbi, *.nbc):
-numba does not notice that a function compiled into a cached caller (dop853.advance) changed
-in another file, and would go on running the old kernels.
+the file it writes). numba alone would not notice that a function compiled into a cached
+caller (dop853.advance) changed in another file and would go on running the old kernels; the
+package clears its numba cache when any of its sources changed (numba_cache.py) at its next
+import.
 
 A generic stage sum (for each stage k: acc += A[s, k] K[k]) sweeps an accumulator array once
 per nonzero coefficient and loads each coefficient from memory; written out, one fused pass
