@@ -225,9 +225,7 @@ class ChainSimulation:
 
         Steps taken beyond the current time with the old force are not undone: use
         ``clip_steps=True`` so that every advance_to() ends exactly at its target."""
-        force_N = float(force_N)
-        if not math.isfinite(force_N):
-            raise ValueError(f"external force F_ext = {force_N!r} is invalid: must be a finite number")
+        force_N = _valid.validate_finite("external force F_ext", force_N)
         if force_N != self._p[P_FEXT]:
             self._p[P_FEXT] = force_N
             rhs(self.x, self._p, self.n, self.f)  # the derivative at t changes with the force
