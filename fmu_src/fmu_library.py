@@ -28,17 +28,24 @@ def library_path(resources, model_identifier):
     return str(Path(resources).parent / "binaries" / "linux64" / f"{model_identifier}.so")
 
 
+#: the libraries found loaded, by path (a library once loaded stays: see guard_process_exit)
+_loaded = {}
+
+
 def own_library(resources, model_identifier):
     """This FMU's library (from this extraction) if it is loaded in this process, else None:
-    None also where the slave class is used from Python directly or at build time."""
+    None also where the slave class is used from Python directly or at build time. Looked
+    up once per extraction (fmi2Reset makes a new instance: a sweep asks at every run)."""
     if not sys.platform.startswith("linux") or not resources:
         return None
-    import ctypes
-    try:
-        return ctypes.CDLL(library_path(resources, model_identifier),
-                           mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
-    except OSError:
-        return None
+    path = library_path(resources, model_identifier)
+    if path not in _loaded:
+        import ctypes
+        try:
+            _loaded[path] = ctypes.CDLL(path, mode=os.RTLD_NOW | getattr(os, "RTLD_NOLOAD", 0))
+        except OSError:
+            return None  # not loaded (yet): asked again next time
+    return _loaded[path]
 
 
 def _c_host():

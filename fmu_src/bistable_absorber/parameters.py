@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -111,25 +111,34 @@ class ChainParameters:
 
     # -- derived quantities (MODEL.md) ---------------------------------------------
     # u0 and u2 are roots of polynomials (np.roots: an eigenvalue problem, ~0.1 ms); derived
-    # quantities ask for them again and again (an FMU run did five times), so each is computed
-    # once per instance (cached_property writes the instance's __dict__, which a frozen
-    # dataclass allows; replace() builds a new instance without it).
+    # quantities ask for them again and again, and an FMU builds new instances for every run
+    # (fmi2Reset makes a new slave), so each is computed once per instance (cached_property
+    # writes the instance's __dict__, which a frozen dataclass allows) from _real_roots, which
+    # computes the roots of given coefficients once per process.
     @cached_property
     def u0_m(self) -> float:
         """Stretch where the stiffness K = dF_L/du vanishes first (onset of negative stiffness) [m]."""
         if self.eps_variant == "paper":
             return PAPER_EPS0 * self.a_m
-        roots = np.roots([3 * self.b3_N_per_m3, 2 * self.b2_N_per_m2, self.b1_N_per_m])
-        return float(max(r.real for r in roots if abs(r.imag) < 1e-12 * abs(r)))
+        roots = _real_roots(3 * self.b3_N_per_m3, 2 * self.b2_N_per_m2, self.b1_N_per_m)
+        if not roots:
+            raise ValueError(self._not_bistable("its stiffness never vanishes"))
+        return max(roots)
 
     @cached_property
     def u2_m(self) -> float:
         """Second stable point: the compressive zero of F_L beyond the snap [m]."""
         if self.eps_variant == "paper":
             return PAPER_EPS2 * self.a_m
-        roots = np.roots([self.b3_N_per_m3, self.b2_N_per_m2, self.b1_N_per_m])
-        real = [r.real for r in roots if abs(r.imag) < 1e-12 * abs(r)]
-        return float(min(real))
+        roots = _real_roots(self.b3_N_per_m3, self.b2_N_per_m2, self.b1_N_per_m)
+        if not roots:
+            raise ValueError(self._not_bistable("it has no second zero"))
+        return min(roots)
+
+    def _not_bistable(self, why: str) -> str:
+        return (f"b1, b2, b3 = {self.b1_N_per_m!r}, {self.b2_N_per_m2!r}, {self.b3_N_per_m3!r} "
+                f"give a spring law F_L that is not bistable ({why}): it needs "
+                "b2^2 > 3 b1 b3 (a snap) and b2^2 > 4 b1 b3 (a second stable point)")
 
     @property
     def eps0(self) -> float:
@@ -183,6 +192,14 @@ class ChainParameters:
             "M0_kg": self.M0_kg, "tau_l_s": self.tau_l_s, "T_s_s": self.T_s_s,
             "eps_variant": self.eps_variant, "nominal_m_kg": self.nominal_m_kg,
         }
+
+
+@lru_cache(maxsize=64)
+def _real_roots(*coefficients: float) -> tuple:
+    """The real roots of the polynomial with these coefficients (highest power first), as
+    floats: np.roots, with roots whose imaginary part is below 1e-12 of their modulus taken
+    as real."""
+    return tuple(float(r.real) for r in np.roots(coefficients) if abs(r.imag) < 1e-12 * abs(r))
 
 
 def _check_finite(name: str, value) -> None:

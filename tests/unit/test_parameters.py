@@ -33,6 +33,23 @@ def test_u0_is_where_stiffness_vanishes_and_u2_where_force_vanishes():
     assert p.u2_m < p.u0_m < 0
 
 
+def test_roots_follow_the_spring_law_of_each_chain_not_a_cached_one():
+    """u0, u2 come from a per-process cache of polynomial roots (parameters._real_roots):
+    chains with other coefficients, built after the paper's, get their own roots."""
+    for b2 in (UNDAMPED.b2_N_per_m2, 1.02 * UNDAMPED.b2_N_per_m2, 1.1 * UNDAMPED.b2_N_per_m2):
+        p = UNDAMPED.with_(b2_N_per_m2=b2)
+        k = 3 * p.b3_N_per_m3 * p.u0_m ** 2 + 2 * p.b2_N_per_m2 * p.u0_m + p.b1_N_per_m
+        assert abs(k) < 1e-9 * p.b1_N_per_m
+        assert abs(p.spring_force(p.u2_m)) < 1e-9 * p.b1_N_per_m * abs(p.u2_m)
+    assert UNDAMPED.with_(b2_N_per_m2=1.02 * UNDAMPED.b2_N_per_m2).u2_m != UNDAMPED.u2_m
+
+
+def test_a_spring_law_that_is_not_bistable_is_named():
+    p = UNDAMPED.with_(b2_N_per_m2=0.5 * UNDAMPED.b2_N_per_m2)
+    with pytest.raises(ValueError, match=r"b1, b2, b3 = 22570.0, 5935000.0, .*not bistable"):
+        p.u0_m
+
+
 def test_times_and_speeds():
     p = UNDAMPED
     assert rel(p.c0_m_per_s, 0.010 * math.sqrt(2.257e4 / 0.011)) < 1e-15

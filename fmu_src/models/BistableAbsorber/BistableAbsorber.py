@@ -75,8 +75,18 @@ CP, OUT, FIXED = _base.CP, _base.OUT, _base.FIXED
 MATERIAL_CODES = {0: "bistable", 1: "linear"}
 
 
+_SCENES = {}
+
+
 def _load_scene(resources):
-    """The build-time scene (scene.json in the resources): N and which outputs exist."""
+    """The build-time scene (scene.json in the resources): N and which outputs exist (read
+    once per extraction: fmi2Reset makes a new instance, and a sweep resets every run)."""
+    if resources not in _SCENES:
+        _SCENES[resources] = _read_scene(resources)
+    return dict(_SCENES[resources])
+
+
+def _read_scene(resources):
     scene = {"n_layers": 100, "ke_per_layer": True, "strain_per_layer": False,
              "ke_max_per_layer": False, "force_input": False, "drive_input": False}
     if resources:
@@ -84,6 +94,16 @@ def _load_scene(resources):
         if path.exists():
             scene.update(json.loads(path.read_text()))
     return scene
+
+
+_DEFAULTS = {}
+
+
+def _defaults(n):
+    """The paper's chain with n layers (its derived values computed once per process)."""
+    if n not in _DEFAULTS:
+        _DEFAULTS[n] = ChainParameters(n_layers=n)
+    return _DEFAULTS[n]
 
 
 class BistableAbsorber(_base.SlaveBase):
@@ -106,7 +126,7 @@ class BistableAbsorber(_base.SlaveBase):
         super().__init__(**kwargs)
         self.scene = _load_scene(self.resources)
         n = self.n_layers = int(self.scene["n_layers"])
-        defaults = ChainParameters(n_layers=n)
+        defaults = _defaults(n)
         self._defaults = defaults
         self.default_experiment = DefaultExperiment(
             start_time=0.0, stop_time=defaults.T_s_s, step_size=defaults.T_s_s / 1000,
