@@ -18,7 +18,8 @@ many it took).
 ``--baseline DIR`` also times another checkout's core (e.g. the core before a change:
 ``git worktree add /tmp/before 50df1de``) in a child process, in the same session, at the same
 tolerances: the before/after ratio side by side. ``--profile-step`` instead profiles one core
-step part by part (harness/step_profile.py) and measures the flop rate (harness/flops.py).
+step part by part (harness/step_profile.py) and measures the flop rate (harness/flops.py);
+``--profile-fmu`` times each FMI call of a run against the core's run (harness/fmu_profile.py).
 """
 from __future__ import annotations
 
@@ -335,6 +336,10 @@ def _cmd_bench(args) -> int:
         from .step_profile import profile_step
         profile_step()
         return 0
+    if args.profile_fmu:
+        from .fmu_profile import profile_fmu
+        profile_fmu(args.out, baseline=args.baseline)
+        return 0
     if args.recheck_sweeps is not None:
         from .sweep_recheck import recheck
         recheck(args.recheck_sweeps)
@@ -361,4 +366,7 @@ def register(sub) -> None:
                         "(harness/sweep_recheck.py)")
     p.add_argument("--profile-step", action="store_true",
                    help="only profile one core step part by part (harness/step_profile.py)")
+    p.add_argument("--profile-fmu", action="store_true",
+                   help="only time each FMI call of a run against the core's run: the FMU's "
+                        "fixed cost per run (harness/fmu_profile.py)")
     p.set_defaults(func=_cmd_bench)

@@ -2,6 +2,8 @@
 are a benchmark: ``python -m harness bench``, not part of the test run)."""
 import math
 
+import pytest
+
 from harness.bench import speed_ratios, time_at_error
 
 
@@ -130,3 +132,28 @@ def test_bench_command_line_refuses_bad_options_with_one_line(tmp_path, capsys):
     assert "--baseline" in capsys.readouterr().err and not (tmp_path / "o").exists()
     assert main(["bench", "--recheck-sweeps", "0"]) == 2
     assert "--recheck-sweeps 0 is invalid" in capsys.readouterr().err
+
+
+def test_profile_fmu_times_each_call_of_a_run_beside_the_core(monkeypatch, tmp_path, sweep_fmu,
+                                                              default_fmu):
+    from harness import fmu_profile
+    monkeypatch.setattr(fmu_profile, "REPEATS", 3)
+    monkeypatch.setattr(fmu_profile, "WARMUP", 1)
+    monkeypatch.setattr(fmu_profile, "_builds",
+                        lambda out, baseline: {"sweep FMU": sweep_fmu, "default FMU": default_fmu})
+    res = fmu_profile.profile_fmu(tmp_path, log=None)
+    assert set(res["fmus"]) == {"sweep FMU", "default FMU"}
+    for r in res["fmus"].values():
+        assert set(r["calls_s"]) == set(fmu_profile.CALLS)
+        assert all(s > 0 for s in r["calls_s"].values())
+        # the integration happens in fmi2DoStep: about the core's run, not a fraction of it
+        assert r["calls_s"]["fmi2DoStep (the integration)"] > 0.5 * res["core_run_s"]
+        assert r["total_s"] >= max(r["calls_s"].values())
+    table = fmu_profile.format_profile(res)
+    assert "| **the FMU's fixed cost per run** |" in table and "default FMU" in table
+
+
+def test_profile_fmu_refuses_a_baseline_that_is_no_checkout(tmp_path):
+    from harness import fmu_profile
+    with pytest.raises(ValueError, match="--baseline .* no build_fmu.py"):
+        fmu_profile._builds(tmp_path, tmp_path)
