@@ -60,8 +60,6 @@ COMPILED_RTOLS = [1e-6, 1e-8, 1e-10, 1e-12, 1e-13]
 REFERENCE_RTOL = 1e-14
 #: runs shorter than REPEAT_BELOW_S are timed REPEATS times and the best time kept (_retime)
 REPEATS, REPEAT_BELOW_S = 9, 0.2
-#: ... in rounds of BACK_TO_BACK runs (_retime)
-BACK_TO_BACK = 4
 #: KE-ratio errors at which times are compared (1e-5: issue 5's "converged pair")
 TARGET_ERRORS = (1e-3, 1e-5, 1e-6)
 MATERIALS = ("bistable", "linear")
@@ -194,18 +192,17 @@ def _per_pair(row) -> None:
 
 def _retime(measured) -> None:
     """Time every short run (< REPEAT_BELOW_S) REPEATS - 1 more times and keep its best, in
-    rounds over all the rows of a condition (``measured``: [(row, fn), ...]), BACK_TO_BACK
-    runs per round, so that each run's repetitions are spread over the condition's whole
-    measurement: a slow spell of a shared machine (seen here: 1.5x for seconds) then spoils
-    a few repetitions of every solver, not all of one solver's. Back to back, because a run
-    right after another solver's is cold (the FMU's: 3.1 against 2.4 ms warm, the core's 1.9
-    against 1.75 ms), and a sweep runs its FMU back to back."""
-    for _ in range((REPEATS - 1) // BACK_TO_BACK):
+    rounds over all the rows of a condition (``measured``: [(row, fn), ...]), two runs back
+    to back per round (the first warms the caches up after the other solvers' runs), so that
+    each run's repetitions are spread over the condition's whole measurement: a slow spell of
+    a shared machine (seen here: 1.5x for seconds) then spoils a few repetitions of every
+    solver, not all of one solver's."""
+    for _ in range((REPEATS - 1) // 2):
         for row, fn in measured:
             for mat in MATERIALS:
                 wall = row[f"wall_{mat}"]
                 if math.isfinite(wall) and wall <= REPEAT_BELOW_S:
-                    row[f"wall_{mat}"] = min([wall] + [fn(mat)[1] for _ in range(BACK_TO_BACK)])
+                    row[f"wall_{mat}"] = min(wall, fn(mat)[1], fn(mat)[1])
     for row, _ in measured:
         _per_pair(row)
 

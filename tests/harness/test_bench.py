@@ -61,10 +61,8 @@ def test_measure_records_steps_and_right_hand_sides_per_pair():
     assert row["s_per_step"] is None and row["s_per_rhs"] is None
 
 
-def test_short_runs_are_retimed_in_rounds_over_all_rows_and_keep_their_best(monkeypatch):
-    from harness import bench
-    monkeypatch.setattr(bench, "REPEATS", 5)
-    monkeypatch.setattr(bench, "BACK_TO_BACK", 2)
+def test_short_runs_are_retimed_in_rounds_over_all_rows_and_keep_their_best():
+    from harness.bench import REPEATS, _measure, _retime
     order = []
 
     def runner(name, walls):
@@ -75,18 +73,18 @@ def test_short_runs_are_retimed_in_rounds_over_all_rows_and_keep_their_best(monk
             return 1.0, next(it), 10, 100
         return fn
     ref = {"bistable": 1.0, "linear": 1.0}
-    # a: short runs, best in the first round; b: short, steady; c: too long to repeat
-    a = runner("a", [0.05, 0.05] + [0.04, 0.03, 0.04, 0.03] + [0.5] * 4)
-    b = runner("b", [0.01] * 10)
+    # a: short runs that get faster, then slow repetitions; b: short, steady; c: too long
+    a = runner("a", [0.05, 0.05] + [0.04, 0.03, 0.04, 0.03] + [0.5] * (2 * REPEATS - 6))
+    b = runner("b", [0.01, 0.01] * REPEATS)
     c = runner("c", [0.3, 0.3])
-    rows = [(bench._measure(k, 1e-8, fn, ref, 1.0, log=lambda s: None), fn)
+    rows = [(_measure(k, 1e-8, fn, ref, 1.0, log=lambda s: None), fn)
             for k, fn in (("a", a), ("b", b), ("c", c))]
-    bench._retime(rows)
+    _retime(rows)
     assert [r["wall_pair"] for r, _ in rows] == [0.06, 0.02, 0.6]
     assert math.isclose(rows[0][0]["s_per_step"], 0.06 / 20)
-    assert order.count("a") == order.count("b") == 10 and order.count("c") == 2
-    # two rounds, two runs back to back per material: a's repetitions alternate with b's
-    assert order[6:] == ["a"] * 4 + ["b"] * 4 + ["a"] * 4 + ["b"] * 4
+    assert order.count("a") == order.count("b") == 2 * REPEATS and order.count("c") == 2
+    # rounds, two runs back to back per material: a's repetitions alternate with b's
+    assert order[6:14] == ["a"] * 4 + ["b"] * 4 and order[14] == "a"
 
 
 def test_per_step_table_takes_the_median_and_marks_missing_counts():
