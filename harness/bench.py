@@ -192,17 +192,16 @@ def _per_pair(row) -> None:
 
 def _retime(measured) -> None:
     """Time every short run (< REPEAT_BELOW_S) REPEATS - 1 more times and keep its best, in
-    rounds over all the rows of a condition (``measured``: [(row, fn), ...]), two runs back
-    to back per round (the first warms the caches up after the other solvers' runs), so that
-    each run's repetitions are spread over the condition's whole measurement: a slow spell of
-    a shared machine (seen here: 1.5x for seconds) then spoils a few repetitions of every
+    rounds over all the rows of a condition (``measured``: [(row, fn), ...]), so that each
+    run's repetitions are spread over the condition's whole measurement: a slow spell of a
+    shared machine (seen here: 1.5x for seconds) then spoils a few repetitions of every
     solver, not all of one solver's."""
-    for _ in range((REPEATS - 1) // 2):
+    for _ in range(REPEATS - 1):
         for row, fn in measured:
             for mat in MATERIALS:
                 wall = row[f"wall_{mat}"]
                 if math.isfinite(wall) and wall <= REPEAT_BELOW_S:
-                    row[f"wall_{mat}"] = min(wall, fn(mat)[1], fn(mat)[1])
+                    row[f"wall_{mat}"] = min(wall, fn(mat)[1])
     for row, _ in measured:
         _per_pair(row)
 

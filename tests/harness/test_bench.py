@@ -74,7 +74,7 @@ def test_short_runs_are_retimed_in_rounds_over_all_rows_and_keep_their_best():
         return fn
     ref = {"bistable": 1.0, "linear": 1.0}
     # a: short runs that get faster, then slow repetitions; b: short, steady; c: too long
-    a = runner("a", [0.05, 0.05] + [0.04, 0.03, 0.04, 0.03] + [0.5] * (2 * REPEATS - 6))
+    a = runner("a", [0.05, 0.05, 0.04, 0.04] + [0.03, 0.03] + [0.5, 0.5] * (REPEATS - 3))
     b = runner("b", [0.01, 0.01] * REPEATS)
     c = runner("c", [0.3, 0.3])
     rows = [(_measure(k, 1e-8, fn, ref, 1.0, log=lambda s: None), fn)
@@ -83,8 +83,7 @@ def test_short_runs_are_retimed_in_rounds_over_all_rows_and_keep_their_best():
     assert [r["wall_pair"] for r, _ in rows] == [0.06, 0.02, 0.6]
     assert math.isclose(rows[0][0]["s_per_step"], 0.06 / 20)
     assert order.count("a") == order.count("b") == 2 * REPEATS and order.count("c") == 2
-    # rounds, two runs back to back per material: a's repetitions alternate with b's
-    assert order[6:14] == ["a"] * 4 + ["b"] * 4 and order[14] == "a"
+    assert order[6:10] == ["a", "a", "b", "b"]  # rounds: a's repetitions alternate with b's
 
 
 def test_per_step_table_takes_the_median_and_marks_missing_counts():
