@@ -58,7 +58,7 @@ SCIPY_RTOLS = {"RK45": [1e-4, 1e-6, 1e-8], "DOP853": [1e-6, 1e-8, 1e-10, 1e-12],
                "Radau": [1e-4, 1e-6, 1e-8], "LSODA": [1e-4, 1e-6, 1e-8, 1e-10]}
 COMPILED_RTOLS = [1e-6, 1e-8, 1e-10, 1e-12, 1e-13]
 REFERENCE_RTOL = 1e-14
-#: runs shorter than REPEAT_BELOW_S are timed REPEATS times and the best time kept (_retime)
+#: runs shorter than REPEAT_BELOW_S are timed REPEATS times and the best time kept
 REPEATS, REPEAT_BELOW_S = 9, 0.2
 #: KE-ratio errors at which times are compared (1e-5: issue 5's "converged pair")
 TARGET_ERRORS = (1e-3, 1e-5, 1e-6)
@@ -161,11 +161,15 @@ def _sum_or_none(a, b):
 
 def _measure(label, rtol, fn, ref, ratio_ref, log) -> dict:
     """One row: both materials at one tolerance, errors against the reference, wall times
-    (one run each; _retime repeats the short ones), steps and right-hand sides."""
+    (short runs: best of REPEATS, for the timer's noise), steps and right-hand sides."""
     vals, walls, steps, nfev = {}, {}, {}, {}
     for mat in MATERIALS:
         try:
             vals[mat], walls[mat], steps[mat], nfev[mat] = fn(mat)
+            for _ in range(REPEATS - 1):
+                if walls[mat] > REPEAT_BELOW_S:
+                    break
+                walls[mat] = min(walls[mat], fn(mat)[1])
         except Exception as exc:  # a failed solver run is recorded, the rest go on
             vals[mat], walls[mat], steps[mat], nfev[mat] = float("nan"), float("nan"), None, None
             log(f"  {label} rtol {rtol:g} {mat}: failed: {exc}")
@@ -175,35 +179,15 @@ def _measure(label, rtol, fn, ref, ratio_ref, log) -> dict:
            "err_linear": abs(vals["linear"] - ref["linear"]) / ref["linear"],
            "err_ratio": abs(ratio - ratio_ref) / ratio_ref,
            "wall_bistable": walls["bistable"], "wall_linear": walls["linear"],
+           "wall_pair": walls["bistable"] + walls["linear"],
            "steps_pair": _sum_or_none(steps["bistable"], steps["linear"]),
            "nfev_pair": _sum_or_none(nfev["bistable"], nfev["linear"])}
-    _per_pair(row)
+    row["s_per_step"] = row["wall_pair"] / row["steps_pair"] if row["steps_pair"] else None
+    row["s_per_rhs"] = row["wall_pair"] / row["nfev_pair"] if row["nfev_pair"] else None
     log(f"  {label:38s} rtol {rtol:7.0e}: ratio err {row['err_ratio']:.1e}, "
         f"pair {row['wall_pair'] * 1e3:9.1f} ms"
         + (f", {row['s_per_step'] * 1e6:.2f} us/step" if row["s_per_step"] else ""))
     return row
-
-
-def _per_pair(row) -> None:
-    row["wall_pair"] = row["wall_bistable"] + row["wall_linear"]
-    row["s_per_step"] = row["wall_pair"] / row["steps_pair"] if row["steps_pair"] else None
-    row["s_per_rhs"] = row["wall_pair"] / row["nfev_pair"] if row["nfev_pair"] else None
-
-
-def _retime(measured) -> None:
-    """Time every short run (< REPEAT_BELOW_S) REPEATS - 1 more times and keep its best, in
-    rounds over all the rows of a condition (``measured``: [(row, fn), ...]), so that each
-    run's repetitions are spread over the condition's whole measurement: a slow spell of a
-    shared machine (seen here: 1.5x for seconds) then spoils a few repetitions of every
-    solver, not all of one solver's."""
-    for _ in range(REPEATS - 1):
-        for row, fn in measured:
-            for mat in MATERIALS:
-                wall = row[f"wall_{mat}"]
-                if math.isfinite(wall) and wall <= REPEAT_BELOW_S:
-                    row[f"wall_{mat}"] = min(wall, fn(mat)[1])
-    for row, _ in measured:
-        _per_pair(row)
 
 
 def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False, log=print,
@@ -238,12 +222,9 @@ def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False,
                     "eta": eta, "reference": {"ke_mid_max": ref, "ke_ratio": ratio_ref,
                                               "uncertainty_ke": unc,
                                               "uncertainty_ratio": ratio_unc}, "solvers": {}}
-            measured = []
             for label, runs in _solvers(M, V, eta, p, fmu_run, scipy_rtols, base).items():
                 cond["solvers"][label] = [_measure(label, rtol, fn, ref, ratio_ref, log)
                                           for rtol, fn in runs]
-                measured += list(zip(cond["solvers"][label], (fn for _, fn in runs)))
-            _retime(measured)
             results["conditions"][name] = cond
     finally:
         if base is not None:

@@ -50,40 +50,12 @@ def test_measure_records_steps_and_right_hand_sides_per_pair():
     row = _measure("x", 1e-8, fn, {"bistable": 1.0, "linear": 3.0}, 3.0, log=lambda s: None)
     assert row["err_ratio"] == 0.0 and row["steps_pair"] == 200 and row["nfev_pair"] == 2400
     assert math.isclose(row["s_per_step"], 1.0 / 200) and math.isclose(row["s_per_rhs"], 1.0 / 2400)
-    assert calls["n"] == 2
-    from harness.bench import _retime
-    _retime([(row, fn)])
     assert calls["n"] == 2  # runs longer than REPEAT_BELOW_S are not repeated
 
     def no_counts(mat):
         return 1.0, 0.01, None, None
     row = _measure("y", 1e-8, no_counts, {"bistable": 1.0, "linear": 1.0}, 1.0, log=lambda s: None)
     assert row["s_per_step"] is None and row["s_per_rhs"] is None
-
-
-def test_short_runs_are_retimed_in_rounds_over_all_rows_and_keep_their_best():
-    from harness.bench import REPEATS, _measure, _retime
-    order = []
-
-    def runner(name, walls):
-        it = iter(walls)
-
-        def fn(mat):
-            order.append(name)
-            return 1.0, next(it), 10, 100
-        return fn
-    ref = {"bistable": 1.0, "linear": 1.0}
-    # a: short runs that get faster, then slow repetitions; b: short, steady; c: too long
-    a = runner("a", [0.05, 0.05, 0.04, 0.04] + [0.03, 0.03] + [0.5, 0.5] * (REPEATS - 3))
-    b = runner("b", [0.01, 0.01] * REPEATS)
-    c = runner("c", [0.3, 0.3])
-    rows = [(_measure(k, 1e-8, fn, ref, 1.0, log=lambda s: None), fn)
-            for k, fn in (("a", a), ("b", b), ("c", c))]
-    _retime(rows)
-    assert [r["wall_pair"] for r, _ in rows] == [0.06, 0.02, 0.6]
-    assert math.isclose(rows[0][0]["s_per_step"], 0.06 / 20)
-    assert order.count("a") == order.count("b") == 2 * REPEATS and order.count("c") == 2
-    assert order[6:10] == ["a", "a", "b", "b"]  # rounds: a's repetitions alternate with b's
 
 
 def test_per_step_table_takes_the_median_and_marks_missing_counts():
