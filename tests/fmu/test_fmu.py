@@ -372,3 +372,25 @@ def test_build_command_line_help_progress_and_errors(tmp_path, capsys):
                  "warming the numba cache", "done"):
         assert step in captured.err, (step, captured.err)
     assert validate_fmu(str(out)) == []
+
+
+def test_a_new_slave_reads_the_scene_of_its_extraction_again_when_the_file_changed(tmp_path):
+    """fmi2Reset makes a new slave; it takes scene.json from a per-process cache keyed by
+    the file's path, size and time, so that an importer unpacking another build into the
+    same folder is not served the old scene."""
+    import importlib.util
+    import json
+    from pathlib import Path
+    path = Path(__file__).parents[2] / "fmu_src" / "models" / "BistableAbsorber" / "BistableAbsorber.py"
+    spec = importlib.util.spec_from_file_location("absorber_slave_scene_test", path)
+    slave = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(slave)
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps({"n_layers": 10, "ke_per_layer": False}))
+    first = slave.BistableAbsorber(instance_name="a", resources=str(tmp_path))
+    again = slave.BistableAbsorber(instance_name="b", resources=str(tmp_path))
+    assert first.n_layers == again.n_layers == 10
+    assert "KE[1]" not in {v.name for v in again.vars.values()}
+    scene.write_text(json.dumps({"n_layers": 100, "ke_per_layer": True}))
+    other = slave.BistableAbsorber(instance_name="c", resources=str(tmp_path))
+    assert other.n_layers == 100 and "KE[100]" in {v.name for v in other.vars.values()}

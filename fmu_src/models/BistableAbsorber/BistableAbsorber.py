@@ -79,21 +79,23 @@ _SCENES = {}
 
 
 def _load_scene(resources):
-    """The build-time scene (scene.json in the resources): N and which outputs exist (read
-    once per extraction: fmi2Reset makes a new instance, and a sweep resets every run)."""
-    if resources not in _SCENES:
-        _SCENES[resources] = _read_scene(resources)
-    return dict(_SCENES[resources])
-
-
-def _read_scene(resources):
-    scene = {"n_layers": 100, "ke_per_layer": True, "strain_per_layer": False,
-             "ke_max_per_layer": False, "force_input": False, "drive_input": False}
-    if resources:
-        path = Path(resources) / "scene.json"
-        if path.exists():
+    """The build-time scene (scene.json in the resources): N and which outputs exist. Read
+    once per extraction and file version (fmi2Reset makes a new instance, and a sweep resets
+    every run; an importer that unpacks another build into the same folder changes the
+    file's size or time, and so the key)."""
+    path = Path(resources) / "scene.json" if resources else None
+    try:
+        st = path.stat() if path is not None else None
+        key = (resources, st.st_mtime_ns, st.st_size) if st is not None else (resources,)
+    except OSError:
+        path, key = None, (resources,)
+    if key not in _SCENES:
+        scene = {"n_layers": 100, "ke_per_layer": True, "strain_per_layer": False,
+                 "ke_max_per_layer": False, "force_input": False, "drive_input": False}
+        if path is not None:
             scene.update(json.loads(path.read_text()))
-    return scene
+        _SCENES[key] = scene
+    return dict(_SCENES[key])
 
 
 _DEFAULTS = {}
