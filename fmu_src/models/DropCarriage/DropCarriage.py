@@ -119,64 +119,73 @@ class DropCarriage(_base.SlaveBase):
         self.port = json.loads(path.read_text())["port"] if path and path.exists() else "force"
         if self.port == "kinematic":
             self.DIRECT_FEEDTHROUGH = {}  # every output is the carriage's own state
-            self._register_kinematic()
-            return
-        for name, unit, desc in (
-            ("Mc", "kg", "carriage mass"),
-            ("k_s", "N/m", "suspension spring stiffness (> 0)"),
-            ("c_s", "N.s/m", "suspension damping (>= 0)"),
-            ("g", "m/s2", "gravity, acting toward the wall (>= 0)"),
-            ("M_striker", "kg", "striker mass, only for the gravity term -M_striker g in F_striker"),
-            ("V", "m/s", "speed toward the wall at t = 0, shared by carriage and striker (>= 0)"),
-            ("max_step_size", "s", "longest communication step accepted; longer ones return "
-                                   "fmi2Discard (0 = no limit)"),
-        ):
-            self.add_parameter(name, unit, desc)
-        self.add_input("y_striker", "m", "striker (absorber impactor) displacement, positive away "
-                       "from the wall; held over each communication step")
-        self.add_input("v_striker", "m/s", "striker velocity (negative toward the wall); held over "
-                       "each communication step")
+        self._register()
+
+    # -- variables ------------------------------------------------------------------------
+    #: every parameter's unit and description (the kinematic port's V: its own text)
+    PARAMETER_TEXT = {
+        "Mc": ("kg", "carriage mass"),
+        "k_s": ("N/m", "suspension spring stiffness (> 0)"),
+        "c_s": ("N.s/m", "suspension damping (>= 0)"),
+        "g": ("m/s2", "gravity, acting toward the wall (>= 0)"),
+        "M_striker": ("kg", "striker mass, only for the gravity term -M_striker g in F_striker"),
+        "V": ("m/s", "speed toward the wall at t = 0, shared by carriage and striker (>= 0)"),
+        "max_step_size": ("s", "longest communication step accepted; longer ones return "
+                               "fmi2Discard (0 = no limit)"),
+    }
+    #: which parameters each port declares, in the modelDescription's order
+    PORT_PARAMETERS = {"force": PARAMS, "kinematic": ("Mc", "g", "V", "max_step_size")}
+    PORT_TEXT = {"kinematic": {"V": "speed toward the wall at t = 0 (>= 0)"}}
+
+    def _register(self):
+        """The variables of this build's port (module docstring): its parameters, its inputs
+        and outputs, the carriage's own motion among them."""
+        for name in self.PORT_PARAMETERS[self.port]:
+            unit, desc = self.PARAMETER_TEXT[name]
+            self.add_parameter(name, unit, self.PORT_TEXT.get(self.port, {}).get(name, desc))
+        inputs, outputs = (self._kinematic_port() if self.port == "kinematic"
+                           else self._force_port())
+        for name, unit, desc in inputs:
+            self.add_input(name, unit, desc)
+        for name, unit, desc, fn in outputs:
+            self.add_output(name, unit, desc, fn)
+
+    def _motion_outputs(self):
+        return (("y_carriage", "m", "carriage displacement from t = 0 (positive away from the "
+                                    "wall)", lambda: self._state()[0]),
+                ("v_carriage", "m/s", "carriage velocity (negative toward the wall)",
+                 lambda: self._state()[1]))
+
+    def _force_port(self):
+        inputs = (("y_striker", "m", "striker (absorber impactor) displacement, positive away "
+                                     "from the wall; held over each communication step"),
+                  ("v_striker", "m/s", "striker velocity (negative toward the wall); held over "
+                                       "each communication step"))
         outputs = (
             ("F_striker", "N", "total external force on the striker, F_suspension - M_striker g "
                                "(positive away from the wall): connect to the absorber's F_ext",
              lambda: self._force() - self.M_striker * self.g),
             ("F_suspension", "N", "force of the suspension on the striker, k_s s + c_s s' "
                                   "(positive away from the wall)", self._force),
-            ("y_carriage", "m", "carriage displacement from t = 0 (positive away from the wall)",
-             lambda: self._state()[0]),
-            ("v_carriage", "m/s", "carriage velocity (negative toward the wall)",
-             lambda: self._state()[1]),
+            *self._motion_outputs(),
             ("suspension_extension", "m", "s = y_carriage - y_striker (< 0: compressed)",
              lambda: self._state()[0] - self.y_striker),
             ("E_suspension", "J", "energy stored in the suspension spring, k_s s^2 / 2",
              lambda: 0.5 * self.k_s * (self._state()[0] - self.y_striker) ** 2),
         )
-        for name, unit, desc, fn in outputs:
-            self.add_output(name, unit, desc, fn)
+        return inputs, outputs
 
-    def _register_kinematic(self):
-        """The kinematic port's variables (module docstring)."""
-        for name, unit, desc in (
-            ("Mc", "kg", "carriage mass"),
-            ("g", "m/s2", "gravity, acting toward the wall (>= 0)"),
-            ("V", "m/s", "speed toward the wall at t = 0 (>= 0)"),
-            ("max_step_size", "s", "longest communication step accepted; longer ones return "
-                                   "fmi2Discard (0 = no limit)"),
-        ):
-            self.add_parameter(name, unit, desc)
-        self.add_input("F_drive", "N", "force the absorber's drive (spring and damper) exerts on "
-                       "its striker at the start of the step; the carriage feels -F_drive")
-        self.add_input("dF_drive", "N/s", "time derivative of F_drive at the start of the step "
-                       "(the force is extrapolated as F_drive + dF_drive tau)")
-        for name, unit, desc, fn in (
-            ("y_carriage", "m", "carriage displacement from t = 0 (positive away from the wall)",
-             lambda: self._state()[0]),
-            ("v_carriage", "m/s", "carriage velocity (negative toward the wall)",
-             lambda: self._state()[1]),
-            ("a_carriage", "m/s2", "carriage acceleration at the communication point, with the "
-                                   "force extrapolated to the step's end", self._acceleration),
-        ):
-            self.add_output(name, unit, desc, fn)
+    def _kinematic_port(self):
+        inputs = (("F_drive", "N", "force the absorber's drive (spring and damper) exerts on "
+                                   "its striker at the start of the step; the carriage feels "
+                                   "-F_drive"),
+                  ("dF_drive", "N/s", "time derivative of F_drive at the start of the step "
+                                      "(the force is extrapolated as F_drive + dF_drive tau)"))
+        outputs = (*self._motion_outputs(),
+                   ("a_carriage", "m/s2", "carriage acceleration at the communication point, "
+                                          "with the force extrapolated to the step's end",
+                    self._acceleration))
+        return inputs, outputs
 
     # -- values ---------------------------------------------------------------------------
     def check_value(self, name, value):
