@@ -35,15 +35,37 @@ def _error_axes(ax, hs, target, top, title):
     ax.grid(True, which="both", alpha=0.3)
 
 
-def plot_error_vs_step(study: dict, path: str | Path, target: float = 1e-3) -> Path:
+#: where the panels of an error figure mark the unstable runs
+_TOP = 10.0
+
+
+def _error_figure(path):
+    """(pyplot, figure, axes, path) of an error-against-H figure: one panel per quantity."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.3), sharey=True)
+    return plt, fig, axes, path
+
+
+def _finish_error_figure(plt, fig, axes, path, y_low, legend_size, title) -> Path:
+    """The shared y axis, the legend and the title; written to path."""
+    axes[0].set_ylabel("|co-simulation / monolithic - 1|")
+    axes[0].set_ylim(y_low, 60)
+    axes[0].legend(fontsize=legend_size, loc="lower right")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def plot_error_vs_step(study: dict, path: str | Path, target: float = 1e-3) -> Path:
+    plt, fig, axes, path = _error_figure(path)
     colours = dict(zip((s[0] for s in SCHEMES), ("C0", "C1", "C2")))
-    top = 10.0
+    top = _TOP
     shift = dict(zip(colours, (0.9, 1.0, 1.1)))   # unstable markers side by side
     for ax, q in zip(axes, QUANTITIES):
         for label in colours:
@@ -52,18 +74,13 @@ def plot_error_vs_step(study: dict, path: str | Path, target: float = 1e-3) -> P
         hs = sorted({r["H"] for r in study["rows"]})
         _error_axes(ax, hs, target, top, _TITLES[q])
         ax.text(hs[0], target * 1.25, f"{target:g}", fontsize=8)
-    axes[0].set_ylabel("|co-simulation / monolithic - 1|")
-    axes[0].set_ylim(1e-5, 60)
-    axes[0].legend(fontsize=8, loc="lower right")
     sc = study["scenario"]
-    fig.suptitle(f"absorber FMU + carriage FMU vs one monolithic ODE (SciPy DOP853, rtol "
-                 f"{study['reference']['rtol']:g}): M = {sc['M']:g} kg, Mc = {sc['Mc']:g} kg, "
-                 f"V = {sc['V']:.3g} m/s, k_s = {sc['k_s']:g} N/m, c_s = {sc['c_s']:g} N s/m, "
-                 f"N = {sc['n_layers']}, {sc['material']}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return path
+    return _finish_error_figure(
+        plt, fig, axes, path, 1e-5, 8,
+        f"absorber FMU + carriage FMU vs one monolithic ODE (SciPy DOP853, rtol "
+        f"{study['reference']['rtol']:g}): M = {sc['M']:g} kg, Mc = {sc['Mc']:g} kg, "
+        f"V = {sc['V']:.3g} m/s, k_s = {sc['k_s']:g} N/m, c_s = {sc['c_s']:g} N s/m, "
+        f"N = {sc['n_layers']}, {sc['material']}")
 
 
 def plot_histories(sc: Scenario, cosim_run: dict, ref: dict, path: str | Path) -> Path:
@@ -102,16 +119,11 @@ def plot_histories(sc: Scenario, cosim_run: dict, ref: dict, path: str | Path) -
 
 def plot_port_error_vs_step(study: dict, path: str | Path, target: float = 1e-3) -> Path:
     """Error against H per coupling port (colour) and master (line style): port_study."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.3), sharey=True)
+    plt, fig, axes, path = _error_figure(path)
     colour = {"force": "C3", "kinematic": "C0"}
     style = {"project": ("o-", 5), "libcosim": ("s--", 7)}
     combos = sorted({(r["port"], r["master"]) for r in study["rows"]})
-    top = 10.0
+    top = _TOP
     for ax, q in zip(axes, QUANTITIES):
         for port_name, master in combos:
             rows = sorted((r for r in study["rows"] if r["port"] == port_name
@@ -125,14 +137,9 @@ def plot_port_error_vs_step(study: dict, path: str | Path, target: float = 1e-3)
             ax.loglog(hs, [1e-3 * (h / 1e-4) ** order for h in hs], "k", ls=ls, lw=0.7,
                       label=f"slope {order}")
         _error_axes(ax, hs, target, top, _TITLES[q])
-    axes[0].set_ylabel("|co-simulation / monolithic - 1|")
-    axes[0].set_ylim(1e-9, 60)
-    axes[0].legend(fontsize=7, loc="lower right")
     sc = study["scenario"]
-    fig.suptitle(f"coupling ports in two fixed-step masters (Jacobi) vs one monolithic ODE: "
-                 f"M = {sc['M']:g} kg, Mc = {sc['Mc']:g} kg, k_s = {sc['k_s']:g} N/m, "
-                 f"c_s = {sc['c_s']:g} N s/m, N = {sc['n_layers']}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return path
+    return _finish_error_figure(
+        plt, fig, axes, path, 1e-9, 7,
+        f"coupling ports in two fixed-step masters (Jacobi) vs one monolithic ODE: "
+        f"M = {sc['M']:g} kg, Mc = {sc['Mc']:g} kg, k_s = {sc['k_s']:g} N/m, "
+        f"c_s = {sc['c_s']:g} N s/m, N = {sc['n_layers']}")
