@@ -26,6 +26,7 @@ the absorber's own state (no direct feedthrough). With either port steps end at 
 communication point and contact_force_max is the contact force's continuous-time maximum.
 README.md and docs/cosim.md have the details.
 """
+import functools
 import importlib
 import json
 import math
@@ -98,14 +99,10 @@ def _load_scene(resources):
     return dict(_SCENES[key])
 
 
-_DEFAULTS = {}
-
-
+@functools.lru_cache(maxsize=None)
 def _defaults(n):
     """The paper's chain with n layers (its derived values computed once per process)."""
-    if n not in _DEFAULTS:
-        _DEFAULTS[n] = ChainParameters(n_layers=n)
-    return _DEFAULTS[n]
+    return ChainParameters(n_layers=n)
 
 
 class BistableAbsorber(_base.SlaveBase):
