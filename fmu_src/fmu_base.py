@@ -249,6 +249,10 @@ class SlaveBase(Fmi2Slave):
     def parameter_changed(self, name):
         """Called after parameter ``name`` was set before initialisation."""
 
+    def check_set_together(self, names):
+        """After one fmi2Set* call set the variables ``names`` (each valid alone): ValueError
+        where their values together are not (the call is then undone: fmi2_checked)."""
+
     def set_parameter(self, name, value):
         """fmi2Set* of a parameter: checked before initialisation; after it, only the value in
         use is accepted (and changes nothing)."""
@@ -283,9 +287,12 @@ class SlaveBase(Fmi2Slave):
     # -- model description: what pythonfmu leaves out --------------------------------------------
     def to_xml(self, model_options=dict()):
         """pythonfmu's modelDescription plus units, UnitDefinitions, InitialUnknowns and the
-        outputs' dependencies (none, or DIRECT_FEEDTHROUGH's inputs): model_description.py."""
-        return model_description.complete(super().to_xml(model_options), self.units,
-                                          self.DIRECT_FEEDTHROUGH)
+        outputs' dependencies (none, or DIRECT_FEEDTHROUGH's inputs), and start values that
+        round-trip: model_description.py."""
+        root = super().to_xml(model_options)  # sets each variable's start from its getter
+        starts = {v.name: v.start for v in self.vars.values()
+                  if isinstance(v, Real) and v.start is not None}
+        return model_description.complete(root, self.units, self.DIRECT_FEEDTHROUGH, starts)
 
     # -- complete state (rollback by a master) ----------------------------------------------------
     def get_model_state(self):
@@ -302,7 +309,8 @@ class SlaveBase(Fmi2Slave):
         """Apply check_model_state's result (after the saved values are restored)."""
 
     def _get_fmu_state(self):
-        return {"params": {k: getattr(self, k) for k in self.SAVED_VALUES},
+        return {"model": type(self).__name__,
+                "params": {k: getattr(self, k) for k in self.SAVED_VALUES},
                 "setup": dict(self._setup), **self.get_model_state()}
 
     def _set_fmu_state(self, state):
@@ -312,7 +320,10 @@ class SlaveBase(Fmi2Slave):
         def bad(what):
             return ValueError(f"fmi2SetFMUstate: {what}; the instance is unchanged")
 
-        keys = {"params", "setup", "fmi2", *self.STATE_KEYS}
+        keys = {"model", "params", "setup", "fmi2", *self.STATE_KEYS}
+        if state.get("model") != type(self).__name__:
+            raise bad(f"a state of the model {state.get('model')!r}, not of "
+                      f"{type(self).__name__!r}")
         if set(state) != keys:
             raise bad(f"not a state of this FMU (missing {sorted(keys - set(state))}, unknown "
                       f"{sorted(set(state) - keys)})")
@@ -380,8 +391,11 @@ class SlaveBase(Fmi2Slave):
                     meta[key] = group if meta.pop(f"has_{key}") else None
             return meta
         except Exception as exc:
-            return {"invalid": f"fmi2DeSerializeFMUstate: not a serialized state of this FMU "
-                               f"({len(data)} bytes): {type(exc).__name__}: {exc}"}
+            why = (f"fmi2DeSerializeFMUstate: not a serialized state of this FMU "
+                   f"({len(data)} bytes): {type(exc).__name__}: {exc}")
+            for mark in getattr(cls, "_invalid_state_marks", {}).values():
+                mark(why)  # the status shim refuses it now (fmu_library.invalid_state_mark)
+            return {"invalid": why}
 
     # -- messages ---------------------------------------------------------------------------------
     def discard(self, message):

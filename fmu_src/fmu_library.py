@@ -7,7 +7,7 @@ tests/hosting/test_chost_absorber.py):
 
 * own_library: the library this instance was created through (None where the slave class
   is used from Python directly, or at build time: then nothing here does anything);
-* refused_input_flag: with the status shim (fmu_src/status_shim) a refused value gives
+* refusal_mark: with the status shim (fmu_src/status_shim) a refused value gives
   fmi2Error instead of pythonfmu's fmi2Fatal (pythonfmu_fixes.balanced_on_error sets it);
 * guard_process_exit / guard_c_host_exit: pythonfmu's library crashed Python and C hosts at
   exit.
@@ -158,27 +158,54 @@ def finalize_pythonfmu_libraries():
         finalize()
 
 
-def refused_input_flag(lib):
-    """The status shim's flag (fmu_src/status_shim) in the FMU's loaded library ``lib``, or
-    None where there is no library or it has no shim.
+def refusal_mark(lib):
+    """The status shim's ``fmi2_status_shim_refuse()`` (fmu_src/status_shim) in the FMU's loaded
+    library ``lib``, or None where there is no library or it has no shim.
 
-    Every refusal of a value (a ValueError naming it and the valid range) sets it just before
+    Every refusal of a value (a ValueError naming it and the valid range) calls it just before
     the exception leaves; the shim then returns fmi2Error for the call, and logs its message
-    as fmi2Error, where pythonfmu alone would say fmi2Fatal.  Other exceptions stay fatal."""
+    as fmi2Error, where pythonfmu alone would say fmi2Fatal.  Other exceptions stay fatal.
+    The mark is the calling thread's: the call runs in the host's thread, and another thread
+    calling another instance meanwhile never sees it."""
+    if lib is None:
+        return None
+    try:
+        mark = lib.fmi2_status_shim_refuse
+    except AttributeError:
+        return None  # built without the shim (no compiler): pythonfmu's statuses
+    mark.restype, mark.argtypes = None, []
+    return mark
+
+
+def invalid_state_mark(lib):
+    """The status shim's ``fmi2_status_shim_invalid_state(why)`` in the FMU's loaded library
+    ``lib``, or None (no library, no shim).  Bytes that are no state of this FMU are decoded on
+    the slave class, which must not raise (fmu_base.SlaveBase._fmu_state_from_bytes); it
+    calls this instead, and the shim's fmi2DeSerializeFMUstate returns fmi2Error with ``why``
+    logged.  The mark is the calling thread's, and each library clears its own before it
+    decodes: calling the marks of every library loaded is safe."""
     if lib is None:
         return None
     import ctypes
     try:
-        return ctypes.c_int.in_dll(lib, "fmi2_status_shim_refused")
-    except ValueError:
-        return None  # built without the shim (no compiler): pythonfmu's statuses
+        mark = lib.fmi2_status_shim_invalid_state
+    except AttributeError:
+        return None
+    mark.restype, mark.argtypes = None, [ctypes.c_char_p]
+    return lambda why: mark(str(why).encode("utf-8", "replace"))
 
 
 def install(slave, model_identifier):
     """In a slave's __init__: where it is hosted through its library, take the fixes."""
     lib = own_library(slave.resources, model_identifier)
     slave._hosted = lib is not None
-    slave._refused_flag = refused_input_flag(lib)
+    slave._mark_refused = refusal_mark(lib)
+    invalid = invalid_state_mark(lib)
+    if invalid is not None:  # on the class: decoding a state has no instance at hand
+        marks = type(slave).__dict__.get("_invalid_state_marks")
+        if marks is None:
+            marks = type(slave)._invalid_state_marks = {}
+        marks.setdefault(id(lib), invalid)
     if lib is None:
         return
     if _c_host():

@@ -1,5 +1,8 @@
 """What pythonfmu 0.7 leaves out of a slave's modelDescription.xml: the units of its Real
-variables and their UnitDefinitions, InitialUnknowns, and the outputs' dependencies.
+variables and their UnitDefinitions, InitialUnknowns, and the outputs' dependencies; and what
+it gets wrong: it writes Real start values with 16 significant digits (``f"{v:.16g}"``), which
+does not round-trip (M = 0.18778984820510486 became "0.1877898482051049"), so a master that
+sets the declared start values ran another impact.
 
 Shared by this project's FMUs (each bundles this file beside fmu_base.py, whose
 SlaveBase.to_xml calls ``complete``; SlaveBase.add_real refuses a unit UNITS lacks).
@@ -19,11 +22,14 @@ UNITS = {
 }
 
 
-def complete(root, units, direct_feedthrough):
+def complete(root, units, direct_feedthrough, real_starts=None):
     """Add to pythonfmu's modelDescription ``root`` (an Element, changed in place and
     returned) the units (``units``: variable name -> unit of UNITS), the UnitDefinitions they
     use, InitialUnknowns and the outputs' dependencies (none, or ``direct_feedthrough``:
-    output -> the inputs it reads directly)."""
+    output -> the inputs it reads directly); and write the Real start values
+    ``real_starts`` (variable name -> float) with ``repr``, the shortest text that reads back
+    as the same double."""
+    real_starts = real_starts or {}
     used = set(units.values())
     definitions = SubElement(root, "UnitDefinitions")
     for name, exps in UNITS.items():
@@ -40,6 +46,8 @@ def complete(root, units, direct_feedthrough):
         real = sv.find("Real")
         if real is not None and sv.get("name") in units:
             real.set("unit", units[sv.get("name")])
+        if real is not None and real.get("start") is not None and sv.get("name") in real_starts:
+            real.set("start", repr(float(real_starts[sv.get("name")])))
         causality, initial = sv.get("causality"), sv.get("initial")
         if causality == "calculatedParameter" or (
                 causality == "output" and initial in (None, "approx", "calculated")):

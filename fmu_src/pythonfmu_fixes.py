@@ -60,9 +60,9 @@ def balanced_on_error(method):
                 import ctypes
                 for obj in (self, type(self), self.log_queue):
                     ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
-            flag = getattr(self, "_refused_flag", None)
-            if flag is not None and isinstance(exc, ValueError):
-                flag.value = 1  # a refused value, not a broken instance: fmu_library.refused_input_flag
+            mark = getattr(self, "_mark_refused", None)
+            if mark is not None and isinstance(exc, ValueError):
+                mark()  # a refused value, not a broken instance: fmu_library.refusal_mark
             raise
     wrapper._balanced_on_error = True
     return wrapper
@@ -212,16 +212,27 @@ def fmi2_checked(name, method):
             _check_references(self, name, args[0])
         elif name == "_set_fmu_state":
             saved = _saved_lifecycle(args[0])
+        # a vector fmi2Set* is all or nothing (pythonfmu sets element by element: a refusal at
+        # element k kept 0..k-1); the setters only rebind the instance's attributes, so those
+        # as they were are all there is to restore
+        before = dict(self.__dict__) if name.startswith("set_") else None
         try:
             result = method(self, *args, **kwargs)
+            if before is not None:  # values that are only valid together (SlaveBase)
+                self.check_set_together([self.vars[vr].name for vr in args[0]])
         except ArithmeticError as exc:  # overflow, division by zero: a value problem, fmi2Error
+            _restore(self, before)
             raise ValueError(f"{fmi_name}: numerical failure ({type(exc).__name__}: "
                              f"{exc})") from None
         except (KeyError, TypeError, AttributeError, IndexError) as exc:
+            _restore(self, before)
             if name != "_set_fmu_state":
                 raise
             raise ValueError(f"fmi2SetFMUstate: not a state of this FMU ({type(exc).__name__}: "
                              f"{exc})") from None
+        except BaseException:
+            _restore(self, before)
+            raise
         if name == "setup_experiment":
             self._fmi2_start = float(args[0] if args else kwargs["start_time"])
         elif name == "exit_initialization_mode":
@@ -240,6 +251,13 @@ def fmi2_checked(name, method):
             self._fmi2_state = _AFTER[name]
         return result
     return checked
+
+
+def _restore(slave, attributes):
+    """Put back the instance's attributes as a refused fmi2Set* found them (None: nothing)."""
+    if attributes is not None:
+        slave.__dict__.clear()
+        slave.__dict__.update(attributes)
 
 
 # -- one slave class per content, however often pythonfmu runs the file ---------------------

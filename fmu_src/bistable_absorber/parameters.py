@@ -135,6 +135,19 @@ class ChainParameters:
             raise ValueError(self._not_bistable("it has no second zero"))
         return min(roots)
 
+    def check_spring_law(self) -> None:
+        """ValueError naming b1, b2, b3 where F_L is not bistable (no snap, or no second stable
+        point) or its derived scales (V0, M0, T_s) are not finite positive numbers."""
+        self.u0_m, self.u2_m  # noqa: B018 -- each raises where its root is missing
+        for name in ("V0_m_per_s", "M0_kg", "T_s_s"):
+            try:
+                value = getattr(self, name)
+            except (ArithmeticError, ValueError):
+                value = math.nan
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(self._not_bistable(f"its derived {name} = {value!r} is not a "
+                                                    "finite number > 0"))
+
     def _not_bistable(self, why: str) -> str:
         return (f"b1, b2, b3 = {self.b1_N_per_m!r}, {self.b2_N_per_m2!r}, {self.b3_N_per_m3!r} "
                 f"give a spring law F_L that is not bistable ({why}): it needs "

@@ -70,6 +70,7 @@ class ChainSimulation:
             t_stop_s = params.T_s_s
         if math.isnan(t_stop_s) or t_stop_s <= 0:
             raise ValueError(f"t_stop_s = {t_stop_s!r} is invalid: must be > 0 (inf: no stop time)")
+        _valid.validate_scales(params, float(impactor_mass_kg), self.drive, float(t_stop_s))
         if track not in ("all", "mid", "none"):
             raise ValueError(f"track = {track!r} is invalid: use 'all', 'mid' or 'none'")
         self.params = params
@@ -266,16 +267,23 @@ class ChainSimulation:
         return (float(drive_force(x, self._p, self.n)),
                 float(drive_force_rate(x, dxdt, self._p, self.n)))
 
-    def advance_to(self, t_target: float, on_step=None) -> int:
+    def advance_to(self, t_target: float, on_step=None, max_new_steps: int | None = None) -> int:
         """Integrate until t >= t_target (or t_stop). Raises IntegrationError on failure.
 
         With ``clip_steps`` the last step ends exactly at t_target (needed when an input
         changes at t_target); otherwise steps run on and t_target is served by dense output.
         ``on_step(sim)``, if given, is called after every accepted step (the steps are the
-        same, bit for bit: the integrator is then asked for one step at a time)."""
+        same, bit for bit: the integrator is then asked for one step at a time).
+        ``max_new_steps``: this call's own step budget (on top of the run's max_steps), so
+        that one call fails in seconds, not minutes (an FMU's fmi2DoStep)."""
         t_stop = self.sv[_dp.SV_T_STOP]
         if self.clip_steps:
             self.sv[_dp.SV_T_STOP] = min(t_stop, float(t_target))
+        budget = None
+        if max_new_steps is not None:
+            used = self.sv[_dp.SV_NACC] + self.sv[_dp.SV_NREJ]
+            budget = min(float(self.max_steps), used + max_new_steps)
+            self.sv[_dp.SV_MAX_STEPS] = budget
         try:
             if on_step is None:
                 status = self._advance(t_target)
@@ -284,8 +292,16 @@ class ChainSimulation:
                 while status == _dp.REACHED_TARGET and self.t < t_target:
                     status = self._advance(np.nextafter(self.t, math.inf))  # exactly one step
                     on_step(self)
+        except IntegrationError as exc:
+            if budget is not None and budget < self.max_steps and (
+                    self.sv[_dp.SV_NACC] + self.sv[_dp.SV_NREJ] >= budget):
+                raise IntegrationError(f"{exc} (this call's budget of {max_new_steps} steps, "
+                                       f"from t = {self.t_old:.9g} s toward {t_target:.9g} s)"
+                                       ) from None
+            raise
         finally:
             self.sv[_dp.SV_T_STOP] = t_stop
+            self.sv[_dp.SV_MAX_STEPS] = self.max_steps
         if status == _dp.REACHED_STOP and self.t < t_stop:
             status = _dp.REACHED_TARGET
         return status
@@ -397,7 +413,7 @@ class ChainSimulation:
 
     def check_state(self, state) -> dict:
         """Validate a get_state() dict against this simulation; return C-contiguous copies
-        (validation.check_state: shapes for this N and layout, dtypes, finite values,
-        consistent scalars, this run's parameters). Raises ValueError naming the first
-        problem."""
+        (validation.check_state: shapes for this N and layout, dtypes, finite values but in
+        the last step's stages and interpolant, consistent scalars, this run's parameters).
+        Raises ValueError naming the first problem."""
         return _valid.check_state(self, state)

@@ -26,6 +26,14 @@ VELOCITY_MAX_M_PER_S = 1e3
 #: wandered by ~1 % below 1e-15.
 RTOL_FLOOR = 1e-16
 
+#: How far the scales of one run may part before a layer model, and a run that ends in
+#: seconds, stop meaning anything (validate_scales): the impactor against the layer mass
+#: (README's M range over the paper's m spans ~1e5), the drive's natural and damping rates
+#: against the chain's fastest linear rate 2 sqrt(b1/m), and the run span in T_s.
+MASS_RATIO_MAX = 1e7
+DRIVE_RATE_RATIO_MAX = 1e4
+SPAN_MAX_T_S = 1e4
+
 #: The parameter-vector entries a saved state may change (the inputs held over a step).
 INPUT_PARAMETERS = (P_FEXT, P_ADRIVE)
 
@@ -74,6 +82,32 @@ def validate_drive(drive) -> tuple[float, float] | None:
     return k, c
 
 
+def validate_scales(params, mass_kg: float, drive, t_stop_s: float) -> None:
+    """Raise ValueError where the run's scales part too far (see MASS_RATIO_MAX,
+    DRIVE_RATE_RATIO_MAX, SPAN_MAX_T_S): each such run took minutes before its integrator
+    gave up (m = 1e-16 kg: 33 s; k_drive = 1e300: 218 s), where it should be refused."""
+    ratio = mass_kg / params.m_kg
+    if not 1.0 / MASS_RATIO_MAX <= ratio <= MASS_RATIO_MAX:
+        raise ValueError(f"impactor mass M = {mass_kg!r} kg against the layer mass m = "
+                         f"{params.m_kg!r} kg (M/m = {ratio:.3g}) is invalid: M/m must be in "
+                         f"[{1 / MASS_RATIO_MAX:g}, {MASS_RATIO_MAX:g}]")
+    rate = 2.0 * math.sqrt(params.b1_N_per_m / params.m_kg)  # the chain's fastest, 1/s
+    if drive is not None:
+        k, c = drive
+        for name, value, unit, drive_rate in (
+                ("k_drive", k, "N/m", math.sqrt(k / mass_kg)), ("c_drive", c, "N s/m", c / mass_kg)):
+            if drive_rate > DRIVE_RATE_RATIO_MAX * rate:
+                limit = (DRIVE_RATE_RATIO_MAX * rate) ** (2 if name == "k_drive" else 1) * mass_kg
+                raise ValueError(f"drive {name} = {value!r} {unit} is invalid with M = "
+                                 f"{mass_kg:g} kg: its rate {drive_rate:.3g} 1/s exceeds "
+                                 f"{DRIVE_RATE_RATIO_MAX:g} times the chain's fastest, "
+                                 f"2 sqrt(b1/m) = {rate:.3g} 1/s; use {name} <= {limit:.3g} {unit}")
+    span = SPAN_MAX_T_S * params.T_s_s
+    if math.isfinite(t_stop_s) and t_stop_s > span:
+        raise ValueError(f"run span {t_stop_s!r} s is invalid: at most {SPAN_MAX_T_S:g} T_s = "
+                         f"{span:.6g} s (T_s = {params.T_s_s:.6g} s, the paper's duration)")
+
+
 def validate_finite(name: str, value) -> float:
     """float(value), or ValueError naming it where it is not a finite number."""
     try:
@@ -103,8 +137,10 @@ def check_state(sim, state) -> dict:
     simulation's shape (its layout's size, N+1 bodies, the integrator's stages), dtype and
     finite values, the integrator's scalars must be consistent (times in order within
     [0, t_stop], counters >= 0, positive step sizes), and the parameter vector must be this
-    simulation's (the inputs held over a step aside: F_ext, a_d).  Raises ValueError naming
-    the first problem."""
+    simulation's (the inputs held over a step aside: F_ext, a_d).  The last step's stages K
+    and interpolant F are the state's own and may be non-finite: after a step the integrator
+    could not complete (K), or one a far too loose tolerance accepted (rtol 0.5: K and F); a
+    saved state restores what was saved.  Raises ValueError naming the first problem."""
     names = sim.state_array_names
     if not isinstance(state, dict):
         raise ValueError(f"the integrator state is a {type(state).__name__}, not a dict")
@@ -133,7 +169,7 @@ def check_state(sim, state) -> dict:
             raise ValueError(f"integrator array {name} has shape {a.shape}: expected "
                              f"{shapes[name]} for N = {n} layers"
                              f"{' with the drive' if lay.drive else ''}")
-        if name not in ("sv", "_y_out", "_out_pos") and not np.all(np.isfinite(a)):
+        if name not in ("sv", "_y_out", "_out_pos", "K", "F") and not np.all(np.isfinite(a)):
             raise ValueError(f"integrator array {name} holds non-finite values")
         out[name] = np.array(a, dtype=dtype, order="C", copy=True)
     for bad, what in _scalar_problems(sim, out, n_out):

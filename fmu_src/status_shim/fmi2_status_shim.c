@@ -1,48 +1,67 @@
-/* FMI 2.0 status shim: lets a pythonfmu FMU answer bad input with fmi2Error.
+/* FMI 2.0 status shim: the FMU's binary, in front of pythonfmu's library.
  *
- * pythonfmu 0.7 turns every Python exception into fmi2Fatal: its C++ layer reads no status
- * from setters or lifecycle calls, so a slave cannot return fmi2Error.  FMI 2.0 wants
- * fmi2Error for a refused value (the instance stays usable: fmi2Reset, fmi2SetFMUstate) and
- * reserves fmi2Fatal for an instance that is beyond repair.  This library is the FMU's
- * binary (binaries/linux64/<modelIdentifier>.so); it forwards every fmi2 function to
- * pythonfmu's library, renamed to <modelIdentifier>_pythonfmu.so beside it, and where the
- * Python slave has marked the exception it raises as a refused input (by setting
- * fmi2_status_shim_refused = 1 just before raising), it turns that call's fmi2Fatal -- and the
- * fmi2Fatal status of the messages logged during it -- into fmi2Error.  Any other
- * exception stays fmi2Fatal.
+ * This library is the FMU's binary (binaries/linux64/<modelIdentifier>.so); it forwards every
+ * fmi2 function to pythonfmu's library, renamed to <modelIdentifier>_pythonfmu.so beside it,
+ * after checking what pythonfmu 0.7 does not check, and makes its statuses the ones FMI 2.0
+ * asks for.  Each piece was measured to crash or mislead a host without it (issues 14, 20).
  *
- * It also makes pythonfmu's FMU-state functions behave as FMI 2.0 says:
- *   fmi2FreeFMUstate sets *FMUstate to NULL (pythonfmu leaves it, so a second free released
- *     the state twice);
- *   fmi2GetFMUstate with *FMUstate != NULL overwrites that state (pythonfmu dropped it and
- *     leaked it): the old one is freed and the new one returned in its place;
- *   fmi2SerializeFMUstate with a buffer of the wrong size: fmi2Error for one too small
- *     (pythonfmu copied a truncated state), and only the state's bytes are copied into one
- *     too large (pythonfmu read past the end of its own buffer).
+ * Statuses.  pythonfmu turns every Python exception into fmi2Fatal: its C++ layer reads no
+ * status from setters or lifecycle calls.  FMI 2.0 wants fmi2Error for a refused value (the
+ * instance stays usable: fmi2Reset, fmi2SetFMUstate) and reserves fmi2Fatal for an instance
+ * beyond repair.  Where the Python slave marks the exception it raises as a refused input
+ * (it calls fmi2_status_shim_refuse() just before raising), the call's fmi2Fatal -- and the
+ * fmi2Fatal status of the messages logged during it -- become fmi2Error.  The mark is kept
+ * per thread: two threads each calling into their own instance never see each other's
+ * (a process-wide flag turned 0.2-0.5 % of one thread's refusals into fmi2Fatal while
+ * another thread stepped).  Any other exception stays fmi2Fatal.
  *
- * It also starts the Python the FMU runs in where the host process has none (a C or C++
- * host: fmusim, OMSimulator, ecos's command line, harness/c_host/fmi2_host.c):
+ * Messages.  pythonfmu forwards no message at all when loggingOn is fmi2False, not even the
+ * one that explains an fmi2Error.  FMI 2.0 (section 2.1.3) wants the logger called for
+ * fmi2Warning, fmi2Error and fmi2Fatal; loggingOn switches debug logging.  So pythonfmu always
+ * gets loggingOn = fmi2True, and the shim's logger passes a message with status fmi2Warning or
+ * worse always, others only while the host's loggingOn (or fmi2SetDebugLogging) says so.
+ *
+ * Arguments.  fmi2Instantiate's arguments are checked (instantiate_args.c: instanceName,
+ * fmuType, GUID, the resource URI decoded per RFC 3986), instances and FMU states are
+ * recorded (instances.c) so that a NULL, freed or foreign pointer never reaches pythonfmu,
+ * NULL arrays and strings that are not UTF-8 are refused; each refusal is fmi2Error (NULL
+ * from fmi2Instantiate) with a logged message.  fmi2Instantiate is serialised: pythonfmu
+ * imports the slave file and edits sys.modules and sys.path while it instantiates, and two
+ * threads doing that at once failed 6-15 % of the time ("findClass").
+ *
+ * FMU states, as FMI 2.0 says: fmi2FreeFMUstate sets *FMUstate to NULL; fmi2GetFMUstate
+ * with *FMUstate pointing to a live state overwrites it (that state is freed, the new one
+ * returned in its place); fmi2SerializeFMUstate with a buffer too small is fmi2Error
+ * (pythonfmu copied a truncated state), and only the state's bytes are copied into one too
+ * large (pythonfmu read past the end of its own buffer); fmi2FreeInstance frees the states
+ * the instance still holds.
+ *
+ * Python.  The shim starts the Python the FMU runs in where the host process has none (a C or
+ * C++ host: fmusim, OMSimulator, ecos's command line, harness/c_host/fmi2_host.c):
  * pythonfmu's library does not link libpython, so on its own it does not even load there
  * ("undefined symbol: _Py_NoneStruct").  fmi2Instantiate first calls start_python()
- * (start_python.c, included below: the order of decisions is described there): the host's
- * own Python if one runs in the process, else the interpreter recorded at build time in
+ * (start_python.c: the order of decisions is described there): the host's own Python if one
+ * runs in the process, else the interpreter recorded at build time in
  * resources/python_env.json, or the one BISTABLE_ABSORBER_PYTHON names; only then is
  * pythonfmu's library loaded.  Where that Python cannot be started, fmi2Instantiate returns
  * NULL with a logged message naming what was tried and the variable.  fmi2GetVersion and
  * fmi2GetTypesPlatform are answered here, without loading anything.
  *
  * build_fmu.py compiles it on Linux (gcc -shared -fPIC -pthread fmi2_status_shim.c -ldl
- * -DREAL_LIBRARY='"<modelIdentifier>_pythonfmu.so"'); other platforms keep pythonfmu's own
- * library (with its fmi2Fatal, and a host that must provide Python).  One thread at a time
- * per instance, as pythonfmu itself (one interpreter lock).
+ * -DREAL_LIBRARY='"<modelIdentifier>_pythonfmu.so"'); the other .c files of this folder are
+ * included below.  Other platforms keep pythonfmu's own library (with its fmi2Fatal, and a
+ * host that must provide Python).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <errno.h>
 #include <limits.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 
 #ifndef REAL_LIBRARY
 #error "define REAL_LIBRARY, the file name of pythonfmu's library"
@@ -60,6 +79,8 @@ typedef int fmi2Boolean;
 typedef char fmi2Char;
 typedef const fmi2Char *fmi2String;
 typedef char fmi2Byte;
+#define fmi2True 1
+#define fmi2False 0
 typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
 typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
 typedef enum { fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated } fmi2StatusKind;
@@ -74,13 +95,33 @@ typedef struct {
     fmi2ComponentEnvironment componentEnvironment;
 } fmi2CallbackFunctions;
 
-/* Set to 1 by the Python slave just before it raises for a refused input (ctypes). */
-EXPORT int fmi2_status_shim_refused = 0;
+/* The refusal mark of the call running in this thread (fmi2_status_shim_refuse), and whether
+ * the call logged a warning (a slave method can only return or raise: pythonfmu says fmi2OK
+ * for a call that warned; FMI 2.0 section 2.1.3 asks fmi2Warning). */
+static __thread int refused, warned;
 
-#include "start_python.c" /* start_python(): the Python pythonfmu's library needs */
+/* Called by the Python slave (ctypes) just before it raises for a refused input. */
+EXPORT void fmi2_status_shim_refuse(void)
+{
+    refused = 1;
+}
+
+/* Why the bytes fmi2DeSerializeFMUstate is decoding in this thread are no state of this FMU:
+ * set by the Python slave class (ctypes), which cannot raise there (fmu_base.py). */
+static __thread char invalid_state[512];
+
+EXPORT void fmi2_status_shim_invalid_state(const char *why)
+{
+    snprintf(invalid_state, sizeof invalid_state, "%s", why ? why : "invalid state");
+}
+
+#include "start_python.c"     /* start_python(): the Python pythonfmu's library needs */
+#include "instantiate_args.c" /* check_instantiate_args(): what pythonfmu would crash on */
+#include "instances.c"        /* the live instances and FMU states */
 
 static void *real_library;
 static pthread_mutex_t real_lock = PTHREAD_MUTEX_INITIALIZER;
+static pthread_mutex_t instantiate_lock = PTHREAD_MUTEX_INITIALIZER;
 
 /* Log through the host's logger (stderr where it gave none). */
 static void report(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Status status,
@@ -90,6 +131,33 @@ static void report(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Status 
         cb->logger(cb->componentEnvironment, name ? name : "", status, category, "%s", message);
     else
         fprintf(stderr, "fmi2_status_shim: %s\n", message);
+}
+
+/* A call refused by the shim itself: fmi2Error, with the message logged for instance w
+ * (stderr where the host gave no logger). */
+static fmi2Status refuse(const Instance *w, const char *format, ...)
+{
+    char message[1024];
+    va_list ap;
+    va_start(ap, format);
+    vsnprintf(message, sizeof message, format, ap);
+    va_end(ap);
+    if (w && w->logger)
+        w->logger(w->environment, w->name, fmi2Error, "logStatusError", "%s", message);
+    else
+        fprintf(stderr, "fmi2_status_shim: %s\n", message);
+    return fmi2Error;
+}
+
+/* The record of c for the call ``function``; NULL (the caller returns fmi2Error) where c is
+ * not a live instance: a freed or foreign pointer would crash pythonfmu. */
+static Instance *instance_of(fmi2Component c, const char *function)
+{
+    Instance *w = find_instance(c);
+    if (!w)
+        refuse(NULL, "%s: component %p is not a live instance of this FMU (NULL, freed with "
+               "fmi2FreeInstance, or another FMU's): refused", function, c);
+    return w;
 }
 
 /* pythonfmu's library, beside this one; loaded by the first fmi2Instantiate once Python is
@@ -129,27 +197,23 @@ static void *real(const char *name)
 
 static fmi2Status settle(fmi2Status status)
 {
-    if (status == fmi2Fatal && fmi2_status_shim_refused)
+    if (status == fmi2Fatal && refused)
         status = fmi2Error;
-    fmi2_status_shim_refused = 0;
+    if (status == fmi2OK && warned)
+        status = fmi2Warning;
+    refused = warned = 0;
     return status;
 }
 
-/* -- the logger: messages logged while a refused input is being reported say fmi2Error -- */
-typedef struct Wrapped {
-    fmi2CallbackFunctions callbacks; /* what pythonfmu gets: our logger, env = this struct */
-    fmi2CallbackLogger logger;       /* the host's */
-    fmi2ComponentEnvironment environment;
-    fmi2Component component;
-    struct Wrapped *next;
-} Wrapped;
-
-static Wrapped *wrapped;
-
+/* -- the logger: the host's filter, and refusals logged as fmi2Error ---------------------- */
 static void shim_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                         fmi2String category, fmi2String message, ...)
 {
-    Wrapped *w = (Wrapped *)env;
+    Instance *w = (Instance *)env;
+    if (status == fmi2Warning)
+        warned = 1;
+    if (status < fmi2Warning && !w->host_logging)
+        return; /* a debug message the host did not ask for */
     char small[1024], *text = small;
     va_list ap, again;
     va_start(ap, message);
@@ -162,7 +226,7 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Statu
     va_end(again);
     va_end(ap);
     const char *shown = text;
-    if (status == fmi2Fatal && fmi2_status_shim_refused) {
+    if (status == fmi2Fatal && refused) {
         static const char fatal_prefix[] = "Fatal py exception encountered: ";
         status = fmi2Error;
         category = "logStatusError";
@@ -178,13 +242,21 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Statu
 typedef fmi2Component (*Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String,
                                      const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean);
 
-EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
-                                     fmi2String resources, const fmi2CallbackFunctions *cb,
-                                     fmi2Boolean visible, fmi2Boolean logging)
+static fmi2Component instantiate(fmi2String name, fmi2Type type, fmi2String guid,
+                                 fmi2String resources, const fmi2CallbackFunctions *cb,
+                                 fmi2Boolean visible, fmi2Boolean logging)
 {
-    if (!cb)
+    char directory[PATH_MAX], why[PATH_MAX + 3000];
+    if (!cb) {
+        fprintf(stderr, "fmi2_status_shim: fmi2Instantiate: functions is NULL: refused\n");
         return NULL;
-    if (start_python(resources) != 0) {
+    }
+    if (check_instantiate_args(name, type, guid, resources, directory, sizeof directory, why,
+                               sizeof why) != 0) {
+        report(cb, name && valid_utf8(name) ? name : "", fmi2Error, "logStatusError", why);
+        return NULL;
+    }
+    if (start_python(directory) != 0) {
         report(cb, name, fmi2Error, "logStatusError", python_error);
         return NULL;
     }
@@ -193,40 +265,60 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     if (logging && python_note[0])
         report(cb, name, fmi2OK, "logAll", python_note);
     Instantiate f = (Instantiate)real("fmi2Instantiate");
-    if (!f)
+    Instance *w = f ? calloc(1, sizeof *w) : NULL;
+    char *location = malloc(strlen(directory) + 8);
+    if (!w || !location) {
+        free(w);
+        free(location);
+        report(cb, name, fmi2Error, "logStatusError", "fmi2Instantiate: out of memory");
         return NULL;
-    Wrapped *w = calloc(1, sizeof *w);
-    if (!w)
-        return NULL;
+    }
+    sprintf(location, "file://%s", directory); /* the one form pythonfmu 0.7 reads right */
     w->callbacks = *cb;
     w->logger = cb->logger;
     w->environment = cb->componentEnvironment;
     w->callbacks.logger = shim_logger;
     w->callbacks.componentEnvironment = w;
-    fmi2_status_shim_refused = 0;
-    w->component = f(name, type, guid, resources, &w->callbacks, visible, logging);
-    fmi2_status_shim_refused = 0;
+    w->host_logging = logging != 0;
+    snprintf(w->name, sizeof w->name, "%s", name);
+    refused = 0;
+    w->component = f(name, type, guid, location, &w->callbacks, visible, fmi2True);
+    refused = 0;
+    free(location);
     if (!w->component) {
         free(w);
         return NULL;
     }
-    w->next = wrapped;
-    wrapped = w;
+    add_instance(w);
     return w->component;
 }
 
+EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
+                                     fmi2String resources, const fmi2CallbackFunctions *cb,
+                                     fmi2Boolean visible, fmi2Boolean logging)
+{
+    pthread_mutex_lock(&instantiate_lock);
+    fmi2Component c = instantiate(name, type, guid, resources, cb, visible, logging);
+    pthread_mutex_unlock(&instantiate_lock);
+    return c;
+}
+
+typedef fmi2Status (*FreeState)(fmi2Component, fmi2FMUstate *);
+
 EXPORT void fmi2FreeInstance(fmi2Component c)
 {
+    Instance *w = instance_of(c, "fmi2FreeInstance");
+    if (!w)
+        return;
+    FreeState free_state = (FreeState)real("fmi2FreeFMUstate");
+    for (fmi2FMUstate s; (s = take_state_of(w)) != NULL;)
+        if (free_state)
+            free_state(c, &s); /* FMI 2.0: the instance's memory goes with it */
+    remove_instance(w);
     void (*f)(fmi2Component) = (void (*)(fmi2Component))real("fmi2FreeInstance");
     if (f)
         f(c);
-    for (Wrapped **p = &wrapped; *p; p = &(*p)->next)
-        if ((*p)->component == c) {
-            Wrapped *w = *p;
-            *p = w->next;
-            free(w);
-            break;
-        }
+    free(w);
 }
 
 /* Answered here: a host asks before fmi2Instantiate, when pythonfmu's library (which gives
@@ -248,22 +340,57 @@ EXPORT void finalizePythonInterpreter(void)
         f();
 }
 
-/* Every other function: forward, then settle the status.  PARAMS is the parameter list,
- * ARGS the argument names. */
-#define FORWARD_TO(STORAGE, NAME, SYMBOL, PARAMS, ARGS)                         \
+/* Every other function: a live instance, CHECK (statements that may return refuse(w, ...)),
+ * forward, then settle the status.  PARAMS is the parameter list, ARGS the argument names. */
+#define FORWARD_TO(STORAGE, NAME, SYMBOL, PARAMS, ARGS, CHECK)                   \
     STORAGE fmi2Status NAME PARAMS                                               \
     {                                                                            \
+        Instance *w = instance_of(c, SYMBOL);                                    \
+        if (!w)                                                                  \
+            return fmi2Error;                                                    \
+        CHECK;                                                                   \
         typedef fmi2Status(*Fn) PARAMS;                                          \
         Fn f = (Fn)real(SYMBOL);                                                 \
         if (!f)                                                                  \
             return fmi2Fatal;                                                    \
-        fmi2_status_shim_refused = 0;                                            \
+        refused = warned = 0;                                                    \
         return settle(f ARGS);                                                   \
     }
-#define FORWARD(NAME, PARAMS, ARGS) FORWARD_TO(EXPORT, NAME, #NAME, PARAMS, ARGS)
+#define FORWARD(NAME, PARAMS, ARGS) FORWARD_TO(EXPORT, NAME, #NAME, PARAMS, ARGS, (void)w)
+/* an array function: n values at vr and v, neither NULL unless n is 0 */
+#define FORWARD_ARRAYS(NAME, PARAMS, ARGS)                                                     \
+    FORWARD_TO(EXPORT, NAME, #NAME, PARAMS, ARGS,                                              \
+               if (n && (!vr || !v)) return refuse(w, #NAME ": %s is NULL for %zu values",     \
+                                                   !vr ? "vr" : "value", n))
+/* a state function: s must be a live state */
+#define LIVE_STATE(NAME)                                                                       \
+    if (!state_is_live(s))                                                                     \
+        return refuse(w, NAME ": FMU state %p is %s: refused (a state from fmi2GetFMUstate "   \
+                      "or fmi2DeSerializeFMUstate that fmi2FreeFMUstate has not freed)", s,    \
+                      s ? "not live (freed, or never handed out)" : "NULL")
 
-FORWARD(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]),
-        (c, on, n, cat))
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
+                                      const fmi2String cat[])
+{
+    Instance *w = instance_of(c, "fmi2SetDebugLogging");
+    if (!w)
+        return fmi2Error;
+    if (on && n && !cat)
+        return refuse(w, "fmi2SetDebugLogging: categories is NULL for %zu categories", n);
+    for (size_t i = 0; on && i < n; i++)
+        if (!cat[i] || !valid_utf8(cat[i]))
+            return refuse(w, "fmi2SetDebugLogging: category %zu is %s", i,
+                          cat[i] ? "not UTF-8" : "NULL");
+    typedef fmi2Status (*Fn)(fmi2Component, fmi2Boolean, size_t, const fmi2String[]);
+    Fn f = (Fn)real("fmi2SetDebugLogging");
+    if (!f)
+        return fmi2Fatal;
+    w->host_logging = on != 0;
+    refused = warned = 0;
+    /* pythonfmu keeps logging on (its messages are filtered in shim_logger) */
+    return settle(on ? f(c, fmi2True, n, cat) : f(c, fmi2True, 0, NULL));
+}
+
 FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol,
                               fmi2Real start, fmi2Boolean stopDefined, fmi2Real stop),
         (c, tolDefined, tol, start, stopDefined, stop))
@@ -271,79 +398,125 @@ FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (c))
 FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (c))
 FORWARD(fmi2Terminate, (fmi2Component c), (c))
 FORWARD(fmi2Reset, (fmi2Component c), (c))
-FORWARD(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
-        (c, vr, n, v))
-FORWARD(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
-        (c, vr, n, v))
-FORWARD(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
-        (c, vr, n, v))
-FORWARD(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
-        (c, vr, n, v))
-FORWARD(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
-        (c, vr, n, v))
-FORWARD(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                         const fmi2Integer v[]),
-        (c, vr, n, v))
-FORWARD(fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                         const fmi2Boolean v[]),
-        (c, vr, n, v))
-FORWARD(fmi2SetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                        const fmi2String v[]),
-        (c, vr, n, v))
-FORWARD_TO(static, real_fmi2GetFMUstate, "fmi2GetFMUstate", (fmi2Component c, fmi2FMUstate *s), (c, s))
-FORWARD(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))
-FORWARD_TO(static, real_fmi2FreeFMUstate, "fmi2FreeFMUstate", (fmi2Component c, fmi2FMUstate *s), (c, s))
-FORWARD(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (c, s, size))
+FORWARD_ARRAYS(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
+               (c, vr, n, v))
+FORWARD_ARRAYS(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                fmi2Integer v[]),
+               (c, vr, n, v))
+FORWARD_ARRAYS(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                fmi2Boolean v[]),
+               (c, vr, n, v))
+FORWARD_ARRAYS(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                               fmi2String v[]),
+               (c, vr, n, v))
+FORWARD_ARRAYS(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                             const fmi2Real v[]),
+               (c, vr, n, v))
+FORWARD_ARRAYS(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                const fmi2Integer v[]),
+               (c, vr, n, v))
+FORWARD_ARRAYS(fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                const fmi2Boolean v[]),
+               (c, vr, n, v))
+/* strings: pythonfmu builds Python str from each, and crashed on one that is not UTF-8 */
+FORWARD_TO(EXPORT, fmi2SetString, "fmi2SetString",
+           (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]),
+           (c, vr, n, v),
+           if (n && (!vr || !v)) return refuse(w, "fmi2SetString: %s is NULL for %zu values",
+                                               !vr ? "vr" : "value", n);
+           for (size_t i = 0; i < n; i++) if (!v[i] || !valid_utf8(v[i]))
+               return refuse(w, "fmi2SetString: value %zu (value reference %u) is %s: a "
+                             "string must be UTF-8 text", i, vr[i], v[i] ? "not UTF-8" : "NULL"))
+FORWARD_TO(static, real_fmi2GetFMUstate, "fmi2GetFMUstate", (fmi2Component c, fmi2FMUstate *s),
+           (c, s), (void)w)
+FORWARD_TO(EXPORT, fmi2SetFMUstate, "fmi2SetFMUstate", (fmi2Component c, fmi2FMUstate s), (c, s),
+           LIVE_STATE("fmi2SetFMUstate"))
+FORWARD_TO(static, real_fmi2FreeFMUstate, "fmi2FreeFMUstate", (fmi2Component c, fmi2FMUstate *s),
+           (c, s), (void)w)
+FORWARD_TO(EXPORT, fmi2SerializedFMUstateSize, "fmi2SerializedFMUstateSize",
+           (fmi2Component c, fmi2FMUstate s, size_t *size), (c, s, size),
+           LIVE_STATE("fmi2SerializedFMUstateSize");
+           if (!size) return refuse(w, "fmi2SerializedFMUstateSize: size is NULL"))
 FORWARD_TO(static, real_fmi2SerializeFMUstate, "fmi2SerializeFMUstate",
-           (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size), (c, s, b, size))
+           (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size), (c, s, b, size), (void)w)
+FORWARD_TO(static, real_fmi2DeSerializeFMUstate, "fmi2DeSerializeFMUstate",
+           (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s), (c, b, size, s),
+           (void)w)
 
 EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s)
 {
-    if (!s || !*s)
-        return fmi2OK; /* nothing to free */
+    Instance *w = instance_of(c, "fmi2FreeFMUstate");
+    if (!w)
+        return fmi2Error;
+    if (!s)
+        return refuse(w, "fmi2FreeFMUstate: FMUstate is NULL (a pointer to the state is expected)");
+    if (!*s)
+        return fmi2OK; /* FMI 2.0: a NULL state is ignored */
+    if (!remove_state(*s))
+        return refuse(w, "fmi2FreeFMUstate: FMU state %p is not live (freed already, or never "
+                      "handed out): refused", *s);
     fmi2Status status = real_fmi2FreeFMUstate(c, s);
-    if (status <= fmi2Warning)
-        *s = NULL;
+    *s = NULL;
     return status;
 }
 
 EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s)
 {
-    if (!s)
+    Instance *w = instance_of(c, "fmi2GetFMUstate");
+    if (!w)
         return fmi2Error;
+    if (!s)
+        return refuse(w, "fmi2GetFMUstate: FMUstate is NULL (a pointer to the state is expected)");
     fmi2FMUstate previous = *s, fresh = NULL;
     fmi2Status status = real_fmi2GetFMUstate(c, &fresh);
     if (status > fmi2Warning)
         return status; /* *s untouched */
-    if (previous)
+    if (previous && remove_state(previous))
         real_fmi2FreeFMUstate(c, &previous); /* "overwritten": the old state is released */
+    add_state(fresh, w);
+    *s = fresh;
+    return status;
+}
+
+EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t size,
+                                          fmi2FMUstate *s)
+{
+    Instance *w = instance_of(c, "fmi2DeSerializeFMUstate");
+    if (!w)
+        return fmi2Error;
+    if (!s || (size && !b))
+        return refuse(w, "fmi2DeSerializeFMUstate: %s is NULL", !s ? "FMUstate" : "serializedState");
+    fmi2FMUstate fresh = NULL;
+    invalid_state[0] = 0;
+    fmi2Status status = real_fmi2DeSerializeFMUstate(c, b, size, &fresh);
+    if (status > fmi2Warning)
+        return status;
+    if (invalid_state[0]) { /* no state of this FMU: refused here, not at fmi2SetFMUstate */
+        real_fmi2FreeFMUstate(c, &fresh);
+        return refuse(w, "%s", invalid_state);
+    }
+    add_state(fresh, w);
     *s = fresh;
     return status;
 }
 
 EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size)
 {
+    Instance *w = instance_of(c, "fmi2SerializeFMUstate");
+    if (!w)
+        return fmi2Error;
     size_t needed = 0;
     fmi2Status status = fmi2SerializedFMUstateSize(c, s, &needed);
     if (status > fmi2Warning)
         return status;
-    if (size < needed) {
-        Wrapped *w = wrapped;
-        while (w && w->component != c)
-            w = w->next;
-        if (w && w->logger)
-            w->logger(w->environment, "", fmi2Error, "logStatusError",
-                      "fmi2SerializeFMUstate: buffer of %zu bytes is too small: the state needs "
-                      "%zu (fmi2SerializedFMUstateSize)", size, needed);
-        return fmi2Error;
-    }
+    if (size < needed || !b)
+        return refuse(w, "fmi2SerializeFMUstate: buffer of %zu bytes%s is too small: the state "
+                      "needs %zu (fmi2SerializedFMUstateSize)", size, b ? "" : " (NULL)", needed);
     status = real_fmi2SerializeFMUstate(c, s, b, needed);
     if (size > needed)
         memset(b + needed, 0, size - needed);
     return status;
 }
-FORWARD(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s),
-        (c, b, size, s))
 FORWARD(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference u[], size_t nu,
                                        const fmi2ValueReference z[], size_t nz,
                                        const fmi2Real dv[], fmi2Real dz[]),

@@ -447,9 +447,9 @@ static void own_directory(char *out, size_t cap)
     out[dir] = '\0';
 }
 
-/* resources/NAME of this FMU: beside binaries/linux64/ (where this library is), else from
- * fmuResourceLocation (a file:// URI). */
-static void resource_path(const char *resource_location, const char *name, char *out, size_t cap)
+/* resources/NAME of this FMU: beside binaries/linux64/ (where this library is), else in
+ * resource_directory (fmuResourceLocation, decoded by instantiate_args.c). */
+static void resource_path(const char *resource_directory, const char *name, char *out, size_t cap)
 {
     char dir[PATH_MAX], resolved[PATH_MAX];
     own_directory(dir, sizeof dir);
@@ -459,26 +459,8 @@ static void resource_path(const char *resource_location, const char *name, char 
             snprintf(out, cap, "%s", resolved);
         return;
     }
-    if (!resource_location)
-        return;
-    const char *p = resource_location;
-    if (!strncmp(p, "file://", 7))
-        p += 7;
-    if (!strncmp(p, "localhost/", 10))
-        p += 9;
-    size_t pos = 0;
-    for (; *p && pos + 1 < cap; p++) {
-        unsigned int c;
-        if (*p == '%' && sscanf(p + 1, "%2x", &c) == 1) {
-            out[pos++] = (char)c;
-            p += 2;
-        } else
-            out[pos++] = *p;
-    }
-    out[pos] = '\0';
-    if (pos && out[pos - 1] != '/' && pos + 1 < cap)
-        out[pos++] = '/', out[pos] = '\0';
-    strncat(out, name, cap - strlen(out) - 1);
+    if (resource_directory)
+        snprintf(out, cap, "%s/%s", resource_directory, name);
 }
 
 /* -- the decision ------------------------------------------------------------------------- */
@@ -530,7 +512,7 @@ static int fail(const PyEnv *env, const char *fmt, ...)
 
 /* The description of the Python to start: the override's, else the record's.  0, or -1 with
  * python_error set. */
-static int choose_python(const char *resource_location, const PyEnv *record, PyEnv *env)
+static int choose_python(const char *resource_directory, const PyEnv *record, PyEnv *env)
 {
     const char *override = getenv(OVERRIDE_VARIABLE);
     char why[1024];
@@ -563,7 +545,7 @@ static int choose_python(const char *resource_location, const PyEnv *record, PyE
             return fail(record, "the interpreter %s %s", override,
                         errno == ENOENT ? "does not exist" : "cannot be run");
         }
-        resource_path(resource_location, ENV_PROBE, probe, sizeof probe);
+        resource_path(resource_directory, ENV_PROBE, probe, sizeof probe);
         if (!is_file(probe))
             return fail(record, "the FMU has no resources/%s to describe %s with (%s)", ENV_PROBE,
                         python, probe);
@@ -590,7 +572,7 @@ static void *py_symbol(void *lib, const char *name)
 
 /* See the top of this file.  0 when fmi2Instantiate may go on (python_note says how), -1
  * with python_error set otherwise. */
-static int start_python(const char *resource_location)
+static int start_python(const char *resource_directory)
 {
     PyEnv record, env;
     char record_path[PATH_MAX], stdlib_landmark[PATH_MAX + 8];
@@ -613,7 +595,7 @@ static int start_python(const char *resource_location)
         goto done;
     }
     /* 2. which Python */
-    resource_path(resource_location, ENV_RECORD, record_path, sizeof record_path);
+    resource_path(resource_directory, ENV_RECORD, record_path, sizeof record_path);
     snprintf(source, sizeof source, "the build, recorded in %s", record_path);
     size_t n = 0;
     char *text = read_file(record_path, &n);
@@ -628,7 +610,7 @@ static int start_python(const char *resource_location)
         snprintf(record.format, sizeof record.format, "%s", ENV_FORMAT);
     } else
         free(text);
-    if (choose_python(resource_location, &record, &env))
+    if (choose_python(resource_directory, &record, &env))
         goto done;
     /* 3. its files */
     if (!env.executable[0] || !is_file(env.executable)) {

@@ -173,11 +173,14 @@ def test_corrupt_serialized_state_is_refused_with_a_message(small):
     _init(small, M=0.02, V=V0, stop=T)
     _run_on(small, 0.0, 0.1 * T, 2)
     small.messages.clear()
-    bad = small.fmu.deSerializeFMUstate(b"not a state")  # accepted; the bytes are checked here:
-    with pytest.raises(FMICallException):
-        small.fmu.setFMUstate(bad)
-    assert "not a serialized state of this FMU" in " ".join(m for _, m in small.messages)
-    small.fmu.freeFMUstate(bad)
+    # refused where the bytes come in (the status shim), with the reason logged as an error;
+    # the instance is unchanged and steps on
+    with pytest.raises(FMICallException) as err:
+        small.fmu.deSerializeFMUstate(b"not a state")
+    assert err.value.status == 3
+    assert any(status == 3 and "not a serialized state of this FMU" in m
+               for status, m in small.messages)
+    _run_on(small, 0.1 * T, 0.2 * T, 1)
     small.fmu.reset()
     assert small.run(0.05, 2.0, stop_time=1e-3)["energy_error"] < 1e-8
 
@@ -276,12 +279,15 @@ def test_input_change_after_initialisation_is_refused_with_a_warning(small):
     small.fmu.reset()
 
 
-def test_step_past_stop_time_is_discarded(small):
+def test_step_past_stop_time_is_an_error(small):
+    # FMI 2.0 section 2.1.6: a step past stopTime is fmi2Error (it was fmi2Discard), and the
+    # instance is unchanged: the step to stopTime still runs
     _init(small, M=0.05, V=2.0, stop=0.01)
     with pytest.raises(FMICallException) as err:
         small.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.02)
-    assert err.value.status == 2  # fmi2Discard
-    assert any("past stopTime" in msg for _, msg in small.messages)
+    assert err.value.status == 3  # fmi2Error
+    assert any(status == 3 and "past stopTime" in msg for status, msg in small.messages)
+    small.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.01)
     small.fmu.reset()
 
 

@@ -145,7 +145,7 @@ cases = {
     "sim.x big-endian": edit(good, {"sim.x": lambda a: a.astype(">f8")}),
     "sim._out_pos float": edit(good, {"sim._out_pos": lambda a: a.astype(float)}),
     "NaN in sim.x": edit(good, {"sim.x": sv(3, np.nan)}),
-    "inf in sim.K": edit(good, {"sim.K": lambda a: np.full_like(a, np.inf)}),
+    "inf in sim.f": edit(good, {"sim.f": lambda a: np.full_like(a, np.inf)}),
     "t_old after t": edit(good, {"sim.sv": sv(2, 1.0)}),
     "negative step count": edit(good, {"sim.sv": sv(6, -1.0)}),
     "next step negative": edit(good, {"sim.sv": sv(1, -1e-3)}),
@@ -161,7 +161,7 @@ cases = {
     "M a string": edit(good, meta=lambda m: put(m, "params", put(p, "M", "heavy"))),
     "material 7": edit(good, meta=lambda m: put(m, "params", put(p, "material", 7))),
     "eta negative": edit(good, meta=lambda m: put(m, "params", put(p, "eta", -1.0))),
-    "no n_layers": edit(good, meta=lambda m: put(m, "n_layers", None)),
+    "no scene": edit(good, meta=lambda m: put(m, "scene", None)),
     "no fmi2 part": edit(good, meta=lambda m: put(m, "fmi2", None)),
     "an unknown FMI state": edit(good, meta=lambda m: put(
         m, "fmi2", {"state": "flying", "start": 0.0, "time": 0.0})),
@@ -179,13 +179,15 @@ cases = {
 for rep in range(repeats):
     for name, data in cases.items():
         big.messages.clear()
-        state = big.fmu.deSerializeFMUstate(data)
-        try:
+        state = None
+        try:  # bytes that are no state are refused here, the rest at fmi2SetFMUstate
+            state = big.fmu.deSerializeFMUstate(data)
             big.fmu.setFMUstate(state)
             status = 0
         except FMICallException as exc:
             status = exc.status
-        big.fmu.freeFMUstate(state)
+        if state is not None:
+            big.fmu.freeFMUstate(state)
         logged = [s for s, _ in big.messages]
         print(json.dumps({"case": name, "status": status, "logged": logged,
                           "message": " ".join(m for _, m in big.messages)[:300]}), flush=True)
@@ -357,15 +359,20 @@ def test_after_a_discard_only_a_restored_state_steps_on(small):
     _start(small, stop=0.01)
     f.doStep(currentCommunicationPoint=0.0, communicationStepSize=5e-3)
     saved = f.getFMUstate()
+    f.reset()  # a run whose integrator cannot complete its first step: a contact too stiff
+    f.setupExperiment(startTime=0.0, stopTime=0.01)
+    f.setReal([small.vr["K_c"]], [1e300])
+    f.enterInitializationMode()
+    f.exitInitializationMode()
     for host in _HOSTS:
         host.messages.clear()
     with pytest.raises(FMICallException) as err:
-        f.doStep(currentCommunicationPoint=5e-3, communicationStepSize=1.0)  # past stopTime
+        f.doStep(currentCommunicationPoint=0.0, communicationStepSize=5e-3)
     assert err.value.status == 2  # fmi2Discard, its message logged as a discard (not an error)
-    assert [s for s, m in _messages(small) if "past stopTime" in m] == [2], _messages(small)
+    assert [s for s, m in _messages(small) if "integration failed" in m] == [2], _messages(small)
     _refused(small, f.doStep, currentCommunicationPoint=5e-3, communicationStepSize=1e-3,
              match="'stepFailed'")
-    f.setFMUstate(saved)  # redo the step from the saved state
+    f.setFMUstate(saved)  # back to the healthy run, across the reset
     f.doStep(currentCommunicationPoint=5e-3, communicationStepSize=5e-3)
     f.freeFMUstate(saved)
     f.terminate()  # from stepComplete
@@ -447,9 +454,13 @@ def test_numerical_failure_at_initialisation_is_an_error_and_the_instance_stays_
     f = small.fmu
     f.reset()
     f.setupExperiment(startTime=0.0, stopTime=0.01)
-    f.setReal([small.vr["m"]], [5e-324])  # a valid (positive, finite) layer mass: 1/m overflows
+    # a layer mass whose derived scales overflow is refused where it is set (the spring law's
+    # M0, V0, T_s must exist) ...
+    _refused(small, f.setReal, [small.vr["m"]], [5e-324], match="V0_m_per_s")
+    # ... one that is finite but 1e298 times lighter than the impactor when the run starts
+    f.setReal([small.vr["m"]], [1e-300])
     f.enterInitializationMode()
-    _refused(small, f.exitInitializationMode, match="cannot start")
+    _refused(small, f.exitInitializationMode, match="M/m = 1.88e+298")
     f.reset()
     assert small.run(0.05, 2.0, stop_time=1e-3)["energy_error"] < 1e-8
 

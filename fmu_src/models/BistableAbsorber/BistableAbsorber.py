@@ -65,6 +65,7 @@ _core = globals().get("_core") or _base.load_package(__file__, "bistable_absorbe
 _outputs = globals().get("_outputs") or _load_beside("absorber_outputs")
 _params_mod = sys.modules[_core.__name__ + ".parameters"]
 _sim_mod = sys.modules[_core.__name__ + ".simulation"]
+_valid = sys.modules[_core.__name__ + ".validation"]
 ChainParameters = _params_mod.ChainParameters
 ChainSimulation = _sim_mod.ChainSimulation
 IntegrationError = _sim_mod.IntegrationError
@@ -74,6 +75,10 @@ ContactPeak = importlib.import_module(_core.__name__ + ".contact_peak").ContactP
 CP, OUT, FIXED = _base.CP, _base.OUT, _base.FIXED
 
 MATERIAL_CODES = {0: "bistable", 1: "linear"}
+#: The integrator steps one fmi2DoStep may take before it returns fmi2Discard: seconds of
+#: work (~5 us a step at N = 100 on 2 cores), ~6 times the hardest impact of README's
+#: ranges in one step (M = 1e3 kg, V = 1e3 m/s, bistable, rtol 1e-13: 159,020 steps).
+STEPS_PER_DO_STEP = 1_000_000
 
 
 _SCENES = {}
@@ -113,7 +118,7 @@ class BistableAbsorber(_base.SlaveBase):
     # parameters and inputs (a saved state holds all of them; F_ext also without its port)
     SAVED_VALUES = ("material", "eta", "b1", "b2", "b3", "k_lin", "m", "K_c", "a", "tolerance",
                     "M", "V", "F_ext", "k_drive", "c_drive", "y_drive", "v_drive", "a_drive")
-    STATE_KEYS = ("n_layers", "tolerance_set", "t_start", "rtol", "t_stop", "t_now", "sim",
+    STATE_KEYS = ("scene", "tolerance_set", "t_start", "rtol", "t_stop", "t_now", "sim",
                   "contact_peak")
     #: the drive's inputs, in set_drive's order
     DRIVE_INPUTS = ("y_drive", "v_drive", "a_drive")
@@ -260,10 +265,21 @@ class BistableAbsorber(_base.SlaveBase):
         if name == "tolerance":
             self._tolerance_set = True
 
+    def check_set_together(self, names):
+        # the spring law must stay bistable (b2^2 > 4 b1 b3): b1, b2, b3 set in one call are
+        # checked together; the derived M0, V0, T_s then exist
+        if not self.initialised and {"b1", "b2", "b3", "m", "a"} & set(names):
+            try:
+                self._chain().check_spring_law()
+            except ValueError as exc:
+                raise ValueError(f"fmi2SetReal of {', '.join(names)} refused: {exc} (set b1, "
+                                 "b2, b3 together in one fmi2SetReal call to change the law)"
+                                 ) from None
+
     def _set_impact(self, name, value):
-        value = float(value)
+        value = self.check_value(name, value)  # invalid in itself: refused at any time
         if not self.initialised:
-            setattr(self, name, self.check_value(name, value))
+            setattr(self, name, value)
         elif value != getattr(self, name):
             self.warn(f"input {name} = {value!r} refused: {name} is read once, at the instant of "
                       f"impact (initialisation); the run keeps {name} = {getattr(self, name)!r}. "
@@ -277,7 +293,7 @@ class BistableAbsorber(_base.SlaveBase):
                                a_m=v["a"], eta_Ns_per_m=v["eta"], n_layers=self.n_layers)
 
     def exit_initialization_mode(self):
-        # A ValueError here names the bad value: fmi2Error (fmu_library.refused_input_flag),
+        # A ValueError here names the bad value: fmi2Error (fmu_library.refusal_mark),
         # and so does any numerical failure in setting up the run; the instance stays in
         # initialization mode.
         rtol = self.tolerance
@@ -311,9 +327,15 @@ class BistableAbsorber(_base.SlaveBase):
         # the call order, the time and the step size are checked before (fmi2_checked)
         sim = self._sim
         t_target = current_time + step_size - self._t_start
-        if t_target > sim.t_stop * (1 + 1e-12) + 1e-300:
-            return self.discard(f"fmi2DoStep: t = {current_time + step_size!r} is past stopTime "
-                                f"({sim.t_stop + self._t_start!r}): step discarded")
+        if t_target > sim.t_stop * (1 + 1e-12) + 1e-300:  # FMI 2.0 section 2.1.6: fmi2Error
+            raise ValueError(f"fmi2DoStep: t = {current_time + step_size!r} is past stopTime "
+                             f"({sim.t_stop + self._t_start!r}): refused, the instance is "
+                             "unchanged")
+        span = _valid.SPAN_MAX_T_S * sim.params.T_s_s  # without a stop time: the same bound
+        if t_target > span:
+            raise ValueError(f"fmi2DoStep: t = {current_time + step_size!r} is invalid: a run "
+                             f"spans at most {_valid.SPAN_MAX_T_S:g} T_s = {span:.6g} s from "
+                             f"startTime {self._t_start!r}; refused, the instance is unchanged")
         try:
             if self._port():
                 sim.set_external_force(self.F_ext)
@@ -321,7 +343,8 @@ class BistableAbsorber(_base.SlaveBase):
                 drive = tuple(getattr(self, k) for k in self.DRIVE_INPUTS)
                 if drive != sim.drive_input:  # unchanged: keep extrapolating (sub-steps)
                     sim.set_drive(*drive)
-            sim.advance_to(min(t_target, sim.t_stop), on_step=self._peak if self._port() else None)
+            sim.advance_to(min(t_target, sim.t_stop), on_step=self._peak if self._port() else None,
+                           max_new_steps=STEPS_PER_DO_STEP)
         except IntegrationError as exc:
             return self.discard(str(exc))
         self._mark_outputs(min(t_target, sim.t_stop))
@@ -352,7 +375,7 @@ class BistableAbsorber(_base.SlaveBase):
     # -- complete state (rollback by a master) ---------------------------------------------
     def get_model_state(self):
         sim = self._sim
-        return {"n_layers": self.n_layers, "tolerance_set": self._tolerance_set,
+        return {"scene": dict(self.scene), "tolerance_set": self._tolerance_set,
                 "t_start": self._t_start,
                 "rtol": None if sim is None else sim.rtol,
                 "t_stop": None if sim is None else sim.t_stop,
@@ -362,10 +385,18 @@ class BistableAbsorber(_base.SlaveBase):
 
     def check_model_state(self, state, values, started):
         """(tolerance_set, t_start, the simulation or None, t_now), checked against this
-        instance: its N, its scene, the integrator's arrays (ChainSimulation.check_state)."""
-        if state["n_layers"] != self.n_layers:
-            raise ValueError(f"the state is of an FMU with N = {state['n_layers']!r} layers; this "
-                             f"one has N = {self.n_layers}")
+        instance: its build (the scene: N, ports, outputs), the integrator's arrays
+        (ChainSimulation.check_state)."""
+        saved = state["scene"]
+        if not isinstance(saved, dict):
+            raise ValueError(f"saved scene {saved!r} is not a dict")
+        keys = sorted(set(saved) | set(self.scene), key=lambda k: (k != "n_layers", k))
+        differ = [f"{'N' if k == 'n_layers' else k} = {saved.get(k, '(none)')!r} there, "
+                  f"{self.scene.get(k, '(none)')!r} here"
+                  for k in keys if saved.get(k) != self.scene.get(k)]
+        if differ:
+            raise ValueError("the state is of another build of this FMU (build options differ: "
+                             + "; ".join(differ) + ")")
         if not isinstance(state["tolerance_set"], bool):
             raise ValueError(f"saved tolerance_set {state['tolerance_set']!r} is not a bool")
         rest = (state["tolerance_set"], _base.fixes.finite_value(state["t_start"], "saved t_start"))

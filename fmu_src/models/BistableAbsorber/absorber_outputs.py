@@ -67,8 +67,10 @@ def values_at(sim, t, t_start, scene, K_c, a):
     e = sim.energies(x)
     d = float(sim.layout.overlap(x))
     ke_mid_max, t_mid_max = sim.ke_max_until(t, sim.mid_body)
+    with np.errstate(over="ignore"):  # a run gone wild (rtol 0.5) reads inf, it does not raise
+        fc = float(K_c * np.float64(d) ** 1.5) if d > 0 else 0.0
     out = {"x": x, "ke": ke, "ke_mid_max": ke_mid_max,
-           "t_ke_mid_max": t_mid_max + t_start, "d": d, "fc": K_c * d ** 1.5 if d > 0 else 0.0,
+           "t_ke_mid_max": t_mid_max + t_start, "d": d, "fc": fc,
            "ek": e["kinetic"], "es": e["spring"], "ec": e["contact"], "ed": e["dissipated"],
            "ew": e["external_work"], "eerr": sim.energy_error_max}
     if scene["strain_per_layer"]:

@@ -1,0 +1,206 @@
+/*
+ * fuzz_worker.c -- the C side of the FMI fuzzer (tests/fmu/test_fmu_fuzz.py): a host with no
+ * Python in its process that runs FMI 2.0 calls on one FMU's library as told, one request a
+ * line on stdin, one reply a line on stdout, speaking fuzz_worker.py's protocol (see there).
+ *
+ *   fuzz_worker UNZIPDIR MODELIDENTIFIER GUID
+ *
+ * Build: gcc -std=c99 -O1 -Wall -o fuzz_worker fuzz_worker.c -ldl
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <limits.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef void *fmi2Component;
+typedef void *fmi2FMUstate;
+typedef unsigned int fmi2ValueReference;
+typedef int fmi2Status;
+typedef void (*Logger)(void *, const char *, fmi2Status, const char *, const char *, ...);
+typedef struct {
+    Logger logger;
+    void *(*allocateMemory)(size_t, size_t);
+    void (*freeMemory)(void *);
+    void (*stepFinished)(void *, fmi2Status);
+    void *env;
+} Callbacks;
+
+#define MAX_INSTANCES 4
+#define MAX_SLOTS 4
+#define MAX_VALUES 64
+
+static void *lib;
+static fmi2Component inst[MAX_INSTANCES];
+static fmi2FMUstate slot[MAX_SLOTS];
+static char *buf[MAX_SLOTS];
+static size_t buf_size[MAX_SLOTS];
+static char logged[4096]; /* the statuses logged during the current call: "3,1" */
+static char resource_uri[PATH_MAX + 16];
+static const char *guid;
+
+static void logger(void *env, const char *name, fmi2Status status, const char *category,
+                   const char *message, ...)
+{
+    (void)env; (void)name; (void)category; (void)message;
+    size_t len = strlen(logged);
+    if (len + 8 < sizeof logged)
+        snprintf(logged + len, sizeof logged - len, "%s%d", len ? "," : "", status);
+}
+
+static Callbacks callbacks = {logger, calloc, free, NULL, NULL};
+
+static void *fn(const char *name)
+{
+    void *f = dlsym(lib, name);
+    if (!f) {
+        fprintf(stderr, "fuzz_worker: %s is missing\n", name);
+        exit(2);
+    }
+    return f;
+}
+
+/* the next token of the request as a number (strtod reads nan, inf) */
+static double num(void) { char *t = strtok(NULL, " \n"); return t ? strtod(t, NULL) : 0.0; }
+static long whole(void) { return (long)num(); }
+
+static void reply(fmi2Status status, const char *values)
+{
+    printf("%d %s%s%s\n", status, logged[0] ? logged : "-", values[0] ? " " : "", values);
+    fflush(stdout);
+}
+
+int main(int argc, char **argv)
+{
+    if (argc != 4) {
+        fprintf(stderr, "usage: fuzz_worker UNZIPDIR MODELIDENTIFIER GUID\n");
+        return 2;
+    }
+    char path[PATH_MAX];
+    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", argv[1], argv[2]);
+    lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!lib) {
+        fprintf(stderr, "fuzz_worker: dlopen(%s): %s\n", path, dlerror());
+        return 2;
+    }
+    snprintf(resource_uri, sizeof resource_uri, "file://%s/resources", argv[1]);
+    guid = argv[3];
+    char line[65536], values[MAX_VALUES * 32];
+    while (fgets(line, sizeof line, stdin)) {
+        logged[0] = values[0] = 0;
+        char *cmd = strtok(line, " \n");
+        if (!cmd || !strcmp(cmd, "quit"))
+            break;
+        long i = whole();
+        if (i < 0 || i >= MAX_INSTANCES) {
+            reply(-1, "bad-instance");
+            continue;
+        }
+        fmi2Component c = inst[i];
+        fmi2Status st = 0;
+        if (!strcmp(cmd, "new")) {
+            int logging = (int)whole();
+            char name[32];
+            snprintf(name, sizeof name, "fuzz%ld", i);
+            fmi2Component (*f)(const char *, int, const char *, const char *, const Callbacks *,
+                               int, int) = fn("fmi2Instantiate");
+            inst[i] = f(name, 1, guid, resource_uri, &callbacks, 0, logging);
+            st = inst[i] ? 0 : 3;
+        } else if (!strcmp(cmd, "free")) {
+            void (*f)(fmi2Component) = fn("fmi2FreeInstance");
+            f(c);
+            inst[i] = NULL;
+        } else if (!strcmp(cmd, "debug")) {
+            fmi2Status (*f)(fmi2Component, int, size_t, const char **) = fn("fmi2SetDebugLogging");
+            st = f(c, (int)whole(), 0, NULL);
+        } else if (!strcmp(cmd, "setup")) {
+            fmi2Status (*f)(fmi2Component, int, double, double, int, double) =
+                fn("fmi2SetupExperiment");
+            int tol_defined = (int)whole();
+            double tol = num(), start = num();
+            int stop_defined = (int)whole();
+            st = f(c, tol_defined, tol, start, stop_defined, num());
+        } else if (!strcmp(cmd, "enter") || !strcmp(cmd, "exit") || !strcmp(cmd, "term")
+                   || !strcmp(cmd, "reset")) {
+            const char *name = cmd[1] == 'n' ? "fmi2EnterInitializationMode"
+                             : cmd[1] == 'x' ? "fmi2ExitInitializationMode"
+                             : cmd[0] == 't' ? "fmi2Terminate" : "fmi2Reset";
+            fmi2Status (*f)(fmi2Component) = fn(name);
+            st = f(c);
+        } else if (!strcmp(cmd, "setr") || !strcmp(cmd, "getr") || !strcmp(cmd, "seti")
+                   || !strcmp(cmd, "geti")) {
+            size_t n = (size_t)whole();
+            fmi2ValueReference vr[MAX_VALUES];
+            double r[MAX_VALUES];
+            int k[MAX_VALUES];
+            if (n > MAX_VALUES) n = MAX_VALUES;
+            for (size_t j = 0; j < n; j++) vr[j] = (fmi2ValueReference)whole();
+            int real = cmd[3] == 'r', set = cmd[0] == 's';
+            for (size_t j = 0; set && j < n; j++) { r[j] = num(); k[j] = (int)r[j]; }
+            const char *name = real ? (set ? "fmi2SetReal" : "fmi2GetReal")
+                                    : (set ? "fmi2SetInteger" : "fmi2GetInteger");
+            fmi2Status (*f)(fmi2Component, const fmi2ValueReference *, size_t, void *) = fn(name);
+            st = f(c, vr, n, real ? (void *)r : (void *)k);
+            for (size_t j = 0; !set && st <= 1 && j < n; j++) {
+                size_t len = strlen(values);
+                if (real) snprintf(values + len, sizeof values - len, "%s%.17g", j ? " " : "", r[j]);
+                else snprintf(values + len, sizeof values - len, "%s%d", j ? " " : "", k[j]);
+            }
+        } else if (!strcmp(cmd, "clear")) {
+            for (int j = 0; j < MAX_SLOTS; j++) {
+                slot[j] = NULL;
+                free(buf[j]);
+                buf[j] = NULL;
+                buf_size[j] = 0;
+            }
+        } else if (!strcmp(cmd, "step")) {
+            fmi2Status (*f)(fmi2Component, double, double, int) = fn("fmi2DoStep");
+            double t = num();
+            st = f(c, t, num(), 0);
+        } else {
+            long s = whole(); /* a state slot; deser: the buffer, then the slot */
+            if (s < 0 || s >= MAX_SLOTS) { reply(-1, "bad-slot"); continue; }
+            if (!strcmp(cmd, "gets")) {
+                fmi2Status (*f)(fmi2Component, fmi2FMUstate *) = fn("fmi2GetFMUstate");
+                st = f(c, &slot[s]);
+            } else if (!strcmp(cmd, "sets")) {
+                fmi2Status (*f)(fmi2Component, fmi2FMUstate) = fn("fmi2SetFMUstate");
+                st = f(c, slot[s]);
+            } else if (!strcmp(cmd, "frees")) {
+                fmi2Status (*f)(fmi2Component, fmi2FMUstate *) = fn("fmi2FreeFMUstate");
+                st = f(c, &slot[s]);
+            } else if (!strcmp(cmd, "ser")) {
+                long b = whole();
+                if (b < 0 || b >= MAX_SLOTS) { reply(-1, "bad-buffer"); continue; }
+                fmi2Status (*size)(fmi2Component, fmi2FMUstate, size_t *) =
+                    fn("fmi2SerializedFMUstateSize");
+                fmi2Status (*f)(fmi2Component, fmi2FMUstate, char *, size_t) =
+                    fn("fmi2SerializeFMUstate");
+                size_t n = 0;
+                st = size(c, slot[s], &n);
+                if (st <= 1) {
+                    char *data = malloc(n ? n : 1);
+                    st = f(c, slot[s], data, n);
+                    if (st <= 1) { free(buf[b]); buf[b] = data; buf_size[b] = n; }
+                    else free(data);
+                }
+                snprintf(values, sizeof values, "%zu", n);
+            } else if (!strcmp(cmd, "cut")) { /* truncate buffer s to half: a corrupt state */
+                buf_size[s] /= 2;
+            } else if (!strcmp(cmd, "deser")) {
+                long into = whole();
+                if (into < 0 || into >= MAX_SLOTS || !buf[s]) { reply(-1, "bad-slot"); continue; }
+                fmi2Status (*f)(fmi2Component, const char *, size_t, fmi2FMUstate *) =
+                    fn("fmi2DeSerializeFMUstate");
+                st = f(c, buf[s], buf_size[s], &slot[into]);
+            } else {
+                reply(-1, "unknown-command");
+                continue;
+            }
+        }
+        reply(st, values);
+    }
+    return 0;
+}
