@@ -31,7 +31,10 @@ except FMUInputError as exc:
     out["input_error"] = [exc.function, int(exc.status), exc.status.name, exc.log, str(exc)]
 h.reset()
 h.start(0.0, 0.01, reals={"M": 0.05, "V": 2.0})
-out["steps"] = [h.do_step(0.0, 5e-3).name, h.do_step(5e-3, 1.0).name]  # the second: past stopTime
+out["steps"] = [h.do_step(0.0, 5e-3).name]
+h.reset()  # a contact so stiff that the integrator cannot complete a step: fmi2Discard
+h.start(0.0, 0.01, reals={"M": 0.05, "V": 2.0, "K_c": 1e300})
+out["steps"].append(h.do_step(0.0, 5e-3).name)
 out["message_status"] = sorted({type(s).__name__ for s, _ in h.messages})
 print(json.dumps(out), flush=True)
 '''
