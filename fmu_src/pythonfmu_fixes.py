@@ -275,7 +275,7 @@ def slave_class(cls, key):
 
     Root cause of a leak of ~170 kB per fmi2Instantiate (measured: 1,000 instantiate+free
     cycles in one fmpy process grew the resident memory by 169 MB, 73 functions and 2 classes
-    more per cycle, beyond gc's reach; now 2-3 MB, tests/fmu/test_fmu_hostile.py): pythonfmu
+    more per cycle, beyond gc's reach; now 2-3 MB, tests/fmu/test_fmu_hostile_states.py): pythonfmu
     0.7's fmi2Instantiate imports the slave module, executes the file's
     text a second time (globals: the module's namespace, locals: a new dict), and looks for
     the Fmi2Slave subclass among the new locals by listing each class's __mro__
