@@ -187,6 +187,8 @@ int main(int argc, char **argv)
                     else free(data);
                 }
                 snprintf(values, sizeof values, "%zu", n);
+            } else if (!strcmp(cmd, "forget")) { /* its state died with its instance */
+                slot[s] = NULL;
             } else if (!strcmp(cmd, "cut")) { /* truncate buffer s to half: a corrupt state */
                 buf_size[s] /= 2;
             } else if (!strcmp(cmd, "deser")) {

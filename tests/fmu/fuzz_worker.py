@@ -21,6 +21,7 @@ logged during the call, comma-separated ("-": none), VALUES what a getter read.
     cut I B                     truncate buffer B to half (a corrupt serialised state)
     deser I B S                 fmi2DeSerializeFMUstate of buffer B into slot S
     clear I                     forget every slot and buffer (a new sequence; no FMI call)
+    forget I S                  set slot S to NULL (its state died with its instance)
     dump I B | load I B HEX     buffer B as hex, and back (to carry a state to another
                                 worker; this worker only)
     quit
@@ -123,6 +124,9 @@ def main(unzipdir, model_identifier, guid):
         elif cmd == "clear":
             slots = [c_void_p() for _ in range(SLOTS)]
             buffers.clear()
+            status = 0
+        elif cmd == "forget":
+            slots[int(args[0])] = c_void_p()
             status = 0
         elif cmd == "dump":
             status, values = 0, [buffers[int(args[0])].hex()]

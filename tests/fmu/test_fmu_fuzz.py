@@ -55,7 +55,6 @@ class FMIFuzzer(RuleBasedStateMachine):
         self.model = {}  # live instance -> Model
         self.logging = {}
         self.slots = {}  # slot -> (owner, Model, outputs) of a live state; absent: NULL
-        self.dead_slots = set()  # slots whose state died with its instance (pointer dangling)
         self.buffers = {}  # buffer -> (Model, outputs), or None: corrupt
         self.worker.call("clear", 0)  # the slots of earlier sequences: their states are gone
         self.worker_start = self.worker.starts  # a worker that died since holds nothing of ours
@@ -107,9 +106,9 @@ class FMIFuzzer(RuleBasedStateMachine):
         self.call(OK, "free", i)
         del self.model[i]
         for s, (owner, _, _) in list(self.slots.items()):
-            if owner == i:  # freed with its instance
-                del self.slots[s]
-                self.dead_slots.add(s)
+            if owner == i:  # freed with its instance: a host forgets them (FMI 2.0: using
+                del self.slots[s]  # them after is a use after free, their memory reused)
+                self.call(OK, "forget", 0, s)
 
     @precondition(lambda self: len(self.model) < len(INSTANCES))
     @rule(call=st.sampled_from(["enter", "exit", "term", "reset", "step", "gets", "sets", "getr"]))
@@ -200,7 +199,6 @@ class FMIFuzzer(RuleBasedStateMachine):
         i = self.live(i)
         self.call(OK, "gets", i, s)  # a live state in the slot is overwritten (freed)
         self.slots[s] = (i, self.model[i].copy(), self.read(i, OUTPUTS))
-        self.dead_slots.discard(s)
 
     @precondition(lambda self: self.model)
     @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS), live_slot=st.booleans())
@@ -208,7 +206,7 @@ class FMIFuzzer(RuleBasedStateMachine):
         i = self.live(i)
         if live_slot and self.slots:
             s = sorted(self.slots)[s % len(self.slots)]
-        if s not in self.slots:  # NULL, freed, or died with its instance: refused
+        if s not in self.slots:  # NULL (never taken, or freed): refused
             self.call(ERROR, "sets", i, s)
             self.check_values(i)
             return
@@ -222,7 +220,7 @@ class FMIFuzzer(RuleBasedStateMachine):
     @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS))
     def free_state(self, i, s):
         i = self.live(i)
-        self.call(ERROR if s in self.dead_slots else OK, "frees", i, s)
+        self.call(OK, "frees", i, s)
         self.slots.pop(s, None)  # a NULL slot: ignored (FMI 2.0); a live one: freed, NULL
 
     @precondition(lambda self: self.model)
@@ -255,7 +253,6 @@ class FMIFuzzer(RuleBasedStateMachine):
             return
         self.call(OK, "deser", i, b, s)
         self.slots[s] = (i, *(x for x in self.buffers[b]))
-        self.dead_slots.discard(s)
 
     def teardown(self):
         if self.worker.starts == self.worker_start:
@@ -276,7 +273,7 @@ def _run(worker_kind, fmu_path, tmp_path, examples):
     worker.call("free", 0)
     try:
         run_state_machine_as_test(FMIFuzzer, settings=settings(
-            max_examples=examples, stateful_step_count=40, deadline=None, derandomize=True,
+            max_examples=examples, stateful_step_count=60, deadline=None, derandomize=True,
             database=None, suppress_health_check=list(HealthCheck)))
     finally:
         worker.close()

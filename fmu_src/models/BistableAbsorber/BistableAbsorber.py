@@ -34,6 +34,7 @@ import numbers
 import sys
 from pathlib import Path
 
+import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Initial
 
@@ -119,12 +120,12 @@ class BistableAbsorber(_base.SlaveBase):
     SAVED_VALUES = ("material", "eta", "b1", "b2", "b3", "k_lin", "m", "K_c", "a", "tolerance",
                     "M", "V", "F_ext", "k_drive", "c_drive", "y_drive", "v_drive", "a_drive")
     STATE_KEYS = ("scene", "tolerance_set", "t_start", "rtol", "t_stop", "t_now", "sim",
-                  "contact_peak")
+                  "contact_peak", "out")
     #: the drive's inputs, in set_drive's order
     DRIVE_INPUTS = ("y_drive", "v_drive", "a_drive")
     #: the inputs check_value takes any finite number for (its messages name their units)
     FREE_INPUTS = {"F_ext": "N", "y_drive": "m", "v_drive": "m/s", "a_drive": "m/s2"}
-    STATE_ARRAYS = ("sim",)
+    STATE_ARRAYS = ("sim", "out")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -346,6 +347,10 @@ class BistableAbsorber(_base.SlaveBase):
             sim.advance_to(min(t_target, sim.t_stop), on_step=self._peak if self._port() else None,
                            max_new_steps=STEPS_PER_DO_STEP)
         except IntegrationError as exc:
+            # the outputs stay those of the last communication point; where they were not
+            # read there, nothing can compute them now: NaN (a saved state keeps them)
+            if self._out is None:
+                self._out = _outputs.values_unknown(self.n_layers, len(sim.x), self.scene)
             return self.discard(str(exc))
         self._mark_outputs(min(t_target, sim.t_stop))
         return True
@@ -381,7 +386,11 @@ class BistableAbsorber(_base.SlaveBase):
                 "t_stop": None if sim is None else sim.t_stop,
                 "t_now": None if sim is None else self._t_now,
                 "sim": None if sim is None else sim.get_state(),
-                "contact_peak": None if sim is None else list(self._peak.state())}
+                "contact_peak": None if sim is None else list(self._peak.state()),
+                # the outputs at the communication point where computed (after fmi2Discard
+                # nothing can compute them again)
+                "out": None if sim is None or self._out is None else
+                {k: np.asarray(v, dtype=float) for k, v in self._out.items()}}
 
     def check_model_state(self, state, values, started):
         """(tolerance_set, t_start, the simulation or None, t_now), checked against this
@@ -404,10 +413,10 @@ class BistableAbsorber(_base.SlaveBase):
             raise ValueError(f"FMI state {state['fmi2']['state']!r} does not fit a state "
                              f"{'without' if started else 'with'} a running simulation")
         if not started:
-            if any(state[k] is not None for k in ("rtol", "t_stop", "t_now", "contact_peak")):
-                raise ValueError("rtol, t_stop, t_now and contact_peak must be empty before "
-                                 "initialisation")
-            return rest + (None, None, None)
+            if any(state[k] is not None for k in ("rtol", "t_stop", "t_now", "contact_peak", "out")):
+                raise ValueError("rtol, t_stop, t_now, contact_peak and out must be empty "
+                                 "before initialisation")
+            return rest + (None, None, None, None)
         _sim_mod.validate_rtol(state["rtol"])
         t_now = _base.fixes.finite_value(state["t_now"], "saved t_now")
         t_stop = state["t_stop"]  # inf: no stop time; ChainSimulation checks the rest
@@ -415,21 +424,39 @@ class BistableAbsorber(_base.SlaveBase):
             raise ValueError(f"saved t_stop = {t_stop!r} is not a number")
         sim = self._make_sim(float(state["rtol"]), float(t_stop), values)
         sim.set_state(state["sim"])  # ChainSimulation.check_state: sizes, dtypes, values
-        if not sim.t_old - 1e-15 * max(1.0, sim.t) <= t_now <= sim.t:
+        out = self._checked_outputs(state["out"], len(sim.x))
+        # outputs computed from the integrator need t_now in its last step
+        if out is None and not sim.t_old - 1e-15 * max(1.0, sim.t) <= t_now <= sim.t:
             raise ValueError(f"saved t_now = {t_now!r} is outside the integrator's last step "
                              f"[{sim.t_old!r}, {sim.t!r}]")
         peak = state["contact_peak"]
         if not isinstance(peak, (list, tuple)) or len(peak) != 2:
             raise ValueError(f"saved contact_peak {peak!r} is not a (force, time) pair")
         peak = ContactPeak(*(_base.fixes.finite_value(v, "saved contact_peak") for v in peak))
-        return rest + (sim, t_now, peak)
+        return rest + (sim, t_now, peak, out)
+
+    def _checked_outputs(self, out, size):
+        """A saved output dict (absorber_outputs.values_at's keys and shapes) or None."""
+        if out is None:
+            return None
+        expected = _outputs.keys(self.scene)
+        if not isinstance(out, dict) or set(out) != set(expected):
+            raise ValueError(f"saved outputs are not this build's {list(expected)}")
+        checked = {}
+        for k in expected:
+            a, want = out[k], _outputs.shape(k, self.n_layers, size)
+            if not isinstance(a, np.ndarray) or a.dtype != np.float64 or a.shape != want:
+                raise ValueError(f"saved output {k} is not a float64 array of shape {want}")
+            checked[k] = a.copy() if want else float(a)
+        return checked
 
     def restore_model_state(self, checked):
-        self._tolerance_set, self._t_start, sim, t_now, peak = checked
+        self._tolerance_set, self._t_start, sim, t_now, peak, out = checked
         self._sim, self._out = sim, None
         self._peak = peak or ContactPeak()
         if sim is not None:
             self._mark_outputs(t_now)
+            self._out = out
 
 
 BistableAbsorber = _base.end_of_slave_file(BistableAbsorber, globals(), locals(), _core, _outputs)

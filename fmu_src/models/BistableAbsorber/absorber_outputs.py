@@ -17,6 +17,8 @@ fmi2Get after a step (BistableAbsorber._o); its keys are those of ``values_at``:
 The coupling ports' other outputs (contact_force_max, and solver_steps) are the slave's:
 they read its own state, not the chain's.
 """
+import math
+
 import numpy as np
 
 
@@ -80,6 +82,27 @@ def values_at(sim, t, t_start, scene, K_c, a):
     if scene["drive_input"]:
         out["drive"] = sim.drive_force(None if t >= sim.t else x)
     return out
+
+
+def keys(scene):
+    """The keys of ``values_at``'s dict for ``scene``."""
+    return (("x", "ke", "ke_mid_max", "t_ke_mid_max", "d", "fc", "ek", "es", "ec", "ed", "ew",
+             "eerr") + (("strain",) if scene["strain_per_layer"] else ())
+            + (("ke_max",) if scene["ke_max_per_layer"] else ())
+            + (("drive",) if scene["drive_input"] else ()))
+
+
+def shape(key, n, state_size):
+    """The shape of ``values_at``'s value ``key`` (() for a number)."""
+    return {"x": (state_size,), "ke": (n + 1,), "strain": (n,), "ke_max": (n,),
+            "drive": (2,)}.get(key, ())
+
+
+def values_unknown(n, state_size, scene):
+    """NaN for every value: the outputs at a communication point that a failed step left no
+    way to compute (they were not read before it; the integrator has moved on)."""
+    return {k: np.full(shape(k, n, state_size), np.nan) if shape(k, n, state_size) else math.nan
+            for k in keys(scene)}
 
 
 def values_before_start(n, state_size, M, V, drive=None):
