@@ -198,7 +198,7 @@ def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if fmu_path is None:
-        from .fmubuild import build
+        from .fmu.build import build
         fmu_path = build(out / "BistableAbsorber_sweep.fmu", outputs=())
     fmu_run = _fmu_runner(fmu_path)
     scipy_rtols = {k: v[:2] for k, v in SCIPY_RTOLS.items()} if quick else SCIPY_RTOLS

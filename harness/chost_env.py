@@ -115,7 +115,7 @@ def find_libpython() -> Path:
 
 def _env_probe():
     """The shim's environment probe as a module (a file of the FMU sources, not of the package)."""
-    from .fmubuild import ENV_PROBE
+    from .fmu.build import ENV_PROBE
     name = "_bistable_absorber_python_env"
     if name not in sys.modules:
         spec = importlib.util.spec_from_file_location(name, ENV_PROBE)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from bistable_absorber import UNDAMPED
 
-from . import fmubuild
+from .fmu import build as fmubuild
 from .host import (FMUError, FMUInputError, FMUIntegrationError, Fmi2Status, HostedFMU,
                    check_fmu_file, log_text, shared_host)
 

@@ -53,7 +53,7 @@ def _core_run(M, V, p) -> float:
 
 def _builds(out_dir: Path, baseline) -> dict:
     """label -> FMU path: this checkout's two builds and, with a baseline, that checkout's."""
-    from .fmubuild import build
+    from .fmu.build import build
     root = None if baseline is None else Path(baseline).resolve()
     if root is not None and not (root / "build_fmu.py").is_file():
         raise ValueError(f"--baseline {str(baseline)!r} is invalid: no build_fmu.py there "

@@ -28,7 +28,7 @@ import time
 
 from .certify import (DEFAULT_ENSEMBLE_STEP, DEFAULT_SAMPLES, DEFAULT_TARGET, certify,
                       local_distribution, sample_seed)
-from .fmubuild import default_fmu_path, display_path
+from .fmu.build import default_fmu_path, display_path
 
 #: The ensemble point uses to detect a sensitive cell: V * (1 + k 1e-9), k = -1, 1.
 POINT_ENSEMBLE = 1

@@ -65,7 +65,7 @@ def _say(msg: str) -> None:
 
 
 def measure(fmu_path=None, log=_say) -> dict:
-    from .fmubuild import build
+    from .fmu.build import build
     with tempfile.TemporaryDirectory() as tmp:
         if fmu_path is None:
             log("building a default FMU (no warm-up) ...")

@@ -1,8 +1,8 @@
-"""Shared fixtures: FMUs built once per test session (through harness.fmubuild, the build
+"""Shared fixtures: FMUs built once per test session (through harness.fmu.build, the build
 behind build_fmu.py)."""
 import pytest
 
-from harness import fmubuild
+from harness.fmu import build as fmubuild
 
 
 @pytest.fixture(scope="session")

@@ -22,7 +22,7 @@ One module per job:
   (DOP853, tight tolerance, contact changes located by terminal events). Its right-hand side
   is written there from docs/model.md and imports none of the absorber core's equations: it is an
   independent check;
-* ``fmus``: ``build_absorber``, ``build_carriage``, ``build_fmus`` (through harness.fmubuild.build);
+* ``fmus``: ``build_absorber``, ``build_carriage``, ``build_fmus`` (through harness.fmu.build.build);
 * ``master``: ``CoSimulation``, a fixed-step master on harness/host.py (Jacobi or
   Gauss-Seidel, inputs held over a communication step, rollback through fmi2Get/SetFMUstate
   when a step is discarded or, optionally, when the interface force jumps too much; the peak

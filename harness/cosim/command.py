@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fmubuild import build_command
+from ..fmu.build import build_command
 from ..host import check_fmu_file
 from ..io_checks import ensure_writable_dir
 from .fmus import build_absorber, build_carriage

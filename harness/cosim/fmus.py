@@ -1,11 +1,11 @@
-"""The two FMUs of the example, built through the one build entry point, harness.fmubuild.build:
+"""The two FMUs of the example, built through the one build entry point, harness.fmu.build.build:
 the absorber with a coupling port (ports.Port: F_ext, or the kinematic drive) and no per-layer
 outputs, the carriage from its model folder fmu_src/models/DropCarriage/ with the matching port."""
 from __future__ import annotations
 
 from pathlib import Path
 
-from ..fmubuild import build
+from ..fmu.build import build
 from .ports import DEFAULT_PORT, port
 
 

@@ -70,7 +70,7 @@ class CoSimulation:
         self.carriage: HostedFMU = shared_host(carriage_fmu, "carriage")
         if "F_ext" not in self.absorber.vr:
             raise ValueError(f"{absorber_fmu} has no input F_ext: build it with "
-                             "harness.fmubuild.build(path, force_input=True)")
+                             "harness.fmu.build.build(path, force_input=True)")
         self.port = port_of(self.absorber.vr, self.carriage.vr)
         self.kinematic = self.port.name == "kinematic"
         self._fmus = {"absorber": self.absorber, "carriage": self.carriage}

@@ -26,7 +26,7 @@ DEFAULT_PORT = "force"
 class Port:
     """A coupling port. ``connections``: ((from FMU, output), (to FMU, input)) pairs, FMUs
     named "absorber" and "carriage"; ``absorber_build`` / ``carriage_build``: their
-    harness.fmubuild.build options; ``force``: the (FMU, output) of the interface force (for
+    harness.fmu.build.build options; ``force``: the (FMU, output) of the interface force (for
     divergence and step control); ``marker``: an (absorber input, carriage variable) pair
     that tells a built FMU pair of this port."""
     name: str

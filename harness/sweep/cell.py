@@ -12,7 +12,7 @@ from ..certify import (DEFAULT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP, DEFAULT_LADDER, 
 from ..certify import relative as _relative  # noqa: F401  (re-exported for compare)
 # "ode45": MATLAB's ode45 (harness/ode45.py) at its default tolerances, rtol 1e-3, atol 1e-6
 from ..backends import ODE45_ATOL, ODE45_RTOL  # noqa: F401  (ODE45_RTOL: for the command)
-from ..fmubuild import default_fmu_path
+from ..fmu.build import default_fmu_path
 from ..paper import DAMPING, PAPER_EXPONENTS  # noqa: F401  (re-exported)
 
 #: The FMU a sweep uses by default: built without per-layer outputs (built on first use, in

@@ -27,7 +27,7 @@ from .grid import MIN_RTOL, check_config, grid_cells, step_exponents
 from .runner import LocalPool, SweepInterrupted, run_sweep
 from .store import _cell_key, ensure_sweep_fmu, sweep_lock, write_combined_csv, write_text
 from .summary import format_summary
-from ..fmubuild import display_path
+from ..fmu.build import display_path
 from ..io_checks import ensure_writable_dir
 
 

@@ -12,7 +12,7 @@ import secrets
 import subprocess
 from pathlib import Path
 
-from .. import fmubuild
+from ..fmu import build as fmubuild
 from .cell import ALL_COLUMNS, BOOL_COLUMNS, CSV_COLUMNS, FLOAT_COLUMNS, INT_COLUMNS, SWEEP_FMU
 
 

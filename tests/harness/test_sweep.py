@@ -124,7 +124,7 @@ def test_a_stale_default_fmu_is_rebuilt_and_a_stale_named_one_warned_about(sweep
     import shutil
     import zipfile
 
-    from harness import fmu_builder, fmu_paths, fmubuild
+    from harness.fmu import builder as fmu_builder, paths as fmu_paths, build as fmubuild
     from harness.sweep import store
     assert not fmubuild.is_stale(sweep_fmu)
     old = tmp_path / "old.fmu"              # the same FMU with another digest

@@ -45,7 +45,7 @@ N_PROCESSES = 8
 
 @pytest.fixture(scope="module")
 def fmu(tmp_path_factory):
-    from harness import fmubuild
+    from harness.fmu import build as fmubuild
     return fmubuild.build(tmp_path_factory.mktemp("fmu_hosting") / "BistableAbsorber.fmu",
                            outputs=(), warm=False)
 
@@ -116,7 +116,7 @@ def test_twenty_fatal_errors_leave_reference_counts_and_the_process_intact(fmu, 
     if which == "absorber":
         path, args = fmu, ["BistableAbsorber", "eta", "run"]
     else:
-        from harness import fmubuild
+        from harness.fmu import build as fmubuild
         path = fmubuild.build(tmp_path / "DropCarriage.fmu", model="DropCarriage")
         args = ["DropCarriage", "Mc", "run"]
     proc = subprocess.run([sys.executable, "-c", ERRORS, str(path), *args], capture_output=True,

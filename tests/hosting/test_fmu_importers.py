@@ -36,14 +36,14 @@ needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not i
 @pytest.fixture(scope="module")
 def coupled_fmu(tmp_path_factory):
     """The absorber with the coupling port F_ext (N = 100, scalar outputs)."""
-    from harness import fmubuild
+    from harness.fmu import build as fmubuild
     return fmubuild.build(tmp_path_factory.mktemp("coupled") / "BistableAbsorber.fmu",
                            force_input=True, outputs=(), warm=False, reference=False)
 
 
 @pytest.fixture(scope="module")
 def carriage_fmu(tmp_path_factory):
-    from harness import fmubuild
+    from harness.fmu import build as fmubuild
     return fmubuild.build(tmp_path_factory.mktemp("carriage") / "DropCarriage.fmu",
                            model="DropCarriage", reference=False)
 
@@ -393,7 +393,7 @@ def test_ecospy_runs_the_absorber_bit_for_bit_like_fmpy(default_fmu, tmp_path):
 
 # -- what the FMU carries -------------------------------------------------------------------------
 def test_fmu_carries_its_python_record_documentation_and_reference_result(tmp_path):
-    from harness import fmubuild
+    from harness.fmu import build as fmubuild
     from fmpy.validation import validate_fmu
     fmu = fmubuild.build(tmp_path / "BistableAbsorber.fmu", n_layers=10, warm=False)
     assert validate_fmu(str(fmu)) == []

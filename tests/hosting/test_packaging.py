@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from harness import chost, fmubuild
+from harness import chost
+from harness.fmu import build as fmubuild
 from harness.sweep import store
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -54,7 +55,7 @@ def test_build_fmu_py_is_a_command_line_from_any_directory(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("usage: build_fmu.py") and "--outputs LIST" in proc.stdout
-    proc = subprocess.run([sys.executable, "-m", "harness.fmubuild", "--model", "Nope"],
+    proc = subprocess.run([sys.executable, "-m", "harness.fmu.build", "--model", "Nope"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "model 'Nope' is unknown" in proc.stderr
 
@@ -108,7 +109,7 @@ def test_a_non_editable_install_builds_and_runs_its_default_fmu_from_any_directo
         return subprocess.run([python, *args], cwd=elsewhere, env=env, capture_output=True,
                               text=True, timeout=timeout)
 
-    where = run("-c", "import harness, bistable_absorber; from harness import fmubuild; "
+    where = run("-c", "import harness, bistable_absorber; from harness.fmu import build as fmubuild; "
                       "print(harness.__file__, bistable_absorber.__file__, "
                       "fmubuild.checkout_root(), fmubuild.source_dir(), fmubuild.fmu_dir())")
     assert where.returncode == 0, where.stderr

@@ -1,4 +1,4 @@
-"""The models the FMU build knows (harness/fmubuild.py's second job): each model folder of
+"""The models the FMU build knows (harness/fmu/build.py's second job): each model folder of
 fmu_src/models/, what its build needs beyond the folder (``ModelBuild``: its options, their
 check, the resources they write, its bundle), and the source files an FMU of it is built from
 with their digest (``source_files``, ``source_digest``, ``is_stale``).
@@ -17,7 +17,7 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
-from .fmu_paths import ENV_PROBE, MODELS_DIR, SHIM_SOURCE, SRC
+from .paths import ENV_PROBE, MODELS_DIR, SHIM_SOURCE, SRC
 
 #: bundled into every FMU, beside the slave file in resources/
 SHARED = ("fmu_base.py", "pythonfmu_fixes.py", "fmu_library.py", "model_description.py")

@@ -1,4 +1,4 @@
-"""The FMU build itself (harness/fmubuild.py's third job): ``build`` stages a model folder
+"""The FMU build itself (harness/fmu/build.py's third job): ``build`` stages a model folder
 with the shared pieces and its bundle, has pythonfmu build the FMU, puts the status shim in
 front of pythonfmu's library (``add_status_shim``), runs the reference experiment (or a
 warm-up, ``warm_up``) and writes the documentation into the FMU (``rewrite_fmu``).
@@ -17,7 +17,7 @@ import time
 import zipfile
 from pathlib import Path
 
-from .fmu_models import (
+from .models import (
     DEFAULT_MODEL,
     SHARED,
     SOURCE_DIGEST,
@@ -28,7 +28,7 @@ from .fmu_models import (
     source_digest,
     source_files,
 )
-from .fmu_paths import ENV_PROBE, MODELS_DIR, SHIM_SOURCE, display_path, fmu_dir
+from .paths import ENV_PROBE, MODELS_DIR, SHIM_SOURCE, display_path, fmu_dir
 
 ENV_RECORD = "python_env.json"
 MODEL_IDENTIFIER = DEFAULT_MODEL  # the default of add_status_shim (callers pass their own)

@@ -1,4 +1,4 @@
-"""Where the FMU build finds things and puts them (harness/fmubuild.py's first job).
+"""Where the FMU build finds things and puts them (harness/fmu/build.py's first job).
 
 * ``checkout_root()``: the source checkout the harness runs from, or None where it is an
   installed package: the one switch every other path here follows;
@@ -14,7 +14,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-_HARNESS = Path(__file__).resolve().parent
+#: the harness package (this module is harness/fmu/paths.py)
+_HARNESS = Path(__file__).resolve().parents[1]
 
 
 def checkout_root() -> Path | None:
@@ -62,7 +63,7 @@ def display_path(path) -> str:
 
 def build_command() -> str:
     """The command that builds an FMU here: build_fmu.py in a checkout, else the module."""
-    return "python build_fmu.py" if checkout_root() else "python -m harness.fmubuild"
+    return "python build_fmu.py" if checkout_root() else "python -m harness.fmu.build"
 
 
 SRC = source_dir()

@@ -1,4 +1,4 @@
-"""The harness's default FMUs (harness/fmubuild.py's fourth job): where they are
+"""The harness's default FMUs (harness/fmu/build.py's fourth job): where they are
 (``default_fmu_path``), whether the harness rebuilds a stale one (``owns_default_fmu``), and
 ``ensure_default_fmu``, which builds one that is missing (or stale, where it is the
 harness's own), saying so on stderr.
@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import fmu_builder, fmu_models, fmu_paths
+from . import builder as fmu_builder, models as fmu_models, paths as fmu_paths
 
 #: kind -> (file name in fmu_dir(), build options): "default" is what ``point --backend fmu``
 #: and ``fmu_backend.AbsorberFMU()`` run (the README's build), "sweep" what the sweeps run

@@ -1,6 +1,6 @@
 """Build an FMU from a model folder of the FMU sources (fmu_src/models/), and find the harness's
 default FMUs.  In a checkout: ``python build_fmu.py [--model NAME] [--out PATH]``; anywhere
-(an installed package): ``python -m harness.fmubuild [--model NAME] [--out PATH]``.
+(an installed package): ``python -m harness.fmu.build [--model NAME] [--out PATH]``.
 
 Every model is one folder, fmu_src/models/<NAME>/, holding its slave <NAME>.py (a subclass of
 fmu_base.SlaveBase), any modules it loads from beside itself, and a README.md.  The FMU
@@ -28,19 +28,19 @@ impactor motion, contact force, energies, energy-balance error).
 
 Where things are: this module is the build's one entry point and its command line (``main``);
 the work is done by four modules, each importing only those above it in this list, and every
-name of theirs is importable from here (``from harness import fmubuild``):
+name of theirs is importable from here (``from harness.fmu import build``):
 
-* harness/fmu_paths.py: ``source_dir()`` (the checkout's fmu_src/, else the copy the
+* harness/fmu/paths.py: ``source_dir()`` (the checkout's fmu_src/, else the copy the
   installed package ships), ``fmu_dir()`` (the checkout's dist/, else the per-user cache
   ``cache_dir()/fmus``), ``checkout_root``, ``display_path``, ``build_command``;
-* harness/fmu_models.py: the models (``ModelBuild``, ``MODELS``, ``available_models``,
+* harness/fmu/models.py: the models (``ModelBuild``, ``MODELS``, ``available_models``,
   ``model_build``; ``model_modules``: a model folder's modules besides its slave, bundled
   beside it) and the sources an FMU of one is built from (``SHARED``, ``bundle_path``: a
   bundled package missing from the sources is the installed one; ``source_files``,
   ``source_digest``, ``is_stale``);
-* harness/fmu_builder.py: the build: ``build(out, model="BistableAbsorber", **options)``
+* harness/fmu/builder.py: the build: ``build(out, model="BistableAbsorber", **options)``
   returns the FMU's path; ``rewrite_fmu``, ``add_status_shim``, ``warm_up``;
-* harness/fmu_defaults.py: the harness's default FMUs: ``default_fmu_path(kind)`` ("default":
+* harness/fmu/defaults.py: the harness's default FMUs: ``default_fmu_path(kind)`` ("default":
   what ``point --backend fmu`` runs, "sweep": what the sweeps run), ``ensure_default_fmu(kind)``
   (builds one that is missing, or stale where it is the harness's own, saying so on stderr).
 """
@@ -49,8 +49,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-# the names of the build, from their owners (the public interface stays harness.fmubuild)
-from .fmu_builder import (  # noqa: F401
+# the names of the build, from their owners (the public interface stays harness.fmu.build)
+from .builder import (  # noqa: F401
     ENV_RECORD,
     FMI_OPTIONS,
     MODEL_IDENTIFIER,
@@ -60,13 +60,13 @@ from .fmu_builder import (  # noqa: F401
     rewrite_fmu,
     warm_up,
 )
-from .fmu_defaults import (  # noqa: F401
+from .defaults import (  # noqa: F401
     DEFAULT_FMUS,
     default_fmu_path,
     ensure_default_fmu,
     owns_default_fmu,
 )
-from .fmu_models import (  # noqa: F401
+from .models import (  # noqa: F401
     CARRIAGE_PORTS,
     DEFAULT_MODEL,
     MODELS,
@@ -85,7 +85,7 @@ from .fmu_models import (  # noqa: F401
     source_digest,
     source_files,
 )
-from .fmu_paths import (  # noqa: F401
+from .paths import (  # noqa: F401
     ENV_PROBE,
     MODELS_DIR,
     SHIM_SOURCE,
@@ -128,7 +128,7 @@ def _parser(prog: str | None) -> argparse.ArgumentParser:
     """The options of the command line: the build's, then each model's (None: not given)."""
     absorber = MODELS["BistableAbsorber"].options
     default_out = display_path(fmu_dir() / "NAME.fmu")
-    ap = argparse.ArgumentParser(prog=prog or "python -m harness.fmubuild",
+    ap = argparse.ArgumentParser(prog=prog or "python -m harness.fmu.build",
                                  description=__doc__.split("\nWhere things are")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default=DEFAULT_MODEL, metavar="NAME",
