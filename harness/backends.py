@@ -88,7 +88,7 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
         rtol = ODE45_RTOL if rtol is None else rtol
         res = ode45_ke_ratio(M, V, rtol=rtol, atol=ODE45_ATOL if atol is None else atol, **chain)
     else:
-        from .fmu_backend import default_fmu, fmu_pair, warn_if_stale
+        from .hosts.fmu_backend import default_fmu, fmu_pair, warn_if_stale
         if fmu_path:
             warn_if_stale(fmu_path)
         else:

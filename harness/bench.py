@@ -122,7 +122,7 @@ def _fmu_runner(path):
     """The FMU's run at some communication steps. Its step and right-hand-side counts are the
     core's at the same tolerance (the same integrator, whose steps do not depend on the
     communication steps: dense output serves them), from one untimed core run."""
-    from .fmu_backend import AbsorberFMU
+    from .hosts.fmu_backend import AbsorberFMU
     fmu = AbsorberFMU(path, instance_name="bench")
     counts = {}
 

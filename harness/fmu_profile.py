@@ -31,7 +31,7 @@ CALLS = ("setup and initialise", "fmi2DoStep (the integration)", "fmi2GetReal (2
 
 def _fmu_calls(fmu, M, V, eta, t_stop) -> list[float]:
     """Seconds of each of CALLS in one run."""
-    from .fmu_backend import MATERIAL_CODE
+    from .hosts.fmu_backend import MATERIAL_CODE
     t = [time.perf_counter()]
     fmu.start(0.0, t_stop, tolerance=RTOL, integers={"material": MATERIAL_CODE[MATERIAL]},
               reals={"eta": eta, "M": M, "V": V})
@@ -76,7 +76,7 @@ def _builds(out_dir: Path, baseline) -> dict:
 def profile_fmu(out_dir="out/bench", baseline=None, log=print) -> dict:
     """Median seconds of each FMI call of a run and of the core's run, for each FMU."""
     from .bench import _condition
-    from .fmu_backend import AbsorberFMU
+    from .hosts.fmu_backend import AbsorberFMU
     M, V, eta, p = _condition(CONDITION)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

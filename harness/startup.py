@@ -20,7 +20,7 @@ from pathlib import Path
 _CHILD = r"""
 import json, sys, time
 t0 = time.perf_counter()
-from harness.fmu_backend import AbsorberFMU
+from harness.hosts.fmu_backend import AbsorberFMU
 from bistable_absorber import UNDAMPED as P
 t1 = time.perf_counter()
 fmu = AbsorberFMU(sys.argv[1])
@@ -46,7 +46,7 @@ def _child(fmu_path, cache_dir) -> dict:
 
 def fixed_costs(fmu_path, repeats=200) -> dict:
     """Per-run cost without integration, and instantiate-to-free, in this process."""
-    from .fmu_backend import AbsorberFMU
+    from .hosts.fmu_backend import AbsorberFMU
     fmu = AbsorberFMU(fmu_path, instance_name="fixed")
     fmu.run(0.1, 1.0, stop_time=1e-12)  # warm
     start = time.perf_counter()

@@ -23,7 +23,7 @@ One module per job:
   is written there from docs/model.md and imports none of the absorber core's equations: it is an
   independent check;
 * ``fmus``: ``build_absorber``, ``build_carriage``, ``build_fmus`` (through harness.fmu.build.build);
-* ``master``: ``CoSimulation``, a fixed-step master on harness/host.py (Jacobi or
+* ``master``: ``CoSimulation``, a fixed-step master on harness/hosts/fmpy_host.py (Jacobi or
   Gauss-Seidel, inputs held over a communication step, rollback through fmi2Get/SetFMUstate
   when a step is discarded or, optionally, when the interface force jumps too much; the peak
   contact force refined to its continuous-time maximum by replay);
@@ -38,7 +38,7 @@ One module per job:
 * ``plots``: its figures;
 * ``command``: the ``cosim`` sub-command of ``python -m harness`` (``register``).
 """
-from ..host import FMUError, HostedFMU
+from ..hosts.fmpy_host import FMUError, HostedFMU
 from .command import _cmd_cosim, _fmus, register
 from .fmus import build_absorber, build_carriage, build_fmus
 from .libcosim_master import run_libcosim
@@ -51,7 +51,7 @@ from .study import (DEFAULT_STEPS, QUANTITIES, RECOMMENDED_STEP_S, SCHEMES, comp
                     recommend_step)
 from .system_ode import _System, monolithic
 
-#: The host of one FMU (harness/host.py), under this package's former name for it.
+#: The host of one FMU (harness/hosts/fmpy_host.py), under this package's former name for it.
 Slave = HostedFMU
 
 __all__ = ["COMBINATIONS", "DEFAULT_METHOD", "DEFAULT_SAMPLE_DT", "DEFAULT_STEPS", "FORCE",

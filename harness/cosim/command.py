@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..fmu.build import build_command
-from ..host import check_fmu_file
+from ..hosts.fmpy_host import check_fmu_file
 from ..io_checks import ensure_writable_dir
 from .fmus import build_absorber, build_carriage
 from .libcosim_master import run_libcosim

@@ -4,8 +4,8 @@ Either coupling port (ports.py): the force port (Jacobi or Gauss-Seidel, the car
 feed-through force re-read after its inputs are set), or the kinematic port (Jacobi: every
 output is an FMU's own state, so the values at t go to the inputs and both FMUs step).
 
-Both FMUs are hosted by harness/host.py (one instance per FMU file and process). Peak contact
-force: the absorber FMU reports contact_force at communication points only. The master
+Both FMUs are hosted by harness/hosts/fmpy_host.py (one instance per FMU file and process).
+Peak contact force: the absorber FMU reports contact_force at communication points only. The master
 samples it on a fine grid (``sample_dt``, the absorber is sub-stepped with the same held
 F_ext, which does not change the coupling) and refines every candidate peak by golden-section
 search: it rolls the absorber back (fmi2SetFMUstate) to the macro step holding the bracket,
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..host import FMUError, Fmi2Status, HostedFMU, shared_host
+from ..hosts.fmpy_host import FMUError, Fmi2Status, HostedFMU, shared_host
 from .ports import port_of
 from .scenario import Scenario
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict
 
-from ..host import FMUError
+from ..hosts.fmpy_host import FMUError
 from .libcosim_master import run_libcosim
 from .master import CoSimulation
 from .ports import PORTS

@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict
 
-from ..host import FMUError
+from ..hosts.fmpy_host import FMUError
 from .master import CoSimulation
 from .scenario import Scenario
 from .system_ode import monolithic

@@ -257,7 +257,7 @@ def ensure_sweep_fmu(path: str | Path | None = None) -> Path:
                              f"`{fmubuild.build_command()} --outputs none --out {path}`, or omit "
                              f"--fmu to use the default ({fmubuild.display_path(SWEEP_FMU)}, "
                              "built if missing)")
-        from ..fmu_backend import warn_if_stale
+        from ..hosts.fmu_backend import warn_if_stale
         warn_if_stale(path)
         return path
     return fmubuild.ensure_default_fmu("sweep")

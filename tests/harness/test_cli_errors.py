@@ -95,7 +95,7 @@ def test_file_that_is_not_an_fmu_is_one_line_naming_it(tmp_path, capsys):
 
 def test_fmu_error_types():
     from bistable_absorber.simulation import IntegrationError
-    from harness.fmu_backend import FMUError, FMUInputError, FMUIntegrationError, log_text
+    from harness.hosts.fmu_backend import FMUError, FMUInputError, FMUIntegrationError, log_text
     assert issubclass(FMUInputError, ValueError) and issubclass(FMUInputError, FMUError)
     assert issubclass(FMUIntegrationError, IntegrationError)
     logged = "[setReal] PyObject_CallMethod\nValueError('eta = -1.0 is invalid: must be >= 0')"

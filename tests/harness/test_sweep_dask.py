@@ -75,7 +75,7 @@ def test_fmu_sweep_on_a_local_cluster_equals_the_local_pool_cell_for_cell(tmp_pa
     assert ex["scheduler"].startswith("tcp://127.0.0.1:") and ex["dashboard"].startswith("http")
 
     def instances():
-        from harness import host
+        from harness.hosts import fmpy_host as host
         return sorted(type(v).__name__ for v in host._SHARED.values())
 
     # one FMU instance per worker process, reused by every cell it ran (the same processes)

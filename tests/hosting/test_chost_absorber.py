@@ -1,12 +1,13 @@
-"""The absorber FMU in a plain C host (harness/c_host/fmi2_host.c), not only inside Python."""
+"""The absorber FMU in a plain C host (harness/hosts/c_host/fmi2_host.c), not only inside
+Python."""
 import shutil
 
 import numpy as np
 import pytest
 
 from bistable_absorber import UNDAMPED
-from harness.chost import run_c_host
-from harness.fmu_backend import AbsorberFMU
+from harness.hosts.chost import run_c_host
+from harness.hosts.fmu_backend import AbsorberFMU
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")
 

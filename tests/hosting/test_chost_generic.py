@@ -1,10 +1,10 @@
-"""A pythonfmu FMU runs in a plain C host (harness/c_host/fmi2_host.c).
+"""A pythonfmu FMU runs in a plain C host (harness/hosts/c_host/fmi2_host.c).
 
 A tiny FMU (a damped oscillator, explicit Euler in do_step) is built with
 pythonfmu in a temporary directory and simulated
 
 * by the C host, in a process that is not Python, with only the
-  environment variables of ``harness.chost.c_host_environment()``, and
+  environment variables of ``harness.hosts.chost.c_host_environment()``, and
 * by ``fmpy.simulate_fmu`` inside this Python process;
 
 the outputs must be identical (bit for bit, same communication points).  The
@@ -23,10 +23,10 @@ import numpy as np
 import pytest
 
 try:
-    import harness.chost as chost
+    import harness.hosts.chost as chost
 except ImportError:  # run from elsewhere than the repository root
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-    import harness.chost as chost
+    import harness.hosts.chost as chost
 
 MODEL = textwrap.dedent(
     '''

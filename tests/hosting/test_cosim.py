@@ -16,7 +16,7 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from harness import cosim
-from harness.host import Fmi2Status, shared_host
+from harness.hosts.fmpy_host import Fmi2Status, shared_host
 
 ROOT = Path(__file__).resolve().parents[2]
 TARGET = 1e-3

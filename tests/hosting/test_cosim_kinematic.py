@@ -16,7 +16,7 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from harness import cosim
-from harness.host import Fmi2Status, shared_host
+from harness.hosts.fmpy_host import Fmi2Status, shared_host
 
 ROOT = Path(__file__).resolve().parents[2]
 TARGET = 1e-3
@@ -130,7 +130,7 @@ def test_kinematic_discarded_steps_roll_back_exactly(fmus, tmp_path):
 _STATE_SCRIPT = r"""
 import json, sys
 from fmpy.fmi1 import FMICallException
-from harness.host import shared_host
+from harness.hosts.fmpy_host import shared_host
 a = shared_host(sys.argv[1], "absorber")
 a.start(0.0, 0.01, tolerance=1e-12, reals={"M": 0.05, "V": 5.0, "F_ext": -0.49, "y_drive": 0.0,
         "v_drive": -5.0, "a_drive": -9.81, "k_drive": 2e4, "c_drive": 4.0})

@@ -1,6 +1,6 @@
 """The FMU in independent FMI importers, each against fmpy running the same FMU (issue 12).
 
-* the project's C host (harness/c_host/fmi2_host.c) with ``PATH=/usr/bin:/bin`` as its whole
+* the project's C host (harness/hosts/c_host/fmi2_host.c) with ``PATH=/usr/bin:/bin`` as its whole
   environment: the FMU starts its own Python (the status shim, fmu_src/status_shim/
   start_python.c), bit for bit the same results as fmpy; a moved Python fails cleanly and
   BISTABLE_ABSORBER_PYTHON brings it back;
@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
 
-import harness.chost as chost
+import harness.hosts.chost as chost
 
 OVERRIDE = "BISTABLE_ABSORBER_PYTHON"
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")

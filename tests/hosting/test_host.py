@@ -1,5 +1,5 @@
-"""harness/host.py: named statuses, one error type with function, status and log, and the
-extraction folders removed on close and at process exit (fmpy's extract leaves them behind).
+"""harness/hosts/fmpy_host.py: named statuses, one error type with function, status and log, and
+the extraction folders removed on close and at process exit (fmpy's extract leaves them behind).
 
 The FMUs run in a child process: its exit (and what it leaves in the temporary folder) is
 part of what is checked."""
@@ -8,13 +8,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-from harness.host import FMUError, FMUInputError, FMUIntegrationError, Fmi2Status
+from harness.hosts.fmpy_host import FMUError, FMUInputError, FMUIntegrationError, Fmi2Status
 
 ROOT = Path(__file__).resolve().parents[2]
 
 SCRIPT = r'''
 import json, os, sys
-from harness.host import FMUError, FMUInputError, Fmi2Status, HostedFMU
+from harness.hosts.fmpy_host import FMUError, FMUInputError, Fmi2Status, HostedFMU
 
 path = sys.argv[1]
 closed = HostedFMU(path, "host-closed")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from harness import chost
+from harness.hosts import chost
 from harness.fmu import build as fmubuild
 from harness.sweep import store
 
@@ -44,7 +44,7 @@ def test_the_wheel_lists_every_model_folder_and_every_data_file():
         package = f"harness.fmu_src.models.{model}"
         assert package in packages and "README.md" in data[package], model
     for package, folder in (("harness.fmu_src.status_shim", "fmu_src/status_shim"),
-                            ("harness.c_host", "harness/c_host")):
+                            ("harness.hosts.c_host", "harness/hosts/c_host")):
         assert package in packages and "*.c" in data[package]
         assert list((ROOT / folder).glob("*.c")), folder
     assert not list((ROOT / "harness").rglob("fmu_src"))  # the checkout has one copy: fmu_src/

@@ -1,6 +1,6 @@
 """Run FMI 2.0 Co-Simulation FMUs built with pythonfmu in a plain C host.
 
-The C host is ``harness/c_host/fmi2_host.c`` (shipped with the package): a small
+The C host is ``harness/hosts/c_host/fmi2_host.c`` (shipped with the package): a small
 FMI 2.0 importer that ``dlopen()``s the FMU's shared library, the way fmusim,
 OMSimulator or any other C/C++ simulation tool does.  These helpers compile it, run it on an FMU
 and parse its CSV output, so that tests can check that an FMU gives the same
@@ -11,8 +11,8 @@ shim, ``fmu_src/status_shim/``; the interpreter recorded at build time in
 ``resources/python_env.json``, or the one ``BISTABLE_ABSORBER_PYTHON`` names), so
 :func:`run_c_host` runs the host on them with ``PATH=/usr/bin:/bin`` as its whole environment,
 as ``env -i PATH=/usr/bin:/bin`` would.  A plain pythonfmu FMU (built without the shim) still
-needs the three variables of :func:`c_host_environment`, which it then gets (harness/chost_env.py:
-the environment a C host needs, and why).
+needs the three variables of :func:`c_host_environment`, which it then gets
+(harness/hosts/chost_env.py: the environment a C host needs, and why).
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ class CHostError(RuntimeError):
 
 
 def compile_host(build_dir: str | os.PathLike) -> Path:
-    """Compile ``harness/c_host/fmi2_host.c`` into *build_dir*; return the executable.
+    """Compile ``harness/hosts/c_host/fmi2_host.c`` into *build_dir*; return the executable.
 
     Uses ``$CC`` or ``gcc``; raises :class:`CHostUnavailable` if there is no
     compiler and :class:`CHostError` if compilation fails.
@@ -287,7 +287,8 @@ def _value_references(md, fmu_path: Path, outputs: Sequence[str]):
 
 def _host_options(*, start_time, stop_time, step_size, tolerance, sets, get_vrs, reset, state,
                   debug_logging, finalize) -> list[str]:
-    """The C host's options after --dir/--id/--guid (harness/c_host/fmi2_host.c reads them)."""
+    """The C host's options after --dir/--id/--guid (harness/hosts/c_host/fmi2_host.c reads
+    them)."""
     opts = ["--start", repr(float(start_time)), "--stop", repr(float(stop_time)),
             "--step", repr(float(step_size))]
     if tolerance is not None:

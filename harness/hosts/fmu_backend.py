@@ -6,7 +6,8 @@
 
 (fmpy and the FMU's Python share one interpreter per process; one instance per process is
 reused for every run, which also avoids loading the FMU's library twice.) The fmpy layer
-underneath -- extraction, logger, calls by name, statuses, FMUError -- is harness/host.py's.
+underneath -- extraction, logger, calls by name, statuses, FMUError -- is
+harness/hosts/fmpy_host.py's.
 """
 from __future__ import annotations
 
@@ -16,9 +17,9 @@ from pathlib import Path
 
 from bistable_absorber import UNDAMPED
 
-from .fmu import build as fmubuild
-from .host import (FMUError, FMUInputError, FMUIntegrationError, Fmi2Status, HostedFMU,
-                   check_fmu_file, log_text, shared_host)
+from ..fmu import build as fmubuild
+from .fmpy_host import (FMUError, FMUInputError, FMUIntegrationError, Fmi2Status, HostedFMU,
+                        check_fmu_file, log_text, shared_host)
 
 #: The names other modules import from here (the host's error types and helpers among them).
 __all__ = ["AbsorberFMU", "DEFAULT_FMU", "MATERIAL_CODE", "FMUError", "FMUInputError",
@@ -32,8 +33,8 @@ MATERIAL_CODE = {"bistable": 0, "linear": 1}
 
 
 class AbsorberFMU(HostedFMU):
-    """One extracted, instantiated absorber FMU, reused for many runs (harness/host.py hosts it:
-    ``fmu``, ``vr``, ``messages``, ``close()`` are the host's)."""
+    """One extracted, instantiated absorber FMU, reused for many runs (harness/hosts/fmpy_host.py
+    hosts it: ``fmu``, ``vr``, ``messages``, ``close()`` are the host's)."""
 
     def __init__(self, path: str | Path | None = None, instance_name: str = "absorber"):
         super().__init__(path or default_fmu(), instance_name)

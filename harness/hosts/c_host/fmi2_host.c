@@ -43,7 +43,7 @@
  * status shim; docs/fmu.md, "Hosts"), so the host needs no variable at all
  * (env -i PATH=/usr/bin:/bin).  A plain pythonfmu FMU needs libpython
  * preloaded and the embedded interpreter pointed at an environment that has
- * its dependencies: harness/chost.py (c_host_environment).
+ * its dependencies: harness/hosts/chost.py (c_host_environment).
  */
 #define _GNU_SOURCE /* realpath */
 #include <dlfcn.h>

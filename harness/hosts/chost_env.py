@@ -1,7 +1,7 @@
 """The environment of a C host: what it needs to run an FMU built with pythonfmu.
 
 This project's FMUs need none: they start their own Python (the status shim; see
-harness/chost.py), and :func:`starts_own_python` tells them apart.  A *plain* pythonfmu FMU
+harness/hosts/chost.py), and :func:`starts_own_python` tells them apart.  A *plain* pythonfmu FMU
 (built without the shim, or by pythonfmu alone) needs the three variables of
 :func:`c_host_environment`, for these reasons:
 
@@ -36,7 +36,7 @@ this function and its virtual environment):
     FMU from 100/100 runs to 3/100, but is no complete fix (another
     numba FMU that never aborted without it aborted 2/100 with it), so
     it is not on by default.  The fix is on the host side:
-    harness/c_host/fmi2_host calls pythonfmu's exported
+    harness/hosts/c_host/fmi2_host calls pythonfmu's exported
     ``finalizePythonInterpreter()`` after ``fmi2FreeInstance`` (0/100
     aborts); fmusim or OMSimulator don't.
 ``PYTHONHOME``
@@ -58,7 +58,7 @@ On this machine::
     export LD_PRELOAD=/root/.pyenv/versions/3.11.7/lib/libpython3.11.so.1.0
     export PYTHONHOME=/root/.pyenv/versions/3.11.7
     export PYTHONPATH=/work/venv/lib/python3.11/site-packages
-    fmusim ... model.fmu        # or OMSimulator, or harness/c_host/fmi2_host
+    fmusim ... model.fmu        # or OMSimulator, or harness/hosts/c_host/fmi2_host
 
 Nothing else is needed: tests/hosting/test_chost_generic.py runs the host with
 only these three variables in its environment (not even ``PATH``, or a
@@ -115,7 +115,7 @@ def find_libpython() -> Path:
 
 def _env_probe():
     """The shim's environment probe as a module (a file of the FMU sources, not of the package)."""
-    from .fmu.build import ENV_PROBE
+    from ..fmu.build import ENV_PROBE
     name = "_bistable_absorber_python_env"
     if name not in sys.modules:
         spec = importlib.util.spec_from_file_location(name, ENV_PROBE)

@@ -116,7 +116,7 @@ def check_fmu_file(path, hint: str | None = None) -> Path:
     """``path`` as a Path if it is an FMU file; FileNotFoundError or ValueError naming it and
     what to do (``hint``; default: build one, with the command that does it here) if not."""
     if hint is None:
-        from .fmu.build import build_command
+        from ..fmu.build import build_command
         hint = f"give a .fmu built by `{build_command()}`"
     path = Path(path)
     if not path.exists():
