@@ -2,9 +2,11 @@
 
 core       the compiled DOP853 of bistable_absorber, called directly
 fmu        the FMU (the default one, fmubuild.default_fmu_path, or a given path) driven through fmpy
-reference  scipy.integrate.solve_ivp on an independent right-hand side (harness/reference.py)
-ode45      MATLAB's ode45 algorithm (harness/ode45.py) on the reference's right-hand side, at
-           MATLAB's default tolerances unless told otherwise: what the paper's authors ran
+reference  scipy.integrate.solve_ivp on an independent right-hand side
+           (harness/reference/scipy_reference.py)
+ode45      MATLAB's ode45 algorithm (harness/reference/ode45.py) on the reference's right-hand
+           side, at MATLAB's default tolerances unless told otherwise: what the paper's authors
+           ran
 
 Every backend returns the same dict (see ``point``), so the sweep, the table and the tests
 can compare them cell by cell.
@@ -18,7 +20,7 @@ from bistable_absorber import DEFAULT_READING, DEFAULT_RTOL, reading as chain_re
 from bistable_absorber.scene import impact_pair
 from bistable_absorber.simulation import RTOL_FLOOR
 
-from .reference import MIN_RTOL
+from .reference.scipy_reference import MIN_RTOL
 
 BACKENDS = ("core", "fmu", "reference", "ode45")
 #: The fastest converged backend (measured: README, "Speed against error").
@@ -80,11 +82,11 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
         rtol = DEFAULT_RTOL if rtol is None else rtol
         res = impact_pair(M, V, rtol=rtol, params=params)
     elif backend == "reference":
-        from .reference import reference_ke_ratio
+        from .reference.scipy_reference import reference_ke_ratio
         rtol = REFERENCE_RTOL if rtol is None else rtol
         res = reference_ke_ratio(M, V, rtol=rtol, **chain)
     elif backend == "ode45":
-        from .ode45 import ode45_ke_ratio
+        from .reference.ode45 import ode45_ke_ratio
         rtol = ODE45_RTOL if rtol is None else rtol
         res = ode45_ke_ratio(M, V, rtol=rtol, atol=ODE45_ATOL if atol is None else atol, **chain)
     else:

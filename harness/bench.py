@@ -79,7 +79,7 @@ def _core(M, V, eta, p, material, rtol):
 
 
 def _reference_rhs(M, V, eta, p, material, rtol, method):
-    from .reference import simulate_reference
+    from .reference.scipy_reference import simulate_reference
     r = simulate_reference(M, V, material=material, eta=eta, n_layers=p.n_layers, b1=p.b1_N_per_m,
                            b2=p.b2_N_per_m2, b3=p.b3_N_per_m3, k_lin=p.k_lin_N_per_m, m=p.m_kg,
                            K_c=p.K_c_N_per_m1p5, rtol=rtol, method=method)

@@ -13,8 +13,8 @@ local       the distribution of the KE ratio over M and V each within +-1 % (uni
             each converged): median, p10-p90, and where the paper's value lies in it (its
             percentile). Where the landscape is rough this, not a point, is the comparison.
 mass-ratio  the converged value in the paper's other reading (bistable_absorber.READINGS).
-ode45       MATLAB's ode45 (harness/ode45.py) at rtol 1e-3, atol 1e-6, maxima over its
-            Refine-4 output points, with the same ensemble. "Best of sweep" rows use the best
+ode45       MATLAB's ode45 (harness/reference/ode45.py) at rtol 1e-3, atol 1e-6, maxima over
+            its Refine-4 output points, with the same ensemble. "Best of sweep" rows use the best
             cell of an ode45 sweep (SWEEPS/sweep_DAMPING_ode45) if there is one.
 
 Relative differences are (value - paper) / paper.
@@ -138,6 +138,7 @@ def build_table(sweeps="out", backend: str = "fmu", ensemble: int = DEFAULT_ENSE
     for row in table:
         _fill(row)
     meta = {"backend": backend, "ensemble": ensemble,
+            # the method's name as the committed table.json and the ode45 sweeps record it
             "ode45": {"method": "MATLAB ode45 (harness/ode45.py), Refine 4, max over output points",
                       "rtol": ODE45_RTOL, "atol": ODE45_ATOL},
             "local": {"uncertainty": uncertainty, "samples": samples,

@@ -10,7 +10,8 @@ from bistable_absorber import DEFAULT_READING
 from ..certify import (DEFAULT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP, DEFAULT_LADDER, DEFAULT_TARGET,
                        certify, local_distribution, sample_seed)
 from ..certify import relative as _relative  # noqa: F401  (re-exported for compare)
-# "ode45": MATLAB's ode45 (harness/ode45.py) at its default tolerances, rtol 1e-3, atol 1e-6
+# "ode45": MATLAB's ode45 (harness/reference/ode45.py) at its default tolerances, rtol 1e-3,
+# atol 1e-6
 from ..backends import ODE45_ATOL, ODE45_RTOL  # noqa: F401  (ODE45_RTOL: for the command)
 from ..fmu.build import default_fmu_path
 from ..paper import DAMPING, PAPER_EXPONENTS  # noqa: F401  (re-exported)
@@ -70,6 +71,8 @@ class CellConfig:
             d.pop("samples")
         if self.backend == "ode45":
             d["atol"] = ODE45_ATOL
+            # the method's name as sweeps record it (sweep.json): a resumed sweep must match it,
+            # so it keeps the module's former path (now harness/reference/ode45.py)
             d["method"] = "MATLAB ode45 (harness/ode45.py), Refine 4, max over output points"
         return d
 

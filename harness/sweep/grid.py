@@ -17,8 +17,8 @@ from .store import _cell_key
 MAX_ABS_LOG10 = 4.0
 #: The smallest rtol each backend honours. The core (and the FMU built on it) refuses rtol below
 #: RTOL_FLOOR (bistable_absorber.simulation.validate_rtol); SciPy's solve_ivp (reference) and
-#: harness/ode45.py silently raise any rtol below 100 machine epsilons to that value, so a
-#: ladder reaching below it would repeat one tolerance and look converged.
+#: harness/reference/ode45.py silently raise any rtol below 100 machine epsilons to that value,
+#: so a ladder reaching below it would repeat one tolerance and look converged.
 MIN_RTOL = {"core": RTOL_FLOOR, "fmu": RTOL_FLOOR, "reference": 100 * sys.float_info.epsilon,
             "ode45": 100 * sys.float_info.epsilon}
 

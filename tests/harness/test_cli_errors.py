@@ -56,7 +56,7 @@ def test_reference_refuses_an_rtol_solve_ivp_would_raise(capsys):
 
 
 def test_reference_reports_the_rtol_solve_ivp_used():
-    from harness.reference import MIN_RTOL, simulate_reference
+    from harness.reference.scipy_reference import MIN_RTOL, simulate_reference
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # scipy's "rtol is too small"
         r = simulate_reference(0.05, 1.0, n_layers=2, rtol=1e-15, duration=1e-4)

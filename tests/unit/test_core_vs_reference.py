@@ -1,4 +1,5 @@
-"""The compiled core against the independent solve_ivp reference (harness/reference.py).
+"""The compiled core against the independent solve_ivp reference
+(harness/reference/scipy_reference.py).
 
 Both integrate the same chain (docs/model.md) with DOP853 and both end their steps where the
 contact opens or closes, but the code is separate: the core's right-hand side, step control,
@@ -32,7 +33,7 @@ import pytest
 
 from bistable_absorber import UNDAMPED
 from bistable_absorber.scene import run_scene
-from harness.reference import simulate_reference
+from harness.reference.scipy_reference import simulate_reference
 
 M0, V0 = UNDAMPED.M0_kg, UNDAMPED.V0_m_per_s
 ETA = 0.164

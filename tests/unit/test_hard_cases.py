@@ -49,7 +49,7 @@ def test_heavy_impactor_chatters_many_contact_changes_with_energy_kept():
 
 
 def test_two_layers_agree_with_the_reference():
-    from harness.reference import simulate_reference
+    from harness.reference.scipy_reference import simulate_reference
     p = P.with_(n_layers=2)
     for material in ("bistable", "linear"):
         core = _run(params=p, material=material)

@@ -1,5 +1,6 @@
-"""MATLAB's ode45 in numpy (harness/ode45.py): step-size control checked by hand, the max-norm
-error test against SciPy's RMS norm, accuracy, the Refine output and the impact chain."""
+"""MATLAB's ode45 in numpy (harness/reference/ode45.py): step-size control checked by hand, the
+max-norm error test against SciPy's RMS norm, accuracy, the Refine output and the impact
+chain."""
 import math
 import warnings
 from fractions import Fraction as Fr
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.integrate import RK45
 
-from harness.ode45 import BI, ntrp45, ode45, ode45_ke_ratio, simulate_ode45
+from harness.reference.ode45 import BI, ntrp45, ode45, ode45_ke_ratio, simulate_ode45
 
 # Dormand-Prince 5(4) written out again, as fractions, for the closed-form checks below.
 A_DP = [[], [Fr(1, 5)], [Fr(3, 40), Fr(9, 40)], [Fr(44, 45), Fr(-56, 15), Fr(32, 9)],
@@ -290,7 +291,7 @@ def test_chain_nominal_finishes():
     # M0, V0, undamped at MATLAB's defaults. The value itself is not stable at this tolerance:
     # measured, V * (1 + k 1e-12), k = -10..10, gives ratios from 7.2 to 29.7 (median 20.4);
     # only its finiteness and the energy meter's ~1e-3 are asserted.
-    from harness.reference import reference_ke_ratio
+    from harness.reference.scipy_reference import reference_ke_ratio
     p, kw = _paper_kw()
     r = ode45_ke_ratio(p.M0_kg, p.V0_m_per_s, **kw)
     assert math.isfinite(r["ke_ratio"]) and r["ke_ratio"] > 1
@@ -326,7 +327,7 @@ def test_dissipation_left_out_of_the_norm():
     kw["n_layers"] = 10
     a = simulate_ode45(0.1 * p.M0_kg, p.V0_m_per_s, keep_solution=True, **kw)
     assert a["n_steps"] > 0
-    from harness.reference import _Chain
+    from harness.reference.scipy_reference import _Chain
     ch = _Chain(10, p.m_kg, 0.1 * p.M0_kg, p.K_c_N_per_m1p5, 0.164, p.b1_N_per_m,
                 p.b2_N_per_m2, p.b3_N_per_m3)
     z0 = np.zeros(ch.size - 1)

@@ -1,10 +1,11 @@
-"""Fast checks of the independent solve_ivp reference (harness/reference.py)."""
+"""Fast checks of the independent solve_ivp reference (harness/reference/scipy_reference.py).
+"""
 import math
 
 import numpy as np
 import pytest
 
-from harness.reference import _Chain, reference_ke_ratio, simulate_reference
+from harness.reference.scipy_reference import _Chain, reference_ke_ratio, simulate_reference
 
 M_KG = 0.011                    # layer mass
 B1 = 2.257e4

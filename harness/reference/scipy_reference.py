@@ -2,7 +2,7 @@
 
 It is written straight from the model document (docs/model.md) and imports nothing from the
 project, so that the project's numba core can be checked against it: the chain (equations of
-motion, Jacobian, energy, state vector) is harness/reference_chain.py's, the integration of
+motion, Jacobian, energy, state vector) is harness/reference/chain.py's, the integration of
 one impact and its continuous-time maximum KE this module's.
 
 Maximum kinetic energy. KE_n = m v_n^2 / 2 is maximal where |v_n| is, i.e. at a zero of the
@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .reference_chain import MATERIALS, _Chain, _check_real, chain_for_scene  # noqa: F401
+from .chain import MATERIALS, _Chain, _check_real, chain_for_scene  # noqa: F401
 
 METHODS = ("RK23", "RK45", "DOP853", "Radau", "BDF", "LSODA")
 POSITION_SCALE_M = 4.5e-3

@@ -323,7 +323,8 @@ def simulate_ode45(mass, velocity, *, material="bistable", eta=0.0, n_layers=100
                    b2=1.187e7, b3=1.524e9, k_lin=None, m=0.011, K_c=8.51e8, duration=None,
                    rtol=1e-3, atol=1e-6, refine=4, hmax=None, layer=None,
                    dissipation_in_norm=False, keep_solution=False) -> dict:
-    """One impact integrated by ode45 on harness/reference.py's right-hand side (its _Chain).
+    """One impact integrated by ode45 on harness/reference/scipy_reference.py's right-hand side
+    (its _Chain).
 
     The state is the reference's z = [y_1..y_{N+1}, v_1..v_{N+1} (, D)] (impactor last, D the
     dissipated energy when eta > 0), from rest but v_{N+1} = -V, on [0, duration] (default
@@ -339,7 +340,7 @@ def simulate_ode45(mass, velocity, *, material="bistable", eta=0.0, n_layers=100
         (kinetic + spring + contact + D), E0 = M V^2 / 2; energy_error_step_ends likewise;
     n_steps, n_failed, nfev, wall_s; t, z (the output) if keep_solution.
     """
-    from .reference import chain_for_scene
+    from .scipy_reference import chain_for_scene
 
     sc = chain_for_scene(mass, velocity, material=material, eta=eta, n_layers=n_layers, b1=b1,
                          b2=b2, b3=b3, k_lin=k_lin, m=m, K_c=K_c, duration=duration)
@@ -385,8 +386,8 @@ def _ratio(lin, bis):
 def ode45_ke_ratio(mass, velocity, **kw) -> dict:
     """KE ratio = max KE_{N/2}(linear) / max KE_{N/2}(bistable) through MATLAB's ode45.
 
-    Same interface and keys as harness.reference.reference_ke_ratio (keyword arguments go to
-    simulate_ode45: eta, n_layers, b1, b2, b3, k_lin, m, K_c, duration, rtol (default 1e-3),
+    Same interface and keys as harness.reference.scipy_reference.reference_ke_ratio (keyword
+    arguments go to simulate_ode45: eta, n_layers, b1, b2, b3, k_lin, m, K_c, duration, rtol (default 1e-3),
     atol (default 1e-6), refine (default 4), hmax, dissipation_in_norm; not material or layer).
     The maxima are over ode45's output points (step ends and Refine points), what a MATLAB
     script taking max(KE) over [t, y] = ode45(...) sees; the *_step_ends keys are the same over

@@ -1,6 +1,6 @@
-"""The chain of the independent SciPy reference (harness/reference.py): its equations of motion,
-Jacobian and energy, and the checked scene it is built for (chain_for_scene, also used by
-harness/ode45.py).
+"""The chain of the independent SciPy reference (harness/reference/scipy_reference.py): its
+equations of motion, Jacobian and energy, and the checked scene it is built for (chain_for_scene, also used by
+harness/reference/ode45.py).
 
 It is written straight from the model document (docs/model.md) and imports nothing from the
 project, so that the project's numba core can be checked against it: the core's own force laws
@@ -163,7 +163,7 @@ def chain_for_scene(mass, velocity, *, material, eta, n_layers, b1, b2, b3, k_li
     """Check one scene's inputs (ValueError naming a bad one and what is valid) and build its
     chain. Returns a namespace of the checked values (M, V, eta, N, m, K_c, b1, b2, b3, k_lin,
     duration) and ``chain``; k_lin None is 1.77 b1, duration None is 1.2 N sqrt(m / b1).
-    Shared by simulate_reference and harness/ode45.py."""
+    Shared by simulate_reference and harness/reference/ode45.py."""
     M = _check_real("mass", mass, lo=0.0, valid="finite, > 0 kg")
     V = _check_real("velocity", velocity, lo=0.0, lo_open=False, valid="finite, >= 0 m/s")
     eta = _check_real("eta", eta, lo=0.0, lo_open=False, valid="finite, >= 0 N s/m")
