@@ -1,10 +1,10 @@
-"""harness/bench.py: the equal-error timing that the speed ratios rest on (the runs themselves
-are a benchmark: ``python -m harness bench``, not part of the test run)."""
+"""harness/bench/work_precision.py: the equal-error timing that the speed ratios rest on (the
+runs themselves are a benchmark: ``python -m harness bench``, not part of the test run)."""
 import math
 
 import pytest
 
-from harness.bench import speed_ratios, time_at_error
+from harness.bench.work_precision import speed_ratios, time_at_error
 
 
 def _rows(points):
@@ -41,7 +41,7 @@ def test_speed_ratios_relative_to_the_core_and_skip_targets_below_the_reference_
 
 
 def test_measure_records_steps_and_right_hand_sides_per_pair():
-    from harness.bench import _measure
+    from harness.bench.work_precision import _measure
     calls = {"n": 0}
 
     def fn(mat):  # max KE, wall, steps, nfev
@@ -59,7 +59,7 @@ def test_measure_records_steps_and_right_hand_sides_per_pair():
 
 
 def test_per_step_table_takes_the_median_and_marks_missing_counts():
-    from harness.bench import per_step_table
+    from harness.bench.work_precision import per_step_table
     cond = {"solvers": {"a": [{"s_per_step": s, "s_per_rhs": s / 12} for s in (1e-6, 3e-6, 2e-6)],
                         "b": [{"s_per_step": None, "s_per_rhs": None}]}}
     lines = per_step_table("c", cond)
@@ -71,13 +71,14 @@ def test_baseline_core_runs_another_checkout_in_a_child(tmp_path):
 
     import pytest
 
-    from harness.bench import BaselineCore, _condition, _core
+    from harness.bench.conditions import condition
+    from harness.bench.work_precision import BaselineCore, _core
     with pytest.raises(ValueError, match="no fmu_src/bistable_absorber"):
         BaselineCore(tmp_path)
     here = Path(__file__).resolve().parents[2]
     base = BaselineCore(here)  # this checkout as its own baseline: the very same numbers
     try:
-        args = (*_condition("worst_undamped"), "linear", 1e-6)
+        args = (*condition("worst_undamped"), "linear", 1e-6)
         ke, wall, steps, nfev = base(*args)
         mine = _core(*args)
         assert (ke, steps, nfev) == (mine[0], mine[2], mine[3]) and wall > 0
@@ -86,7 +87,7 @@ def test_baseline_core_runs_another_checkout_in_a_child(tmp_path):
 
 
 def test_profile_step_times_every_part_and_counts_flops(monkeypatch):
-    from harness import flops, step_profile
+    from harness.bench import flops, step_profile
     monkeypatch.setattr(step_profile, "REPEATS", 1)
     monkeypatch.setattr(step_profile, "CALLS", 5)
     monkeypatch.setattr(flops, "flop_rate", lambda: {"test": 10.0})
@@ -102,7 +103,7 @@ def test_profile_step_times_every_part_and_counts_flops(monkeypatch):
 
 
 def test_the_nystrom_form_needs_more_position_terms_than_this_one():
-    from harness.flops import rkn_position_terms
+    from harness.bench.flops import rkn_position_terms
     this, nystrom = rkn_position_terms()
     assert (this, nystrom) == (50, 59)  # A^2 is about as full as A: no saving in the sums
 
@@ -110,7 +111,7 @@ def test_the_nystrom_form_needs_more_position_terms_than_this_one():
 def test_recheck_sweeps_samples_evenly_and_refuses_a_bad_count():
     import pytest
 
-    from harness.sweep_recheck import sample_rows
+    from harness.bench.sweep_recheck import sample_rows
     rows = sample_rows(3)
     assert [name for name, _ in rows] == ["sweep_undamped"] * 3 + ["sweep_damped"] * 3
     assert all(r["status"] == "ok" for _, r in rows)
@@ -120,7 +121,7 @@ def test_recheck_sweeps_samples_evenly_and_refuses_a_bad_count():
 
 
 def test_the_committed_sweeps_come_out_of_this_core_unchanged():
-    from harness.sweep_recheck import recheck
+    from harness.bench.sweep_recheck import recheck
     res = recheck(1, log=None)  # the first cell of each sweep, at its recorded tolerance
     assert len(res["rows"]) == 2
     assert res["worst_converged_change"] <= 1e-9  # the issue's bound (measured: 0, to the bit)
@@ -136,7 +137,7 @@ def test_bench_command_line_refuses_bad_options_with_one_line(tmp_path, capsys):
 
 def test_profile_fmu_times_each_call_of_a_run_beside_the_core(monkeypatch, tmp_path, sweep_fmu,
                                                               default_fmu):
-    from harness import fmu_profile
+    from harness.bench import fmu_profile
     monkeypatch.setattr(fmu_profile, "REPEATS", 3)
     monkeypatch.setattr(fmu_profile, "WARMUP", 1)
     monkeypatch.setattr(fmu_profile, "_builds",
@@ -154,6 +155,6 @@ def test_profile_fmu_times_each_call_of_a_run_beside_the_core(monkeypatch, tmp_p
 
 
 def test_profile_fmu_refuses_a_baseline_that_is_no_checkout(tmp_path):
-    from harness import fmu_profile
+    from harness.bench import fmu_profile
     with pytest.raises(ValueError, match="--baseline .* no build_fmu.py"):
         fmu_profile._builds(tmp_path, tmp_path)

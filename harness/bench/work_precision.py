@@ -18,12 +18,12 @@ many it took).
 ``--baseline DIR`` also times another checkout's core (e.g. the core before a change:
 ``git worktree add /tmp/before 50df1de``) in a child process, in the same session, at the same
 tolerances: the before/after ratio side by side. ``--profile-step`` instead profiles one core
-step part by part (harness/step_profile.py) and measures the flop rate (harness/flops.py);
-``--profile-fmu`` times each FMI call of a run against the core's run (harness/fmu_profile.py).
+step part by part (harness/bench/step_profile.py) and measures the flop rate
+(harness/bench/flops.py); ``--profile-fmu`` times each FMI call of a run against the core's run
+(harness/bench/fmu_profile.py).
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import platform
@@ -32,25 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from bistable_absorber import UNDAMPED
 from bistable_absorber.scene import run_scene
 
-from .bench_baseline import BaselineCore
-from .paper import DAMPING, PAPER_CASES
+from .baseline import BaselineCore
+from .conditions import CONDITIONS, condition
 
-def _cell(damping: str, case_prefix: str) -> tuple:
-    """(M/M0, V/V0, eta) of one of the paper's named cases (harness/paper.py)."""
-    for d, case, lm, lv, _, _ in PAPER_CASES:
-        if d == damping and case.startswith(case_prefix):
-            return 10.0 ** lm, 10.0 ** lv, DAMPING[d]
-    raise KeyError(case_prefix)
-
-
-CONDITIONS = {
-    "nominal": _cell("undamped", "nominal"),
-    "worst_undamped": _cell("undamped", "worst"),
-    "damped_best": _cell("damped", "best (Fig. 5b)"),
-}
 CORE_RTOLS = [1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12, 1e-13]
 FMU_RTOLS = [1e-6, 1e-8, 1e-10, 1e-11, 1e-12]
 FMU_STEPS = [1, 100, 1000]
@@ -65,12 +51,6 @@ TARGET_ERRORS = (1e-3, 1e-5, 1e-6)
 MATERIALS = ("bistable", "linear")
 
 
-def _condition(name):
-    mr, vr, eta = CONDITIONS[name]
-    p = UNDAMPED.with_(eta_Ns_per_m=eta)
-    return mr * p.M0_kg, vr * p.V0_m_per_s, eta, p
-
-
 def _core(M, V, eta, p, material, rtol):
     """(max KE at N/2, wall s, accepted steps, right-hand sides) of one core run; every
     solver below returns the same (None where it does not say)."""
@@ -79,7 +59,7 @@ def _core(M, V, eta, p, material, rtol):
 
 
 def _reference_rhs(M, V, eta, p, material, rtol, method):
-    from .reference.scipy_reference import simulate_reference
+    from ..reference.scipy_reference import simulate_reference
     r = simulate_reference(M, V, material=material, eta=eta, n_layers=p.n_layers, b1=p.b1_N_per_m,
                            b2=p.b2_N_per_m2, b3=p.b3_N_per_m3, k_lin=p.k_lin_N_per_m, m=p.m_kg,
                            K_c=p.K_c_N_per_m1p5, rtol=rtol, method=method)
@@ -122,7 +102,7 @@ def _fmu_runner(path):
     """The FMU's run at some communication steps. Its step and right-hand-side counts are the
     core's at the same tolerance (the same integrator, whose steps do not depend on the
     communication steps: dense output serves them), from one untimed core run."""
-    from .hosts.fmu_backend import AbsorberFMU
+    from ..hosts.fmu_backend import AbsorberFMU
     fmu = AbsorberFMU(path, instance_name="bench")
     counts = {}
 
@@ -198,19 +178,19 @@ def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if fmu_path is None:
-        from .fmu.build import build
+        from ..fmu.build import build
         fmu_path = build(out / "BistableAbsorber_sweep.fmu", outputs=())
     fmu_run = _fmu_runner(fmu_path)
     scipy_rtols = {k: v[:2] for k, v in SCIPY_RTOLS.items()} if quick else SCIPY_RTOLS
     results = {"machine": _machine(), "reference_rtol": REFERENCE_RTOL, "conditions": {},
                "baseline": str(baseline) if baseline else None}
-    _core(*_condition("nominal"), "bistable", 1e-6)  # load compiled code outside the timing
-    fmu_run(*_condition("nominal"), "bistable", 1e-6, 1)  # and the FMU's (its own copy)
+    _core(*condition("nominal"), "bistable", 1e-6)  # load compiled code outside the timing
+    fmu_run(*condition("nominal"), "bistable", 1e-6, 1)  # and the FMU's (its own copy)
     if base is not None:
-        base(*_condition("nominal"), "bistable", 1e-6)  # and the baseline's
+        base(*condition("nominal"), "bistable", 1e-6)  # and the baseline's
     try:
         for name in conditions:
-            M, V, eta, p = _condition(name)
+            M, V, eta, p = condition(name)
             ref = {mat: _core(M, V, eta, p, mat, REFERENCE_RTOL)[0] for mat in MATERIALS}
             ref_13 = {mat: _core(M, V, eta, p, mat, 1e-13)[0] for mat in MATERIALS}
             unc = {mat: abs(ref[mat] - ref_13[mat]) / ref[mat] for mat in MATERIALS}
@@ -231,7 +211,7 @@ def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False,
             base.close()
     results["speed_ratios"] = speed_ratios(results)
     (out / "bench.json").write_text(json.dumps(results, indent=1))
-    from .bench_plot import plot
+    from .plot import plot
     plot(results, out)
     return results
 
@@ -329,44 +309,3 @@ def per_step_table(name, cond) -> list[str]:
         lines.append(f"| {label} | {'-' if st is None else f'{st * 1e6:.2f}'} | "
                      f"{'-' if rh is None else f'{rh * 1e6:.3f}'} |")
     return lines
-
-
-def _cmd_bench(args) -> int:
-    if args.profile_step:
-        from .step_profile import profile_step
-        profile_step()
-        return 0
-    if args.profile_fmu:
-        from .fmu_profile import profile_fmu
-        profile_fmu(args.out, baseline=args.baseline)
-        return 0
-    if args.recheck_sweeps is not None:
-        from .sweep_recheck import recheck
-        recheck(args.recheck_sweeps)
-        return 0
-    res = run_bench(args.out, quick=args.quick, fmu_path=args.fmu, baseline=args.baseline)
-    table = format_table(res)
-    (Path(args.out) / "speed_ratios.md").write_text(table + "\n")
-    print(table)
-    return 0
-
-
-def register(sub) -> None:
-    p = sub.add_parser("bench", help="work-precision diagrams and speed ratios at equal error "
-                       "(a few minutes)", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
-    p.add_argument("--fmu", default=None, help="FMU to time (default: a sweep build made in --out)")
-    p.add_argument("--quick", action="store_true", help="fewer solve_ivp tolerances")
-    p.add_argument("--baseline", default=None, metavar="DIR",
-                   help="also time the core of the checkout DIR (e.g. an older commit's "
-                        "worktree) side by side, in a child process")
-    p.add_argument("--recheck-sweeps", type=int, default=None, metavar="K",
-                   help="only rerun K cells of each committed sweep with this core and compare "
-                        "(harness/sweep_recheck.py)")
-    p.add_argument("--profile-step", action="store_true",
-                   help="only profile one core step part by part (harness/step_profile.py)")
-    p.add_argument("--profile-fmu", action="store_true",
-                   help="only time each FMI call of a run against the core's run: the FMU's "
-                        "fixed cost per run (harness/fmu_profile.py)")
-    p.set_defaults(func=_cmd_bench)

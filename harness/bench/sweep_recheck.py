@@ -13,7 +13,7 @@ import csv
 from pathlib import Path
 
 SWEEPS = ("sweep_undamped", "sweep_damped")
-SWEEP_DIR = Path(__file__).resolve().parents[1] / "docs" / "results" / "sweeps"
+SWEEP_DIR = Path(__file__).resolve().parents[2] / "docs" / "results" / "sweeps"
 
 
 def sample_rows(k: int, sweeps=SWEEPS, folder=SWEEP_DIR) -> list[tuple[str, dict]]:
@@ -31,7 +31,7 @@ def sample_rows(k: int, sweeps=SWEEPS, folder=SWEEP_DIR) -> list[tuple[str, dict
 
 def recheck(k: int, log=print) -> dict:
     """Rerun the sampled cells; returns the rows and the worst change of a converged cell."""
-    from . import backends
+    from .. import backends
     rows, worst = [], 0.0
     for name, r in sample_rows(k):
         now = backends.point(float(r["mass_ratio"]), float(r["velocity_ratio"]),

@@ -20,6 +20,8 @@ from pathlib import Path
 
 from bistable_absorber.simulation import ChainSimulation
 
+from .conditions import condition
+
 #: runs timed per FMU (the median of each call is kept), after WARMUP untimed ones
 REPEATS, WARMUP = 60, 5
 #: the impact timed: the bench's worst undamped cell, linear control, rtol 1e-10 (a ~3 ms run,
@@ -31,7 +33,7 @@ CALLS = ("setup and initialise", "fmi2DoStep (the integration)", "fmi2GetReal (2
 
 def _fmu_calls(fmu, M, V, eta, t_stop) -> list[float]:
     """Seconds of each of CALLS in one run."""
-    from .hosts.fmu_backend import MATERIAL_CODE
+    from ..hosts.fmu_backend import MATERIAL_CODE
     t = [time.perf_counter()]
     fmu.start(0.0, t_stop, tolerance=RTOL, integers={"material": MATERIAL_CODE[MATERIAL]},
               reals={"eta": eta, "M": M, "V": V})
@@ -53,7 +55,7 @@ def _core_run(M, V, p) -> float:
 
 def _builds(out_dir: Path, baseline) -> dict:
     """label -> FMU path: this checkout's two builds and, with a baseline, that checkout's."""
-    from .fmu.build import build
+    from ..fmu.build import build
     root = None if baseline is None else Path(baseline).resolve()
     if root is not None and not (root / "build_fmu.py").is_file():
         raise ValueError(f"--baseline {str(baseline)!r} is invalid: no build_fmu.py there "
@@ -75,9 +77,8 @@ def _builds(out_dir: Path, baseline) -> dict:
 
 def profile_fmu(out_dir="out/bench", baseline=None, log=print) -> dict:
     """Median seconds of each FMI call of a run and of the core's run, for each FMU."""
-    from .bench import _condition
-    from .hosts.fmu_backend import AbsorberFMU
-    M, V, eta, p = _condition(CONDITION)
+    from ..hosts.fmu_backend import AbsorberFMU
+    M, V, eta, p = condition(CONDITION)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     hosts = {label: AbsorberFMU(path, instance_name="profile")

@@ -46,7 +46,7 @@ def _child(fmu_path, cache_dir) -> dict:
 
 def fixed_costs(fmu_path, repeats=200) -> dict:
     """Per-run cost without integration, and instantiate-to-free, in this process."""
-    from .hosts.fmu_backend import AbsorberFMU
+    from ..hosts.fmu_backend import AbsorberFMU
     fmu = AbsorberFMU(fmu_path, instance_name="fixed")
     fmu.run(0.1, 1.0, stop_time=1e-12)  # warm
     start = time.perf_counter()
@@ -65,7 +65,7 @@ def _say(msg: str) -> None:
 
 
 def measure(fmu_path=None, log=_say) -> dict:
-    from .fmu.build import build
+    from ..fmu.build import build
     with tempfile.TemporaryDirectory() as tmp:
         if fmu_path is None:
             log("building a default FMU (no warm-up) ...")

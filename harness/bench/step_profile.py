@@ -8,7 +8,7 @@ right-hand sides. The whole step is ``advance`` over the rest of the run, per ac
 (rejections, contact cuts and dense output included); the parts done once per trial step
 count 1 + rejections/accepted times in it, and their sum must come close to it. The parts are
 the integrator's own functions (dop853*.py), not copies. The flops and the machine's flop
-rate: harness/flops.py.
+rate: harness/bench/flops.py.
 """
 from __future__ import annotations
 
@@ -129,7 +129,7 @@ TRIAL_PARTS = ("stage sums", "right-hand side", "compensated update", "error nor
 
 def profile_step(log=print) -> dict:
     """Seconds per call of each part of one step, the whole step, its flops and this
-    machine's flop rate (see the module docstring and harness/flops.py)."""
+    machine's flop rate (see the module docstring and harness/bench/flops.py)."""
     from . import flops
     sim = _snapshot()
     n, pv = sim.n, sim.parameter_vector

@@ -1,4 +1,5 @@
-"""The work-precision diagrams of ``python -m harness bench`` (harness/bench.py measures)."""
+"""The work-precision diagrams of ``python -m harness bench`` (harness/bench/work_precision.py
+measures)."""
 from __future__ import annotations
 
 import math

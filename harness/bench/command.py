@@ -1,0 +1,54 @@
+"""The ``bench`` command (``python -m harness bench``): the work-precision diagrams by default
+(work_precision.py), or one of the narrower measurements it names: ``--profile-step``
+(step_profile.py), ``--profile-fmu`` (fmu_profile.py), ``--recheck-sweeps`` (sweep_recheck.py).
+
+Its help is work_precision.py's docstring.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from . import work_precision
+from .work_precision import format_table, run_bench
+
+
+def _cmd_bench(args) -> int:
+    if args.profile_step:
+        from .step_profile import profile_step
+        profile_step()
+        return 0
+    if args.profile_fmu:
+        from .fmu_profile import profile_fmu
+        profile_fmu(args.out, baseline=args.baseline)
+        return 0
+    if args.recheck_sweeps is not None:
+        from .sweep_recheck import recheck
+        recheck(args.recheck_sweeps)
+        return 0
+    res = run_bench(args.out, quick=args.quick, fmu_path=args.fmu, baseline=args.baseline)
+    table = format_table(res)
+    (Path(args.out) / "speed_ratios.md").write_text(table + "\n")
+    print(table)
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bench", help="work-precision diagrams and speed ratios at equal error "
+                       "(a few minutes)", description=work_precision.__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
+    p.add_argument("--fmu", default=None, help="FMU to time (default: a sweep build made in --out)")
+    p.add_argument("--quick", action="store_true", help="fewer solve_ivp tolerances")
+    p.add_argument("--baseline", default=None, metavar="DIR",
+                   help="also time the core of the checkout DIR (e.g. an older commit's "
+                        "worktree) side by side, in a child process")
+    p.add_argument("--recheck-sweeps", type=int, default=None, metavar="K",
+                   help="only rerun K cells of each committed sweep with this core and compare "
+                        "(harness/bench/sweep_recheck.py)")
+    p.add_argument("--profile-step", action="store_true",
+                   help="only profile one core step part by part (harness/bench/step_profile.py)")
+    p.add_argument("--profile-fmu", action="store_true",
+                   help="only time each FMI call of a run against the core's run: the FMU's "
+                        "fixed cost per run (harness/bench/fmu_profile.py)")
+    p.set_defaults(func=_cmd_bench)
