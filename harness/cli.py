@@ -10,8 +10,8 @@ import importlib
 import sys
 
 #: Modules of harness/ that contribute sub-commands.
-COMMAND_MODULES = ("point", "sweep", "figures", "table", "bench.command", "sensitivity",
-                   "bench.startup", "cosim", "bench.precision_floor")
+COMMAND_MODULES = ("point", "sweep", "results.figures", "results.table", "bench.command",
+                   "results.sensitivity", "bench.startup", "cosim", "bench.precision_floor")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from harness import cli, figures, table
+from harness import cli
+from harness.results import figures, table
 from harness.cosim import command as cosim_command
 from harness.io_checks import ensure_writable_dir
 

@@ -1,12 +1,12 @@
-"""harness.figures and harness.table on small inputs (a synthetic map, coarse histories, a
-two-row table at coarse tolerances)."""
+"""harness.results.figures and harness.results.table on small inputs (a synthetic map, coarse
+histories, a two-row table at coarse tolerances)."""
 import csv
 import math
 
 import numpy as np
 import pytest
 
-from harness import figures, table
+from harness.results import figures, table
 from harness.sweep import PAPER_EXPONENTS, CellConfig, run_sweep, write_csv
 
 

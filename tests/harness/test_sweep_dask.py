@@ -289,7 +289,7 @@ def test_etas_on_the_local_pool_write_one_folder_per_eta_and_a_combined_csv(tmp_
 
 def test_a_map_at_any_grid(tmp_path):
     """figures --map: the KE-ratio map of a finer sweep (no cell values printed past 20 per axis)."""
-    from harness import figures
+    from harness.results import figures
     from harness.sweep.store import write_csv
     grid = sweep.step_exponents(0.0625)  # 29 x 29
     rows = [{"log10_mass_ratio": lm, "log10_velocity_ratio": lv, "mass_ratio": 10 ** lm,

@@ -2,7 +2,7 @@
 
 from bistable_absorber import DAMPED, DEFAULT_RTOL, UNDAMPED
 from bistable_absorber.scene import impact_pair
-from harness.sensitivity import ensemble
+from harness.results.sensitivity import ensemble
 
 
 def test_default_tolerance_is_converged_to_1e_4_at_nominal():

@@ -23,8 +23,8 @@ from pathlib import Path
 from bistable_absorber import UNDAMPED
 from bistable_absorber.scene import impact_pair
 
-from .certify import DEFAULT_LADDER, local_distribution, sample_seed, spread
-from .paper import DAMPING, PAPER_CASES
+from ..certify import DEFAULT_LADDER, local_distribution, sample_seed, spread
+from ..paper import DAMPING, PAPER_CASES
 
 RTOLS = (1e-8, 1e-9, 1e-10, 1e-11, 1e-12, 1e-13, 1e-14, 1e-15, 1e-16)
 ENSEMBLE_RTOLS = (1e-12, 1e-14, 1e-16)
@@ -129,7 +129,7 @@ def plot(rows, out: Path) -> None:
 
 
 def _cmd(args) -> int:
-    from .io_checks import ensure_writable_dir
+    from ..io_checks import ensure_writable_dir
     out = ensure_writable_dir(args.out)
     rows = measure()
     (out / "sensitivity.json").write_text(json.dumps(rows, indent=1))

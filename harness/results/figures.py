@@ -18,7 +18,7 @@ Fig. 2b-e / 4b-e  kappa_n = N KE_n / KE_I and strain eps_n = u_n / a over layer 
               plots and is left out of the strain plots.
 Fig. 3a-c / 5a-c  kappa of the bistable chain at the paper's named conditions.
 
-The maps are drawn by harness/figure_maps.py, the histories (Fig. 2b-e, 3, 4b-e, 5) here.
+The maps are drawn by harness/results/figure_maps.py, the histories (Fig. 2b-e, 3, 4b-e, 5) here.
 Histories are computed here with the core (bistable_absorber.scene.run_scene). The time axis
 is tau = t sqrt(b1/m) (T_s = 1.2 tau_l is tau = 120 for N = 100); the right-hand axis gives t
 in ms. (The paper's prose puts features at tau ~ 4-5, which fits an axis ~10x shorter.)
@@ -32,12 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io_checks import ensure_writable_dir
+from ..paper import DAMPING, PAPER_RATIO
+from ..sweep import read_csv
 from .figure_maps import (ANNOTATE_MAX, DETAIL_FIG, MAP_FIG, NAMED, _edges, _grid,  # noqa: F401
                           _map_axes, _plt, _save, has_local, plot_local_maps, plot_ratio_map,
                           ratio_colormap)
-from .io_checks import ensure_writable_dir
-from .paper import DAMPING, PAPER_RATIO
-from .sweep import read_csv
 
 def histories(log10_m: float, log10_v: float, damping: str, material: str, rtol: float = 1e-12,
               samples: int = 2401):

@@ -31,10 +31,10 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
-from .certify import percentile_of
-from .paper import DAMPING, PAPER_CASES
-from .sweep import (DEFAULT_ENSEMBLE, DEFAULT_RTOLS, DEFAULT_TARGET, ODE45_ATOL, ODE45_RTOL,
-                    CellConfig, _worker_init, ensure_sweep_fmu, evaluate_cell, read_csv)
+from ..certify import percentile_of
+from ..paper import DAMPING, PAPER_CASES
+from ..sweep import (DEFAULT_ENSEMBLE, DEFAULT_RTOLS, DEFAULT_TARGET, ODE45_ATOL, ODE45_RTOL,
+                     CellConfig, _worker_init, ensure_sweep_fmu, evaluate_cell, read_csv)
 
 #: The local distribution the table compares the paper with.
 TABLE_UNCERTAINTY = 0.01
@@ -313,7 +313,7 @@ def write_table(table: list[dict], meta: dict, out: str | Path) -> tuple[Path, P
 def _cmd_table(args) -> int:
     if args.ensemble < 0:
         raise ValueError(f"ensemble = {args.ensemble!r} is invalid: must be >= 0")
-    from .io_checks import ensure_writable_dir
+    from ..io_checks import ensure_writable_dir
     ensure_writable_dir(args.out)  # before minutes of computing, not after
     table, meta = build_table(args.sweeps, backend=args.backend, ensemble=args.ensemble,
                               jobs=args.jobs, ode45=not args.no_ode45,

@@ -1,6 +1,6 @@
 """The KE-ratio maps of the (M, V) plane (Fig. 2a / 4a, and the local-distribution maps of
-sweep --uncertainty), and the plotting helpers every figure uses (harness/figures.py draws
-the histories and writes the set)."""
+sweep --uncertainty), and the plotting helpers every figure uses (harness/results/figures.py
+draws the histories and writes the set)."""
 from __future__ import annotations
 
 import math
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .paper import DAMPING
+from ..paper import DAMPING
 
 
 #: The paper's named impact conditions (log10 M/M0, log10 V/V0), per figure panel.
