@@ -22,7 +22,8 @@ One module per job:
   (DOP853, tight tolerance, contact changes located by terminal events). Its right-hand side
   is written there from docs/model.md and imports none of the absorber core's equations: it is an
   independent check;
-* ``fmus``: ``build_absorber``, ``build_carriage``, ``build_fmus`` (through harness.fmu.build.build);
+* ``fmus``: ``build_absorber``, ``build_carriage``, ``build_fmus`` (through
+  harness.fmu.build.build);
 * ``master``: ``CoSimulation``, a fixed-step master on harness/hosts/fmpy_host.py (Jacobi or
   Gauss-Seidel, inputs held over a communication step, rollback through fmi2Get/SetFMUstate
   when a step is discarded or, optionally, when the interface force jumps too much; the peak
@@ -37,6 +38,9 @@ One module per job:
   the step (docs/results/figures/cosim_ports_error_vs_step.png);
 * ``plots``: its figures;
 * ``command``: the ``cosim`` sub-command of ``python -m harness`` (``register``).
+
+May import: harness.fmu, harness.hosts, harness.io_checks (the two FMUs' build, the host the
+master runs them on).
 """
 from ..hosts.fmpy_host import FMUError, HostedFMU
 from .command import _cmd_cosim, _fmus, register

@@ -1,34 +1,22 @@
-"""The paper's sweeps (Fig. 2a undamped, Fig. 4a damped): KE ratio over a log grid of M/M0, V/V0.
+"""The paper's sweeps: the KE ratio over a log grid of M/M0, V/V0, every cell certified
+(``python -m harness sweep``, ``sweep-compare``; the commands and their help: ``command``).
 
-    python -m harness sweep --damping undamped --out out/sweep_undamped
-    python -m harness sweep --damping damped --out out/sweep_damped
-    python -m harness sweep-compare out/cmp_fmu_undamped out/cmp_ref_undamped
+Owns:
 
-Every cell runs both materials and is certified (harness/certify.py has the rules):
+* ``cell``: one cell, certified (``CellConfig``, ``evaluate_cell``), and the row schema;
+* ``grid``: what a sweep accepts (``check_config``) and its cells (``grid_cells``);
+* ``runner`` with ``workers``: running or resuming a sweep on the local pool; ``dask_runner``:
+  the same cells on a Dask cluster;
+* ``store``: sweep.csv and sweep.json, versions, the sweep FMU; ``summary``: a sweep's counts
+  and extremes; ``compare``: two sweeps cell by cell;
+* ``command``: the ``sweep`` and ``sweep-compare`` sub-commands (``register``).
 
-convergence  |r_k - r_{k-1}| / |r_k| for the last two tolerances of the ladder (default rtol
-             1e-11 .. 1e-16, the core's precision floor); a cell climbs until two successive
-             values agree to the target (1e-3), and `rtol` records the tolerance it needed.
-robustness   the relative spread (max - min) / |mean| of ke_ratio over physically identical
-             impacts, V scaled by 1 + k*1e-9 (k = -3..3). A spread above the target is
-             measured again one decade tighter: if it shrinks (or grows) by more than 2x it is
-             integration error and the cell climbs on; if it stays, it is the impact's own.
-verdict      converged; sensitive (converged, with a tolerance-independent spread: hatched on
-             the maps, its point value is one sample); chaotic (not converged at the floor,
-             tolerance-independent spread); unresolved (neither). The last two are *flagged*,
-             with the numbers in the `evidence` column.
-local        with --uncertainty U: each cell's KE ratio over M, V sampled within +-U (16
-             samples, each converged): median, p10, p90, min, max (columns local_*).
+May import: harness.backends, harness.certify, harness.fmu, harness.hosts, harness.paper,
+harness.io_checks (the backends a cell runs, the rules that certify it, the sweep FMU, the
+paper's grid).
 
-Where it runs: worker processes on this machine (default, --jobs), or a Dask cluster
-(--scheduler tcp://HOST:8786, or local:N for a LocalCluster; docs/distributed.md). Grids: the
-paper's 15 x 15 (--grid paper), finer with --grid-step 0.0625 or 0.03125 (the paper's points
-kept), or explicit lists; --etas LIST adds a damping axis (one folder per eta + a combined CSV).
-
-The sweep writes DIR/sweep.csv (one row per cell, appended as cells finish, so an interrupted
-or partly failed sweep resumes: cells already done are kept, failed ones are retried) and
-DIR/sweep.json (parameters, versions, tolerances, timing, summary). Cells run in worker
-processes (spawn), all cores by default; each worker holds one FMU instance.
+Every module's names are importable from here (``from harness import sweep``), which imports
+them all.
 """
 from .cell import *  # noqa: F401,F403
 from .cell import _relative  # noqa: F401

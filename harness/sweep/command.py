@@ -1,4 +1,35 @@
-"""The `sweep` and `sweep-compare` commands."""
+"""The paper's sweeps (Fig. 2a undamped, Fig. 4a damped): KE ratio over a log grid of M/M0, V/V0.
+
+    python -m harness sweep --damping undamped --out out/sweep_undamped
+    python -m harness sweep --damping damped --out out/sweep_damped
+    python -m harness sweep-compare out/cmp_fmu_undamped out/cmp_ref_undamped
+
+Every cell runs both materials and is certified (harness/certify.py has the rules):
+
+convergence  |r_k - r_{k-1}| / |r_k| for the last two tolerances of the ladder (default rtol
+             1e-11 .. 1e-16, the core's precision floor); a cell climbs until two successive
+             values agree to the target (1e-3), and `rtol` records the tolerance it needed.
+robustness   the relative spread (max - min) / |mean| of ke_ratio over physically identical
+             impacts, V scaled by 1 + k*1e-9 (k = -3..3). A spread above the target is
+             measured again one decade tighter: if it shrinks (or grows) by more than 2x it is
+             integration error and the cell climbs on; if it stays, it is the impact's own.
+verdict      converged; sensitive (converged, with a tolerance-independent spread: hatched on
+             the maps, its point value is one sample); chaotic (not converged at the floor,
+             tolerance-independent spread); unresolved (neither). The last two are *flagged*,
+             with the numbers in the `evidence` column.
+local        with --uncertainty U: each cell's KE ratio over M, V sampled within +-U (16
+             samples, each converged): median, p10, p90, min, max (columns local_*).
+
+Where it runs: worker processes on this machine (default, --jobs), or a Dask cluster
+(--scheduler tcp://HOST:8786, or local:N for a LocalCluster; docs/distributed.md). Grids: the
+paper's 15 x 15 (--grid paper), finer with --grid-step 0.0625 or 0.03125 (the paper's points
+kept), or explicit lists; --etas LIST adds a damping axis (one folder per eta + a combined CSV).
+
+The sweep writes DIR/sweep.csv (one row per cell, appended as cells finish, so an interrupted
+or partly failed sweep resumes: cells already done are kept, failed ones are retried) and
+DIR/sweep.json (parameters, versions, tolerances, timing, summary). Cells run in worker
+processes (spawn), all cores by default; each worker holds one FMU instance.
+"""
 from __future__ import annotations
 
 import argparse
@@ -154,14 +185,16 @@ def _cmd_compare(args) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "sweep", help="the paper's KE-ratio sweep (Fig. 2a / 4a) with convergence and robustness",
-        description=_package_doc(), formatter_class=argparse.RawDescriptionHelpFormatter)
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--damping", choices=sorted(DAMPING), default="undamped",
                    help="undamped (eta = 0) or damped (eta = 0.164 N s/m)")
     p.add_argument("--eta", type=float, default=None, help="override eta [N s/m]")
     p.add_argument("--backend", choices=SWEEP_BACKENDS, default=DEFAULT_SWEEP_BACKEND,
                    help="fmu (default: the FMU through fmpy), core (numba core directly), "
-                        "reference (SciPy solve_ivp DOP853, slow) or ode45 (SciPy RK45 with "
-                        "atol 1e-6: MATLAB ode45's method and default tolerances)")
+                        "reference (SciPy solve_ivp DOP853, slow) or ode45 (our re-implementation "
+                        "of MATLAB's ode45, harness/reference/ode45.py: Dormand-Prince 5(4) with "
+                        "MATLAB's max-norm error test, step-size control and Refine 4 output, "
+                        "at MATLAB's defaults rtol 1e-3, atol 1e-6)")
     p.add_argument("--grid", default="paper", help=f"named grid: {', '.join(GRIDS)} (default paper, 15 x 15)")
     p.add_argument("--log10-mass-ratios", type=_floats, default=None, metavar="LIST",
                    help="explicit log10(M/M0) values, e.g. --log10-mass-ratios=-1,-0.875 (overrides --grid)")
@@ -213,9 +246,3 @@ def register(subparsers) -> None:
                    help="folder of a full sweep whose robustness column judges sensitive cells")
     c.add_argument("--json", default=None, help="also write the comparison as JSON here")
     c.set_defaults(func=_cmd_compare)
-
-
-
-def _package_doc() -> str:
-    from . import __doc__ as doc
-    return doc
