@@ -11,6 +11,11 @@ adds to the pair's keys: convergence, converged, rtol_used, verdict, robustness,
 warning, and with --uncertainty: local = {uncertainty, n, median, p10, p90, min, max,
 n_converged}. --no-check runs the pair once at --rtol.
 
+--backend ode45 is MATLAB's ode45 (harness/reference/ode45.py), and its value is ode45's at
+the tolerance given: by default MATLAB's own, rtol 1e-3 and atol 1e-6, what the paper's authors
+ran. It is checked, not climbed: the same impact one decade tighter is reported beside it
+(check_rtol, check_ke_ratio; convergence is the difference of the two), never instead of it.
+
 A timing knob: --repeat K runs the pair K more times at the tolerance used, after everything
 else; the JSON then has first_wall_s (the first run of the pair, at --rtol: it includes
 loading the compiled code), wall_s (the best of the K warm runs: the pair itself, without
@@ -80,11 +85,16 @@ def certified_point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0,
             return cache[key]
         cert = certify(cached, rtols, target, POINT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP)
         lad = cert.ladder
-        res = dict(lad.results[-1], convergence=lad.convergence, converged=lad.converged,
-                   rtol_used=lad.rtol, rtol=lad.rtol, verdict=cert.verdict,
+        # ode45 reports its value at the given tolerance (MATLAB's by default) and the tighter
+        # rung as its check; every other backend reports the rung its ladder ended on
+        k = 0 if backend == "ode45" else -1
+        res = dict(lad.results[k], convergence=lad.convergence, converged=lad.converged,
+                   rtol_used=lad.rtols[k], rtol=lad.rtols[k], verdict=cert.verdict,
                    robustness=cert.robustness, evidence=cert.evidence,
                    warning=_warning(cert, backend))
-        rtol = lad.rtol
+        if backend == "ode45" and len(lad.rtols) > 1:
+            res.update(check_rtol=lad.rtols[-1], check_ke_ratio=lad.values[-1])
+        rtol = lad.rtols[k]
     if uncertainty is not None:
         rtols = (ladder_from(rtol * 10, backends.RTOL_FLOORS[backend])
                  if backend != "ode45" else (rtol,))
@@ -150,6 +160,10 @@ def _cmd_point(args) -> int:
         lines.append(f"  over M, V * (1 +- {loc['uncertainty']:g}), {loc['n']} samples: median "
                      f"{loc['median']:.4g}, p10 {loc['p10']:.4g}, p90 {loc['p90']:.4g}, min "
                      f"{loc['min']:.4g}, max {loc['max']:.4g}")
+    if "check_rtol" in res:
+        lines.append(f"  check: rtol {res['check_rtol']:g} (10x tighter) gives KE ratio "
+                     f"{res['check_ke_ratio']:.6g}; the value above is ode45 at rtol "
+                     f"{res['rtol_used']:g}")
     if res.get("repeat"):
         lines.append(f"  timing: first run {res['first_wall_s']:.4f} s, best of {res['repeat']} "
                      f"warm runs {res['wall_s']:.4f} s (the pair at rtol {res['rtol_used']:g}; "
