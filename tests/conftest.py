@@ -25,3 +25,17 @@ def small_fmu(tmp_path_factory):
     return fmubuild.build(tmp_path_factory.mktemp("fmu_small") / "BistableAbsorber.fmu",
                           n_layers=10, outputs=("ke", "strain", "ke_max"), warm=False,
                           reference=False)
+
+
+@pytest.fixture(scope="session")
+def coupled_fmu(tmp_path_factory):
+    """The absorber with the coupling port F_ext (N = 100, scalar outputs)."""
+    return fmubuild.build(tmp_path_factory.mktemp("coupled") / "BistableAbsorber.fmu",
+                          force_input=True, outputs=(), warm=False, reference=False)
+
+
+@pytest.fixture(scope="session")
+def carriage_fmu(tmp_path_factory):
+    """The drop-tower carriage of the co-simulation example."""
+    return fmubuild.build(tmp_path_factory.mktemp("carriage") / "DropCarriage.fmu",
+                          model="DropCarriage", reference=False)

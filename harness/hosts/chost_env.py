@@ -60,7 +60,7 @@ On this machine::
     export PYTHONPATH=/work/venv/lib/python3.11/site-packages
     fmusim ... model.fmu        # or OMSimulator, or harness/hosts/c_host/fmi2_host
 
-Nothing else is needed: tests/hosting/test_chost_generic.py runs the host with
+Nothing else is needed: tests/harness/hosts/test_chost_generic.py runs the host with
 only these three variables in its environment (not even ``PATH``, or a
 ``PATH`` whose first ``python3`` is the system's).  Notes:
 

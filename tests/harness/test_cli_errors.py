@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from harness import cli
-from harness.results import figures, table
 from harness.cosim import command as cosim_command
 from harness.io_checks import ensure_writable_dir
+from harness.results import figures, table
 
 ROOT = Path(__file__).resolve().parents[2]
 

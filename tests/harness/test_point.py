@@ -95,3 +95,43 @@ def test_repeat_from_the_command_line(capsys):
     assert "timing: first run" in capsys.readouterr().out
     assert main(args + ["--repeat", "-2"]) == 2
     assert "repeat = -2 is invalid" in capsys.readouterr().err
+
+
+def test_ode45_reports_matlabs_default_tolerance_and_the_tighter_one_as_its_check(monkeypatch):
+    """point --backend ode45 is ode45 at MATLAB's rtol 1e-3 (what the paper's authors ran);
+    one decade tighter is its check, reported beside the value, not instead of it."""
+    calls = []
+
+    def fake(mr, vr, rtol=None, backend=None, **kw):
+        rtol = backends.ODE45_RTOL if rtol is None else rtol
+        calls.append(rtol)
+        value = 27.83 if rtol == 1e-3 else 9.95
+        return {"mass_ratio": mr, "velocity_ratio": vr, "M": mr, "V": vr, "eta": 0.0,
+                "ke_mid_max_bistable": 1.0, "ke_mid_max_linear": value, "ke_ratio": value,
+                "rtol": rtol, "backend": backend, "wall_s": 0.0, "energy_error": 0.0,
+                "reading": "exact-roots"}
+    monkeypatch.setattr(backends, "point", fake)
+    res = certified_point(1.0, 1.0, backend="ode45")
+    assert res["ke_ratio"] == 27.83 and res["rtol"] == res["rtol_used"] == 1e-3
+    assert res["check_rtol"] == pytest.approx(1e-4) and res["check_ke_ratio"] == 9.95
+    assert res["convergence"] == pytest.approx(abs(27.83 - 9.95) / 9.95)
+    assert not res["converged"] and "10x tighter moves the KE ratio" in res["warning"]
+    assert max(calls) == 1e-3 and min(calls) == pytest.approx(1e-4)  # never climbs further
+    once = certified_point(1.0, 1.0, backend="ode45", check=False)
+    assert once["ke_ratio"] == 27.83 and "check_rtol" not in once
+
+
+def test_ode45_prints_its_check_beside_its_value(monkeypatch, capsys):
+    from harness.cli import main
+
+    def fake(mr, vr, rtol=None, backend=None, **kw):
+        value = 27.83 if rtol in (None, 1e-3) else 9.95
+        return {"mass_ratio": mr, "velocity_ratio": vr, "M": mr, "V": vr, "eta": 0.0,
+                "ke_mid_max_bistable": 1.0, "ke_mid_max_linear": value, "ke_ratio": value,
+                "rtol": rtol or 1e-3, "backend": backend, "wall_s": 0.0, "energy_error": 0.0,
+                "reading": "exact-roots"}
+    monkeypatch.setattr(backends, "point", fake)
+    assert main(["point", "--backend", "ode45"]) == 0
+    out = capsys.readouterr().out
+    assert "KE ratio (linear / bistable) = 27.83" in out and "backend ode45, rtol 0.001" in out
+    assert "check: rtol 0.0001 (10x tighter) gives KE ratio 9.95" in out

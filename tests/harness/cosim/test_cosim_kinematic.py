@@ -18,7 +18,7 @@ from fmpy.validation import validate_fmu
 from harness import cosim
 from harness.hosts.fmpy_host import Fmi2Status, shared_host
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 TARGET = 1e-3
 
 
@@ -117,7 +117,7 @@ def test_substeps_with_unchanged_drive_inputs_keep_extrapolating(fmus, tmp_path)
 
 
 def test_kinematic_discarded_steps_roll_back_exactly(fmus, tmp_path):
-    """As for the force port (tests/hosting/test_cosim.py): every 2e-4 s step is discarded by the
+    """As for the force port (tests/harness/cosim/test_cosim.py): every 2e-4 s step is discarded by the
     carriage and redone as two halves, which reproduces the run at 1e-4 s; the saved states
     carry the drive (its states and the inputs last applied) and the running peak."""
     plain = _cli(fmus, tmp_path / "a", "--step", 1e-4)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from harness.hosts.fmpy_host import FMUError, FMUInputError, FMUIntegrationError, Fmi2Status
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 SCRIPT = r'''
 import json, os, sys

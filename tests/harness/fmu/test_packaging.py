@@ -14,7 +14,7 @@ from harness.hosts import chost
 from harness.fmu import build as fmubuild
 from harness.sweep import store
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def _pyproject() -> dict:
@@ -48,6 +48,15 @@ def test_the_wheel_lists_every_model_folder_and_every_data_file():
         assert package in packages and "*.c" in data[package]
         assert list((ROOT / folder).glob("*.c")), folder
     assert not list((ROOT / "harness").rglob("fmu_src"))  # the checkout has one copy: fmu_src/
+
+
+def test_the_wheel_lists_every_package_of_the_harness():
+    """setuptools ships the packages pyproject.toml names, no others: a new package of harness/
+    must be named there (or the installed harness lacks it, and its command fails)."""
+    packages = set(_pyproject()["tool"]["setuptools"]["packages"])
+    for init in sorted((ROOT / "harness").rglob("__init__.py")):
+        name = ".".join(init.parent.relative_to(ROOT).parts)
+        assert name in packages, f"{name} is not in pyproject.toml's packages"
 
 
 def test_build_fmu_py_is_a_command_line_from_any_directory(tmp_path):
@@ -109,7 +118,8 @@ def test_a_non_editable_install_builds_and_runs_its_default_fmu_from_any_directo
         return subprocess.run([python, *args], cwd=elsewhere, env=env, capture_output=True,
                               text=True, timeout=timeout)
 
-    where = run("-c", "import harness, bistable_absorber; from harness.fmu import build as fmubuild; "
+    where = run("-c", "import harness, bistable_absorber; "
+                      "from harness.fmu import build as fmubuild; "
                       "print(harness.__file__, bistable_absorber.__file__, "
                       "fmubuild.checkout_root(), fmubuild.source_dir(), fmubuild.fmu_dir())")
     assert where.returncode == 0, where.stderr
@@ -127,4 +137,10 @@ def test_a_non_editable_install_builds_and_runs_its_default_fmu_from_any_directo
         assert "documentation/BistableAbsorber_ref.csv" in z.namelist()
     again = run("-m", "harness", "point", "--backend", "fmu")  # built once
     assert again.returncode == 0 and "building" not in again.stderr, again.stderr
+    # every command's module is installed (the command line fails on a missing one), and the
+    # installed build command works
+    helped = run("-m", "harness", "--help")
+    assert helped.returncode == 0 and "precision-floor" in helped.stdout, helped.stderr
+    build = run("-m", "harness.fmu.build", "--help")
+    assert build.returncode == 0 and "usage: python -m harness.fmu.build" in build.stdout
     assert not list(elsewhere.iterdir())  # nothing written where it ran

@@ -1,170 +1,27 @@
-"""The FMU in independent FMI importers, each against fmpy running the same FMU (issue 12).
+"""The FMU in independent co-simulation engines, each against fmpy running the same FMU
+(issue 12):
 
-* the project's C host (harness/hosts/c_host/fmi2_host.c) with ``PATH=/usr/bin:/bin`` as its whole
-  environment: the FMU starts its own Python (the status shim, fmu_src/status_shim/
-  start_python.c), bit for bit the same results as fmpy; a moved Python fails cleanly and
-  BISTABLE_ABSORBER_PYTHON brings it back;
 * libcosimpy (the Open Simulation Platform's libcosim, a C++ engine on FMI Library, in a
   Python process: the FMU uses that process's Python): the absorber alone and the drop-tower
   system (absorber with F_ext + DropCarriage), against fmpy driving the same FMUs with
   libcosim's own algorithm and communication times -- bit for bit;
-* ecos (ecospy's C++ engine): its command line, a C++ program without Python, under the same
-  empty environment; and its Python API.
+* ecos (ecospy's C++ engine): its command line, a C++ program without Python, under an empty
+  environment; and its Python API.
 
 Importers that are not installed are skipped with the reason.  Each host runs in a fresh
-process, whose exit status must be 0 (no abort at exit).
+process, whose exit status must be 0 (no abort at exit). The project's C host:
+test_importers_c_host.py.
 """
 import json
 import shutil
 import subprocess
 import sys
 import textwrap
-import zipfile
 from pathlib import Path
 
-import numpy as np
 import pytest
-from fmpy import read_model_description, simulate_fmu
-
-import harness.hosts.chost as chost
-
-OVERRIDE = "BISTABLE_ABSORBER_PYTHON"
-needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")
-
-
-# -- FMUs ---------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def coupled_fmu(tmp_path_factory):
-    """The absorber with the coupling port F_ext (N = 100, scalar outputs)."""
-    from harness.fmu import build as fmubuild
-    return fmubuild.build(tmp_path_factory.mktemp("coupled") / "BistableAbsorber.fmu",
-                           force_input=True, outputs=(), warm=False, reference=False)
-
-
-@pytest.fixture(scope="module")
-def carriage_fmu(tmp_path_factory):
-    from harness.fmu import build as fmubuild
-    return fmubuild.build(tmp_path_factory.mktemp("carriage") / "DropCarriage.fmu",
-                           model="DropCarriage", reference=False)
-
-
-def default_experiment(fmu):
-    de = read_model_description(str(fmu)).defaultExperiment
-    return float(de.startTime or 0.0), float(de.stopTime), float(de.stepSize), float(de.tolerance)
-
-
-def fmpy_outputs(fmu, names, stop, step, tolerance=None, start_values=None):
-    res = simulate_fmu(str(fmu), stop_time=stop, output_interval=step, output=list(names),
-                       relative_tolerance=tolerance, start_values=start_values or {})
-    return {name: np.asarray(res[name]) for name in ["time", *names]}
-
-
-def with_record(fmu, out, **changes):
-    """A copy of ``fmu`` whose resources/python_env.json has ``changes``."""
-    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
-        for info in src.infolist():
-            data = src.read(info.filename)
-            if info.filename == "resources/python_env.json":
-                data = json.dumps({**json.loads(data), **changes}, indent=1).encode()
-            dst.writestr(info, data)
-    return out
-
-
-# -- the C host, no Python variable at all -------------------------------------------------------
-@needs_gcc
-def test_c_host_with_only_path_set_runs_the_default_fmu_bit_for_bit_like_fmpy(default_fmu):
-    _, stop, step, tol = default_experiment(default_fmu)
-    names = ["KE_mid_max", "energy_error", "y_impactor", "KE[50]"]
-    c = chost.run_c_host(default_fmu, start_values={}, outputs=names, stop_time=stop,
-                         step_size=step, tolerance=tol, timeout=300)
-    assert c.environment == {"PATH": "/usr/bin:/bin"}  # env -i PATH=/usr/bin:/bin
-    assert "started Python" in c.stderr and sys.executable in c.stderr  # its own, the recorded one
-    py = fmpy_outputs(default_fmu, names, stop, step, tol)
-    assert len(c["time"]) == len(py["time"]) == round(stop / step) + 1
-    for name in ["time", *names]:
-        np.testing.assert_array_equal(c[name], py[name], err_msg=name)
-    assert c["KE_mid_max"][-1] == pytest.approx(3.863010e-3, rel=1e-5)  # README's value
-
-
-@needs_gcc
-def test_c_host_with_only_path_set_runs_the_force_input_fmu_bit_for_bit_like_fmpy(coupled_fmu):
-    start = {"M": 0.05, "V": 5.385, "F_ext": -0.05 * 9.81}
-    names = ["KE_mid_max", "energy_error", "W_external", "y_impactor"]
-    c = chost.run_c_host(coupled_fmu, start_values=start, outputs=names, stop_time=0.02,
-                         step_size=1e-4, tolerance=1e-12, timeout=300)
-    assert c.environment == {"PATH": "/usr/bin:/bin"}
-    py = fmpy_outputs(coupled_fmu, names, 0.02, 1e-4, 1e-12, start)
-    for name in ["time", *names]:
-        np.testing.assert_array_equal(c[name], py[name], err_msg=name)
-    assert c["W_external"][-1] != 0  # the port was used
-
-
-def _fails_cleanly(result, *words):
-    assert result.returncode == 1, (result.returncode, result.stderr)  # the host's own exit
-    assert "fmi2Instantiate failed" in result.stderr
-    assert "[Error]" in result.stderr and "cannot start the Python this FMU runs in" in result.stderr
-    for word in (OVERRIDE, *words):
-        assert word in result.stderr, (word, result.stderr)
-
-
-@needs_gcc
-def test_a_moved_python_fails_cleanly_and_the_override_variable_brings_it_back(small_fmu,
-                                                                               tmp_path):
-    moved = tmp_path / "moved" / "venv"
-    fmu = with_record(small_fmu, tmp_path / "moved.fmu", executable=str(moved / "bin/python"),
-                      libpython=str(moved / "lib/libpython3.so"))
-    run = dict(start_values={}, outputs=["KE_mid_max", "energy_error"], stop_time=0.02,
-               step_size=0.01, timeout=300)
-    c = chost.run_c_host(fmu, check=False, **run)
-    _fails_cleanly(c, str(moved / "bin/python"), "python_env.json")
-    reference = chost.run_c_host(small_fmu, **run)
-    for override in (sys.executable, sys.prefix):  # the interpreter, or its environment's folder
-        c = chost.run_c_host(fmu, extra_env={OVERRIDE: override}, **run)
-        assert f"chosen by {OVERRIDE}={override}" in c.stderr
-        np.testing.assert_array_equal(c["KE_mid_max"], reference["KE_mid_max"])
-        np.testing.assert_array_equal(c["energy_error"], reference["energy_error"])
-
-
-@needs_gcc
-def test_the_override_variable_pointing_at_a_missing_or_unfit_python_fails_cleanly(small_fmu,
-                                                                                   tmp_path):
-    run = dict(start_values={}, outputs=["KE_mid_max"], stop_time=0.01, step_size=0.01,
-               timeout=300, check=False)
-    missing = tmp_path / "nowhere" / "python"
-    _fails_cleanly(chost.run_c_host(small_fmu, extra_env={OVERRIDE: str(missing)}, **run),
-                   f"{missing} does not exist")
-    # a Python without numpy and numba: a fresh virtual environment of the same base
-    bare = tmp_path / "bare"
-    subprocess.run([getattr(sys, "_base_executable", sys.executable), "-m", "venv",
-                    "--without-pip", str(bare)], check=True)
-    c = chost.run_c_host(small_fmu, extra_env={OVERRIDE: str(bare)}, **run)
-    _fails_cleanly(c, "lacks numpy, numba", str(bare))
-    # a description that is not one
-    bad = tmp_path / "env.json"
-    bad.write_text('{"format": "something else"}')
-    _fails_cleanly(chost.run_c_host(small_fmu, extra_env={OVERRIDE: str(bad)}, **run),
-                   "does not describe a Python environment")
-
-
-@needs_gcc
-def test_bad_input_is_fmi2error_with_its_message_in_the_c_host(small_fmu):
-    c = chost.run_c_host(small_fmu, start_values={"M": -1.0}, outputs=["KE_mid_max"],
-                         stop_time=0.01, step_size=0.01, timeout=300, check=False)
-    assert c.returncode == 1
-    assert "fmi2SetReal returned fmi2Error" in c.stderr
-    assert "[Error]" in c.stderr and "impactor mass M [kg] = -1.0 is invalid" in c.stderr
-    assert "[Fatal]" not in c.stderr
-
-
-@needs_gcc
-def test_fresh_c_host_processes_exit_cleanly(small_fmu):
-    # a generic host: no finalizePythonInterpreter() call (20 of 20 by hand, README)
-    for _ in range(5):
-        c = chost.run_c_host(small_fmu, start_values={}, outputs=["KE_mid_max"], stop_time=0.02,
-                             step_size=0.01, finalize=False, debug_logging=False, timeout=300,
-                             check=False)
-        assert c.returncode == 0, c.stderr
-        assert c["KE_mid_max"][-1] > 0
+from fmpy import read_model_description
+from host_helpers import fmpy_outputs
 
 
 # -- libcosimpy ---------------------------------------------------------------------------------
@@ -389,53 +246,3 @@ def test_ecospy_runs_the_absorber_bit_for_bit_like_fmpy(default_fmu, tmp_path):
     # depend on the communication points
     assert out["KE_mid_max"] == py["KE_mid_max"][-1]
     assert out["energy_error"] == py["energy_error"][-1]
-
-
-# -- what the FMU carries -------------------------------------------------------------------------
-def test_fmu_carries_its_python_record_documentation_and_reference_result(tmp_path):
-    from harness.fmu import build as fmubuild
-    from fmpy.validation import validate_fmu
-    fmu = fmubuild.build(tmp_path / "BistableAbsorber.fmu", n_layers=10, warm=False)
-    assert validate_fmu(str(fmu)) == []
-    with zipfile.ZipFile(fmu) as z:
-        env = json.loads(z.read("resources/python_env.json"))
-        page = z.read("documentation/index.html").decode()
-        ref = z.read("documentation/BistableAbsorber_ref.csv").decode()
-        assert "resources/python_env.py" in z.namelist()  # the shim runs it for the override
-    # the building interpreter, as it starts (sys.path with .pth files resolved)
-    started = json.loads(subprocess.run(
-        [sys.executable, "-c", "import json, sys; print(json.dumps(sys.path[1:]))"],
-        capture_output=True, text=True, check=True).stdout)
-    assert env["executable"] == sys.executable and env["prefix"] == sys.prefix
-    assert env["base_prefix"] == sys.base_prefix and Path(env["libpython"]).is_file()
-    assert env["sys_path"] == [p for p in started if p]
-    assert env["requires"] == ["numpy", "numba"] and env["modules"]["numba"]["version"]
-    # index.html: every variable of the modelDescription, with its causality and unit
-    md = read_model_description(str(fmu))
-    for v in md.modelVariables:
-        shown = "KE[1]..KE[10]" if v.name.startswith("KE[") else v.name
-        assert f"<code>{shown}</code>" in page, v.name
-        assert v.causality in page
-        if v.unit:
-            assert f"<td>{v.unit}</td>" in page
-    for words in (OVERRIDE, sys.executable, "numba", "BistableAbsorber_ref.csv",
-                  "--force-input"):
-        assert words in page, words
-    # the reference result: the default experiment's outputs, as fmpy gives them
-    table = fmubuild._docs().read_reference(ref)
-    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
-    assert list(table) == ["time", *outputs]
-    start, stop, _, tol = default_experiment(fmu)
-    py = fmpy_outputs(fmu, outputs, stop, (stop - start) / 100, tol)
-    assert len(table["time"]) == 101
-    for name in ["time", *outputs]:
-        np.testing.assert_array_equal(table[name], py[name], err_msg=name)
-
-
-def test_the_coupled_build_documents_its_coupling_recipe(coupled_fmu, carriage_fmu):
-    for fmu, words in ((coupled_fmu, ("DropCarriage.F_striker", "BistableAbsorber.F_ext",
-                                      "DropCarriage.y_striker", "<code>F_ext</code>")),
-                       (carriage_fmu, ("F_striker", "F_ext", "y_striker", "M_striker"))):
-        page = zipfile.ZipFile(fmu).read("documentation/index.html").decode()
-        for word in words:
-            assert word in page, (fmu, word)

@@ -25,7 +25,7 @@ import pytest
 try:
     import harness.hosts.chost as chost
 except ImportError:  # run from elsewhere than the repository root
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
     import harness.hosts.chost as chost
 
 MODEL = textwrap.dedent(

@@ -75,7 +75,7 @@ def test_baseline_core_runs_another_checkout_in_a_child(tmp_path):
     from harness.bench.work_precision import BaselineCore, _core
     with pytest.raises(ValueError, match="no fmu_src/bistable_absorber"):
         BaselineCore(tmp_path)
-    here = Path(__file__).resolve().parents[2]
+    here = Path(__file__).resolve().parents[3]
     base = BaselineCore(here)  # this checkout as its own baseline: the very same numbers
     try:
         args = (*condition("worst_undamped"), "linear", 1e-6)

@@ -18,7 +18,7 @@ from fmpy.validation import validate_fmu
 from harness import cosim
 from harness.hosts.fmpy_host import Fmi2Status, shared_host
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 TARGET = 1e-3
 
 
