@@ -143,4 +143,7 @@ def test_a_non_editable_install_builds_and_runs_its_default_fmu_from_any_directo
     assert helped.returncode == 0 and "precision-floor" in helped.stdout, helped.stderr
     build = run("-m", "harness.fmu.build", "--help")
     assert build.returncode == 0 and "usage: python -m harness.fmu.build" in build.stdout
+    c_host = run("-c", "from harness.hosts import chost; print(chost.HOST_SOURCE.is_file(), "
+                       "chost.HOST_SOURCE)")
+    assert c_host.stdout.split()[0] == "True" and c_host.stdout.split()[1].startswith(venv)
     assert not list(elsewhere.iterdir())  # nothing written where it ran
