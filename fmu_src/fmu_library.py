@@ -2,8 +2,8 @@
 
 Shared by this project's FMUs (each bundles this file beside fmu_base.py; fmu_base.SlaveBase
 calls ``install(self, model_identifier)`` in __init__ and ``on_terminate`` in terminate).
-Each piece was measured and has a test that fails without it (tests/hosting/test_fmu_hosting.py,
-tests/hosting/test_chost_absorber.py):
+Each piece was measured and has a test that fails without it (tests/harness/hosts/test_fmu_hosting.py,
+tests/harness/hosts/test_chost_absorber.py):
 
 * own_library: the library this instance was created through (None where the slave class
   is used from Python directly, or at build time: then nothing here does anything);
@@ -92,7 +92,7 @@ def guard_c_host_exit(resources, model_identifier, stage):
     the destructor of its static PyState, a C++ exit handler registered when the FMU's
     library was loaded -- before numba loaded LLVM.  Exit handlers run last-registered
     first, so LLVM's static destructors have run by then, and Py_Finalize, tearing numba
-    down, corrupts the heap: measured, 20 of 20 runs of harness/c_host/fmi2_host.c with
+    down, corrupts the heap: measured, 20 of 20 runs of harness/hosts/c_host/fmi2_host.c with
     --no-finalize aborted at exit ("free(): corrupted unsorted chunks", status 134) after a
     correct simulation.  So the library's exported ``finalizePythonInterpreter`` is
     registered as an exit handler of its own (``__cxa_atexit``; a C function, no Python

@@ -1,6 +1,6 @@
 """Workarounds for pythonfmu 0.7, shared by this project's FMUs (each bundles this file).
 
-Each was measured and has a test that fails without it (tests/hosting/test_fmu_hosting.py,
+Each was measured and has a test that fails without it (tests/harness/hosts/test_fmu_hosting.py,
 tests/fmu/test_fmu.py, tests/fmu/test_fmu_hostile.py):
 
 * balanced_on_error: an exception leaving a slave method made pythonfmu release its

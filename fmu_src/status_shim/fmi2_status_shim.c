@@ -37,7 +37,7 @@
  * the instance still holds.
  *
  * Python.  The shim starts the Python the FMU runs in where the host process has none (a C or
- * C++ host: fmusim, OMSimulator, ecos's command line, harness/c_host/fmi2_host.c):
+ * C++ host: fmusim, OMSimulator, ecos's command line, harness/hosts/c_host/fmi2_host.c):
  * pythonfmu's library does not link libpython, so on its own it does not even load there
  * ("undefined symbol: _Py_NoneStruct").  fmi2Instantiate first calls start_python()
  * (start_python.c: the order of decisions is described there): the host's own Python if one

@@ -22,8 +22,9 @@ One module per job:
   (DOP853, tight tolerance, contact changes located by terminal events). Its right-hand side
   is written there from docs/model.md and imports none of the absorber core's equations: it is an
   independent check;
-* ``fmus``: ``build_absorber``, ``build_carriage``, ``build_fmus`` (through harness.fmubuild.build);
-* ``master``: ``CoSimulation``, a fixed-step master on harness/host.py (Jacobi or
+* ``fmus``: ``build_absorber``, ``build_carriage``, ``build_fmus`` (through
+  harness.fmu.build.build);
+* ``master``: ``CoSimulation``, a fixed-step master on harness/hosts/fmpy_host.py (Jacobi or
   Gauss-Seidel, inputs held over a communication step, rollback through fmi2Get/SetFMUstate
   when a step is discarded or, optionally, when the interface force jumps too much; the peak
   contact force refined to its continuous-time maximum by replay);
@@ -37,8 +38,11 @@ One module per job:
   the step (docs/results/figures/cosim_ports_error_vs_step.png);
 * ``plots``: its figures;
 * ``command``: the ``cosim`` sub-command of ``python -m harness`` (``register``).
+
+May import: harness.fmu, harness.hosts, harness.io_checks (the two FMUs' build, the host the
+master runs them on).
 """
-from ..host import FMUError, HostedFMU
+from ..hosts.fmpy_host import FMUError, HostedFMU
 from .command import _cmd_cosim, _fmus, register
 from .fmus import build_absorber, build_carriage, build_fmus
 from .libcosim_master import run_libcosim
@@ -51,7 +55,7 @@ from .study import (DEFAULT_STEPS, QUANTITIES, RECOMMENDED_STEP_S, SCHEMES, comp
                     recommend_step)
 from .system_ode import _System, monolithic
 
-#: The host of one FMU (harness/host.py), under this package's former name for it.
+#: The host of one FMU (harness/hosts/fmpy_host.py), under this package's former name for it.
 Slave = HostedFMU
 
 __all__ = ["COMBINATIONS", "DEFAULT_METHOD", "DEFAULT_SAMPLE_DT", "DEFAULT_STEPS", "FORCE",

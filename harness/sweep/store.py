@@ -12,7 +12,7 @@ import secrets
 import subprocess
 from pathlib import Path
 
-from .. import fmubuild
+from ..fmu import build as fmubuild
 from .cell import ALL_COLUMNS, BOOL_COLUMNS, CSV_COLUMNS, FLOAT_COLUMNS, INT_COLUMNS, SWEEP_FMU
 
 
@@ -257,7 +257,7 @@ def ensure_sweep_fmu(path: str | Path | None = None) -> Path:
                              f"`{fmubuild.build_command()} --outputs none --out {path}`, or omit "
                              f"--fmu to use the default ({fmubuild.display_path(SWEEP_FMU)}, "
                              "built if missing)")
-        from ..fmu_backend import warn_if_stale
+        from ..hosts.fmu_backend import warn_if_stale
         warn_if_stale(path)
         return path
     return fmubuild.ensure_default_fmu("sweep")

@@ -9,7 +9,7 @@ from fmpy.validation import validate_fmu
 
 from bistable_absorber import UNDAMPED
 from bistable_absorber.scene import run_scene
-from harness.fmu_backend import AbsorberFMU, FMUError
+from harness.hosts.fmu_backend import AbsorberFMU, FMUError
 
 M0, V0, T_S = UNDAMPED.M0_kg, UNDAMPED.V0_m_per_s, UNDAMPED.T_s_s
 
@@ -80,7 +80,7 @@ def test_fmu_equals_core_at_any_communication_step(fmu, material, n_steps):
     assert res["energy_error"] < 1e-8
 
 
-# (log10 M/M0, log10 V/V0, eta, material): converged cells of tests/unit/test_core_vs_reference.py,
+# (log10 M/M0, log10 V/V0, eta, material): converged cells of tests/harness/reference/test_core_vs_reference.py,
 # where core and reference agree to <= 4e-10 at rtol 1e-11
 FMU_VS_REFERENCE = [(-1.0, -1.0, 0.0, "bistable"), (-1.0, 0.75, 0.164, "bistable"),
                     (0.75, -1.0, 0.0, "bistable"), (-0.125, -0.125, 0.0, "linear")]
@@ -89,7 +89,7 @@ FMU_VS_REFERENCE = [(-1.0, -1.0, 0.0, "bistable"), (-1.0, 0.75, 0.164, "bistable
 @pytest.mark.parametrize("lm, lv, eta, material", FMU_VS_REFERENCE)
 def test_fmu_through_fmpy_agrees_with_the_reference_at_three_communication_steps(
         fmu, lm, lv, eta, material):
-    from harness.reference import simulate_reference
+    from harness.reference.scipy_reference import simulate_reference
     M, V = M0 * 10.0 ** lm, V0 * 10.0 ** lv
     ref = float(simulate_reference(M, V, material=material, eta=eta, rtol=1e-11).ke_max[0])
     for n_steps in (1, 10, 500):  # one step for the whole run, and finer
@@ -312,7 +312,7 @@ def _fail_integration(f):
 
 
 def test_build_refuses_fewer_than_two_layers(tmp_path):
-    from harness import fmubuild
+    from harness.fmu import build as fmubuild
     with pytest.raises(ValueError, match="n_layers"):
         fmubuild.build(tmp_path / "x.fmu", n_layers=1)
 
@@ -322,7 +322,7 @@ def test_status_shim_is_the_linux_binary_and_is_skipped_without_a_compiler(tmp_p
     import shutil
     import zipfile
 
-    from harness import fmubuild
+    from harness.fmu import build as fmubuild
     with_shim = fmubuild.build(tmp_path / "shim.fmu", n_layers=4, outputs=(), warm=False)
     names = zipfile.ZipFile(with_shim).namelist()
     assert "binaries/linux64/BistableAbsorber_pythonfmu.so" in names
@@ -338,7 +338,7 @@ def test_status_shim_is_the_linux_binary_and_is_skipped_without_a_compiler(tmp_p
 def test_build_builds_any_model_folder_and_refuses_what_does_not_apply(tmp_path):
     import zipfile
 
-    from harness import fmubuild
+    from harness.fmu import build as fmubuild
     assert {"BistableAbsorber", "DropCarriage"} <= set(fmubuild.available_models())
     for model in fmubuild.available_models():  # the same layout for every model
         assert (fmubuild.MODELS_DIR / model / "README.md").is_file(), model
@@ -358,7 +358,7 @@ def test_build_builds_any_model_folder_and_refuses_what_does_not_apply(tmp_path)
 
 
 def test_build_command_line_help_progress_and_errors(tmp_path, capsys):
-    from harness import fmubuild
+    from harness.fmu import build as fmubuild
     with pytest.raises(SystemExit):
         fmubuild.main(["--help"])
     text = " ".join(capsys.readouterr().out.split())

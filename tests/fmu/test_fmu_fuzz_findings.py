@@ -28,7 +28,7 @@ def small(small_fmu, tmp_path_factory):
 @pytest.fixture(scope="module")
 def drive_fmu(tmp_path_factory):
     """N = 10 with every per-layer output and the kinematic port: another build of the same N."""
-    from harness import fmubuild
+    from harness.fmu import build as fmubuild
     return fmubuild.build(tmp_path_factory.mktemp("fmu_drive") / "BistableAbsorber.fmu",
                           n_layers=10, outputs=("ke", "strain", "ke_max"), drive_input=True,
                           warm=False, reference=False)

@@ -18,7 +18,7 @@ from fmpy.fmi1 import FMICallException
 
 from bistable_absorber import UNDAMPED
 from harness import cosim
-from harness.fmu_backend import AbsorberFMU
+from harness.hosts.fmu_backend import AbsorberFMU
 
 V0 = UNDAMPED.V0_m_per_s
 
@@ -171,7 +171,7 @@ def _edit_meta(data, **changes):
 
 @pytest.fixture(scope="module")
 def carriage(tmp_path_factory):
-    from harness import fmubuild
+    from harness.fmu import build as fmubuild
     path = fmubuild.build(tmp_path_factory.mktemp("hostile_carriage") / "DropCarriage.fmu",
                            model="DropCarriage")
     c = cosim.Slave(path, "hostile-carriage")

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from bistable_absorber import UNDAMPED
-from harness.fmu_backend import AbsorberFMU
+from harness.hosts.fmu_backend import AbsorberFMU
 
 ROOT = Path(__file__).resolve().parents[2]
 V0 = UNDAMPED.V0_m_per_s
@@ -39,7 +39,7 @@ STATES = r'''
 import io, json, sys
 import numpy as np
 from fmpy.fmi1 import FMICallException
-from harness.fmu_backend import AbsorberFMU
+from harness.hosts.fmu_backend import AbsorberFMU
 
 big_path, small_path, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3])
 T, H = 4e-3, 1e-3

@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from harness import cli, figures, table
+from harness import cli
 from harness.cosim import command as cosim_command
 from harness.io_checks import ensure_writable_dir
+from harness.results import figures, table
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -56,7 +57,7 @@ def test_reference_refuses_an_rtol_solve_ivp_would_raise(capsys):
 
 
 def test_reference_reports_the_rtol_solve_ivp_used():
-    from harness.reference import MIN_RTOL, simulate_reference
+    from harness.reference.scipy_reference import MIN_RTOL, simulate_reference
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # scipy's "rtol is too small"
         r = simulate_reference(0.05, 1.0, n_layers=2, rtol=1e-15, duration=1e-4)
@@ -95,7 +96,7 @@ def test_file_that_is_not_an_fmu_is_one_line_naming_it(tmp_path, capsys):
 
 def test_fmu_error_types():
     from bistable_absorber.simulation import IntegrationError
-    from harness.fmu_backend import FMUError, FMUInputError, FMUIntegrationError, log_text
+    from harness.hosts.fmu_backend import FMUError, FMUInputError, FMUIntegrationError, log_text
     assert issubclass(FMUInputError, ValueError) and issubclass(FMUInputError, FMUError)
     assert issubclass(FMUIntegrationError, IntegrationError)
     logged = "[setReal] PyObject_CallMethod\nValueError('eta = -1.0 is invalid: must be >= 0')"
