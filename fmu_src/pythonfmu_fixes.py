@@ -134,25 +134,41 @@ def finite_value(value, what):
 
 def _check_references(slave, name, vrs):
     """Refuse an unknown value reference, one of another type, and a setter on a variable that
-    cannot be set (pythonfmu: KeyError or TypeError, fmi2Fatal)."""
+    cannot be set (pythonfmu: KeyError or TypeError, fmi2Fatal).  The references each call may
+    take are found once per instance: a master calls fmi2GetReal every communication step."""
+    valid = slave.__dict__.get("_valid_references")
+    if valid is None:
+        valid = slave._valid_references = {}
+    if name not in valid:
+        valid[name] = frozenset(vr for vr in slave.vars if _reference_problem(slave, name, vr) is None)
+    if valid[name].issuperset(vrs):
+        return
+    for vr in vrs:
+        problem = _reference_problem(slave, name, vr)
+        if problem:
+            raise ValueError(problem)
+
+
+def _reference_problem(slave, name, vr):
+    """Why ``vr`` cannot be passed to the slave method ``name``, or None."""
     from pythonfmu.enums import Fmi2Causality, Fmi2Variability
     fmi_name = CALLS[name][0]
     kind = name.split("_")[1].capitalize()  # Real, Integer, Boolean, String
-    for vr in vrs:
-        var = slave.vars.get(vr)
-        if var is None:
-            raise ValueError(f"{fmi_name}: value reference {vr!r} is unknown: this FMU's value "
-                             f"references are 0..{len(slave.vars) - 1}")
-        if type(var).__name__ != kind:
-            raise ValueError(f"{fmi_name}: value reference {vr} is {var.name!r}, a "
-                             f"{type(var).__name__} variable, not {kind}")
-        if name.startswith("set_") and (
-                var.causality not in (Fmi2Causality.parameter, Fmi2Causality.input)
-                or var.variability == Fmi2Variability.constant or var.setter is None):
-            what = ("a constant" if var.variability == Fmi2Variability.constant
-                    else f"of causality {var.causality.name}")
-            raise ValueError(f"{fmi_name}: {var.name!r} (value reference {vr}) is {what} and "
-                             "cannot be set: only parameters and inputs can")
+    var = slave.vars.get(vr)
+    if var is None:
+        return (f"{fmi_name}: value reference {vr!r} is unknown: this FMU's value "
+                f"references are 0..{len(slave.vars) - 1}")
+    if type(var).__name__ != kind:
+        return (f"{fmi_name}: value reference {vr} is {var.name!r}, a "
+                f"{type(var).__name__} variable, not {kind}")
+    if name.startswith("set_") and (
+            var.causality not in (Fmi2Causality.parameter, Fmi2Causality.input)
+            or var.variability == Fmi2Variability.constant or var.setter is None):
+        what = ("a constant" if var.variability == Fmi2Variability.constant
+                else f"of causality {var.causality.name}")
+        return (f"{fmi_name}: {var.name!r} (value reference {vr}) is {what} and "
+                "cannot be set: only parameters and inputs can")
+    return None
 
 
 def _check_step(slave, current_time, step_size):

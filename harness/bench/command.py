@@ -1,6 +1,7 @@
 """The ``bench`` command (``python -m harness bench``): the work-precision diagrams by default
 (work_precision.py), or one of the narrower measurements it names: ``--profile-step``
-(step_profile.py), ``--profile-fmu`` (fmu_profile.py), ``--recheck-sweeps`` (sweep_recheck.py).
+(step_profile.py), ``--profile-fmu`` (fmu_profile.py), ``--comm-step`` (comm_step.py),
+``--recheck-sweeps`` (sweep_recheck.py).
 
 Its help is work_precision.py's docstring.
 """
@@ -13,6 +14,12 @@ from . import work_precision
 from .work_precision import format_table, run_bench
 
 
+def _sweep_fmu(out) -> Path:
+    """The sweep build (no per-layer outputs) the bench times by default, made in ``out``."""
+    from ..fmu.build import build
+    return build(Path(out) / "BistableAbsorber_sweep.fmu", outputs=())
+
+
 def _cmd_bench(args) -> int:
     if args.profile_step:
         from .step_profile import profile_step
@@ -21,6 +28,16 @@ def _cmd_bench(args) -> int:
     if args.profile_fmu:
         from .fmu_profile import profile_fmu
         profile_fmu(args.out, baseline=args.baseline)
+        return 0
+    if args.comm_step:
+        from .comm_step import format_rows, measure
+        paths = {"this": args.fmu or _sweep_fmu(args.out)}
+        if args.against:
+            paths["against"] = args.against
+        table = format_rows(measure(paths))
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        (Path(args.out) / "comm_step.md").write_text(table + "\n")
+        print(table)
         return 0
     if args.recheck_sweeps is not None:
         from .sweep_recheck import recheck
@@ -51,4 +68,10 @@ def register(sub) -> None:
     p.add_argument("--profile-fmu", action="store_true",
                    help="only time each FMI call of a run against the core's run: the FMU's "
                         "fixed cost per run (harness/bench/fmu_profile.py)")
+    p.add_argument("--comm-step", action="store_true",
+                   help="only time the communication step through fmpy: one impact in 1 .. "
+                        "10,000 steps (harness/bench/comm_step.py)")
+    p.add_argument("--against", default=None, metavar="FMU",
+                   help="with --comm-step: also time this FMU (e.g. an older build), alternated "
+                        "with --fmu in one process")
     p.set_defaults(func=_cmd_bench)

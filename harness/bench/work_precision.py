@@ -182,7 +182,7 @@ def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False,
         fmu_path = build(out / "BistableAbsorber_sweep.fmu", outputs=())
     fmu_run = _fmu_runner(fmu_path)
     scipy_rtols = {k: v[:2] for k, v in SCIPY_RTOLS.items()} if quick else SCIPY_RTOLS
-    results = {"machine": _machine(), "reference_rtol": REFERENCE_RTOL, "conditions": {},
+    results = {"machine": machine(), "reference_rtol": REFERENCE_RTOL, "conditions": {},
                "baseline": str(baseline) if baseline else None}
     _core(*condition("nominal"), "bistable", 1e-6)  # load compiled code outside the timing
     fmu_run(*condition("nominal"), "bistable", 1e-6, 1)  # and the FMU's (its own copy)
@@ -216,7 +216,7 @@ def run_bench(out_dir, conditions=tuple(CONDITIONS), fmu_path=None, quick=False,
     return results
 
 
-def _machine() -> dict:
+def machine() -> dict:
     import os
     cpu = platform.processor() or platform.machine()
     try:

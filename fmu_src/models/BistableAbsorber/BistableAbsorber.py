@@ -347,10 +347,10 @@ class BistableAbsorber(_base.SlaveBase):
             sim.advance_to(min(t_target, sim.t_stop), on_step=self._peak if self._port() else None,
                            max_new_steps=STEPS_PER_DO_STEP)
         except IntegrationError as exc:
-            # the outputs stay those of the last communication point; where they were not
-            # read there, nothing can compute them now: NaN (a saved state keeps them)
-            if self._out is None:
-                self._out = _outputs.values_unknown(self.n_layers, len(sim.x), self.scene)
+            # the outputs stay those of the last communication point; those not read there
+            # nothing can compute now: NaN (a saved state keeps them)
+            self._out = {**_outputs.values_unknown(self.n_layers, len(sim.x), self.scene),
+                         **(self._out or {})}
             return self.discard(str(exc))
         self._mark_outputs(min(t_target, sim.t_stop))
         return True
@@ -362,12 +362,17 @@ class BistableAbsorber(_base.SlaveBase):
         self._t_now = t
 
     def _o(self, key):
-        """The output value ``key`` (absorber_outputs.values_at) at the communication point,
-        computed on the first read after a step; before initialisation the instant of impact
-        (not kept: the inputs may still change)."""
-        if self._out is None and self._sim is not None:
-            self._out = _outputs.values_at(self._sim, self._t_now, self._t_start, self.scene,
-                                           self.K_c, self.a)
+        """The output value ``key`` (absorber_outputs.value_at) at the communication point,
+        computed with its group on the first read after a step that needs it; before
+        initialisation the instant of impact (not kept: the inputs may still change)."""
+        out = self._out
+        if out is not None and key in out:
+            return out[key]
+        if self._sim is not None:
+            if out is None:
+                out = self._out = {}
+            return _outputs.value_at(out, key, self._sim, self._t_now, self._t_start, self.K_c,
+                                     self.a)
         if self._out is None:
             drive = None
             if self.scene["drive_input"]:
@@ -426,7 +431,7 @@ class BistableAbsorber(_base.SlaveBase):
         sim.set_state(state["sim"])  # ChainSimulation.check_state: sizes, dtypes, values
         out = self._checked_outputs(state["out"], len(sim.x))
         # outputs computed from the integrator need t_now in its last step
-        if out is None and not sim.t_old - 1e-15 * max(1.0, sim.t) <= t_now <= sim.t:
+        if (out is None or len(out) < len(_outputs.keys(self.scene))) and not sim.t_old - 1e-15 * max(1.0, sim.t) <= t_now <= sim.t:
             raise ValueError(f"saved t_now = {t_now!r} is outside the integrator's last step "
                              f"[{sim.t_old!r}, {sim.t!r}]")
         peak = state["contact_peak"]
@@ -436,14 +441,14 @@ class BistableAbsorber(_base.SlaveBase):
         return rest + (sim, t_now, peak, out)
 
     def _checked_outputs(self, out, size):
-        """A saved output dict (absorber_outputs.values_at's keys and shapes) or None."""
+        """A saved output dict (some of absorber_outputs.keys, their shapes) or None."""
         if out is None:
             return None
         expected = _outputs.keys(self.scene)
-        if not isinstance(out, dict) or set(out) != set(expected):
+        if not isinstance(out, dict) or not set(out) <= set(expected):
             raise ValueError(f"saved outputs are not this build's {list(expected)}")
         checked = {}
-        for k in expected:
+        for k in out:
             a, want = out[k], _outputs.shape(k, self.n_layers, size)
             if not isinstance(a, np.ndarray) or a.dtype != np.float64 or a.shape != want:
                 raise ValueError(f"saved output {k} is not a float64 array of shape {want}")

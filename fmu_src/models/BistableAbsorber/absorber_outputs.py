@@ -1,10 +1,11 @@
 """The absorber's outputs of the chain's state: which exist (``declare``) and their values at a
-communication point (``values_at``) or before initialisation (``values_before_start``).
+communication point (``value_at``) or before initialisation (``values_before_start``).
 
 A module of the model folder, bundled beside the slave (resources/ in the FMU,
 fmu_src/models/BistableAbsorber/ in the source tree) and loaded by it by content
-(fmu_base.load_by_content).  The outputs read one dict of values, computed on the first
-fmi2Get after a step (BistableAbsorber._o); its keys are those of ``values_at``:
+(fmu_base.load_by_content).  The outputs read one dict of values, each group of them computed
+on the first fmi2Get after a step that needs it (BistableAbsorber._o, ``value_at``); its keys
+(``keys``):
 
     x       the state at t (positions y_1..y_N, y_impactor, then the velocities)
     ke      kinetic energy of each body (layers 1..N, the impactor last)
@@ -60,32 +61,54 @@ def declare(add_output, value, n, scene):
                        lambda i=i: value("strain")[i])
 
 
-def values_at(sim, t, t_start, scene, K_c, a):
-    """The output values at run time t (a ChainSimulation ``sim`` whose last step ends at or
-    after t; ``t_start``: the FMU time of t = 0; ``K_c``, ``a``: the contact constant and the
-    cell length in use)."""
-    x = sim.state_at(t)
-    ke = sim.kinetic_energies(x)
-    e = sim.energies(x)
-    d = float(sim.layout.overlap(x))
-    ke_mid_max, t_mid_max = sim.ke_max_until(t, sim.mid_body)
-    with np.errstate(over="ignore"):  # a run gone wild (rtol 0.5) reads inf, it does not raise
-        fc = float(K_c * np.float64(d) ** 1.5) if d > 0 else 0.0
-    out = {"x": x, "ke": ke, "ke_mid_max": ke_mid_max,
-           "t_ke_mid_max": t_mid_max + t_start, "d": d, "fc": fc,
-           "ek": e["kinetic"], "es": e["spring"], "ec": e["contact"], "ed": e["dissipated"],
-           "ew": e["external_work"], "eerr": sim.energy_error_max}
-    if scene["strain_per_layer"]:
-        out["strain"] = sim.layout.strains(x, a)
-    if scene["ke_max_per_layer"]:
+#: the values each group computes together (one group per key that needs its own work)
+GROUPS = {"x": ("x",), "ke": ("ke",), "mid": ("ke_mid_max", "t_ke_mid_max"), "contact": ("d", "fc"),
+          "energies": ("ek", "es", "ec", "ed", "ew"), "eerr": ("eerr",), "strain": ("strain",),
+          "ke_max": ("ke_max",), "drive": ("drive",)}
+GROUP_OF = {k: g for g, ks in GROUPS.items() for k in ks}
+
+
+def value_at(out, key, sim, t, t_start, K_c, a):
+    """The output value ``key`` at run time t, computed with the values of its group into the
+    dict ``out`` (the values known so far at this communication point: a master that reads two
+    outputs pays for those two); a ChainSimulation ``sim`` whose last step ends at or after t,
+    ``t_start`` the FMU time of t = 0, ``K_c``, ``a`` the contact constant and cell length in
+    use."""
+    if key in out:
+        return out[key]
+    group = GROUP_OF[key]
+    if group == "mid":
+        ke_mid_max, t_mid_max = sim.ke_max_until(t, sim.mid_body)
+        out.update(ke_mid_max=ke_mid_max, t_ke_mid_max=t_mid_max + t_start)
+    elif group == "eerr":
+        out["eerr"] = sim.energy_error_max
+    elif group == "ke_max":
         out["ke_max"] = np.array([sim.ke_max_until(t, b)[0] for b in range(sim.layout.n_layers)])
-    if scene["drive_input"]:
-        out["drive"] = sim.drive_force(None if t >= sim.t else x)
-    return out
+    elif group == "drive":
+        x = None if t >= sim.t else value_at(out, "x", sim, t, t_start, K_c, a)
+        out["drive"] = sim.drive_force(x)
+    elif group == "x":
+        out["x"] = sim.state_at(t)
+    else:
+        x = value_at(out, "x", sim, t, t_start, K_c, a)
+        if group == "ke":
+            out["ke"] = sim.kinetic_energies(x)
+        elif group == "strain":
+            out["strain"] = sim.layout.strains(x, a)
+        elif group == "contact":
+            d = float(sim.layout.overlap(x))
+            with np.errstate(over="ignore"):  # a run gone wild (rtol 0.5) reads inf, no raise
+                fc = float(K_c * np.float64(d) ** 1.5) if d > 0 else 0.0
+            out.update(d=d, fc=fc)
+        else:
+            e = sim.energies(x)
+            out.update(ek=e["kinetic"], es=e["spring"], ec=e["contact"], ed=e["dissipated"],
+                       ew=e["external_work"])
+    return out[key]
 
 
 def keys(scene):
-    """The keys of ``values_at``'s dict for ``scene``."""
+    """The keys of the output values for ``scene``."""
     return (("x", "ke", "ke_mid_max", "t_ke_mid_max", "d", "fc", "ek", "es", "ec", "ed", "ew",
              "eerr") + (("strain",) if scene["strain_per_layer"] else ())
             + (("ke_max",) if scene["ke_max_per_layer"] else ())
@@ -93,7 +116,7 @@ def keys(scene):
 
 
 def shape(key, n, state_size):
-    """The shape of ``values_at``'s value ``key`` (() for a number)."""
+    """The shape of the output value ``key`` (() for a number)."""
     return {"x": (state_size,), "ke": (n + 1,), "strain": (n,), "ke_max": (n,),
             "drive": (2,)}.get(key, ())
 
