@@ -10,7 +10,8 @@ Owns:
   this one (``--baseline``);
 * ``step_profile`` with ``flops``: one core step part by part, and the machine's flop rate
   (``--profile-step``); ``fmu_profile``: each FMI call of a run against the core's run
-  (``--profile-fmu``); ``sweep_recheck``: the committed sweeps rerun with this core
+  (``--profile-fmu``); ``comm_step``: what one communication step costs a master through
+  fmpy (``--comm-step``); ``sweep_recheck``: the committed sweeps rerun with this core
   (``--recheck-sweeps``);
 * ``startup``: the cost of a first run in a new process (``startup``);
 * ``precision_floor``: where tightening the tolerance stops helping (``precision-floor``).
