@@ -16,9 +16,9 @@ from .libcosim_master import run_libcosim
 from .master import DEFAULT_METHOD, METHODS, ORDERS, CoSimulation
 from .plots import plot_error_vs_step, plot_histories, plot_port_error_vs_step
 from .port_study import COMBINATIONS, DEFAULT_PORT_STEPS, MASTERS, port_study, recommend
-from .ports import DEFAULT_PORT, PORTS
+from .ports import DEFAULT_PORT, PORTS, RECOMMENDED_PORT, port
 from .scenario import Scenario
-from .study import DEFAULT_STEPS, RECOMMENDED_STEP_S, SCHEMES, compare, error_vs_step, recommend_step
+from .study import DEFAULT_STEPS, SCHEMES, compare, error_vs_step, recommend_step
 from .system_ode import monolithic
 
 
@@ -116,10 +116,80 @@ def _run_libcosim(args, sc, out, ref, build) -> int:
     return 0
 
 
+def _write_ssp(args, sc) -> int:
+    """--ssp OUT.ssp: the system as an SSP package (ssp.py), nothing run."""
+    from .ssp import write_ssp
+    if args.connect and not args.partner:
+        raise ValueError("--connect needs --partner X.fmu (the FMU the absorber is joined to)")
+    if args.partner:
+        check_fmu_file(args.partner, "give the partner FMU of your system")
+        if not args.connect:
+            raise ValueError("--partner needs its connections: --connect partner.OUTPUT="
+                             "absorber.INPUT (repeat; docs/cosim.md, 'Wiring')")
+    fmus = None
+    if args.absorber_fmu or args.carriage_fmu:
+        with tempfile.TemporaryDirectory(prefix="cosim_fmus_") as build:
+            fmus = _fmus(args, build)
+            path = write_ssp(args.ssp, sc, args.port, args.step, fmus=fmus,
+                             partner=args.partner, partner_connections=args.connect)
+    else:
+        path = write_ssp(args.ssp, sc, args.port, args.step, partner=args.partner,
+                         partner_connections=args.connect)
+    print(f"wrote {path} (SSP 1.0: {args.port} port, H = {args.step:g} s; run it with "
+          f"`python -m harness cosim --from-ssp {path}` or any SSP tool, e.g. libcosim)")
+    return 0
+
+
+def _run_ssp(args, out) -> int:
+    """--from-ssp X.ssp: run a package as it stands, in the project's master or libcosim's."""
+    from .libcosim_master import run_libcosim_ssp
+    from .ssp import read_ssp, run_in_project_master, scenario_of
+    ssp = read_ssp(args.from_ssp)
+    if args.master == "libcosim":
+        res = run_libcosim_ssp(args.from_ssp)
+        r = res["absorber"]
+        summary = {"master": "libcosim", "ke_mid_max": r["KE_mid_max"],
+                   "peak_contact_force": r["contact_force_max"], "t_end": res["t_end"],
+                   "wall_s": res["wall_s"], "step": ssp["step"]}
+    else:
+        res = run_in_project_master(args.from_ssp)
+        summary = {"master": "project", "ke_mid_max": res["ke_mid_max"],
+                   "peak_contact_force": res["peak_contact_force"], "t_end": res["t_end"],
+                   "wall_s": res["wall_s"], "step": ssp["step"]}
+    if not args.no_reference and set(ssp["components"]) == {"absorber", "carriage"}:
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ref = monolithic(scenario_of(ssp)[0], rtol=args.reference_rtol)
+        summary["reference"] = {k: ref[k] for k in ("peak_contact_force", "ke_mid_max", "rtol")}
+        for k in ("peak_contact_force", "ke_mid_max"):
+            summary[f"rel_err_{k}"] = summary[k] / ref[k] - 1.0
+    (out / "cosim_result.json").write_text(json.dumps(summary, indent=1, default=_json_default))
+    if args.json:
+        print(json.dumps(summary, default=_json_default))
+        return 0
+    print(f"{args.from_ssp} in the {summary['master']} master as it stands, H = "
+          f"{summary['step']:g} s, wall {summary['wall_s']:.2f} s")
+    print(f"  peak contact force  {summary['peak_contact_force']:.6f} N")
+    print(f"  max KE at layer N/2 {summary['ke_mid_max']:.6e} J")
+    if "reference" in summary:
+        print(f"  relative error against the monolithic ODE: peak force "
+              f"{summary['rel_err_peak_contact_force']:+.2e}, KE_mid_max "
+              f"{summary['rel_err_ke_mid_max']:+.2e}")
+    print(f"wrote {out / 'cosim_result.json'}")
+    return 0
+
+
 def _cmd_cosim(args) -> int:
     import warnings
+    if args.step is None:
+        args.step = port(args.port).recommended_step
     sc = _scenario(args)
+    if args.ssp:
+        return _write_ssp(args, sc)
     out = ensure_writable_dir(args.out)  # before computing, not after
+    if args.from_ssp:
+        return _run_ssp(args, out)
     if args.sweep_ports or args.master == "libcosim":
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
@@ -200,15 +270,32 @@ def _cmd_cosim(args) -> int:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "cosim", help="couple the absorber FMU to a drop-carriage FMU; check against one ODE",
-        description="Co-simulate the absorber FMU (with the F_ext port) and the drop-tower "
-                    "carriage FMU on fmpy, and compare with the same system solved as one "
-                    "monolithic ODE (docs/cosim.md).")
-    p.add_argument("--step", type=float, default=RECOMMENDED_STEP_S,
-                   help=f"communication step H [s] (default {RECOMMENDED_STEP_S:g})")
-    p.add_argument("--port", choices=PORTS, default=DEFAULT_PORT,
-                   help="coupling port: force (F_ext <- the carriage's F_striker) or kinematic "
-                        "(the absorber's drive <- the carriage's motion; docs/cosim.md)")
+        "cosim", help="couple the absorber FMU to a drop-carriage FMU; check against one ODE; "
+                      "write the system as an SSP package",
+        description="Co-simulate the absorber FMU and the drop-tower carriage FMU (by default "
+                    "the kinematic port at its recommended step), and compare with the same "
+                    "system solved as one monolithic ODE; or write the system as an SSP 1.0 "
+                    "package any SSP tool runs unchanged (--ssp), and run one (--from-ssp) "
+                    "(docs/cosim.md).")
+    p.add_argument("--step", type=float, default=None,
+                   help="communication step H [s] (default: the port's recommended, "
+                        + ", ".join(f"{n} {port(n).recommended_step:g}" for n in PORTS) + ")")
+    p.add_argument("--port", choices=PORTS, default=RECOMMENDED_PORT,
+                   help="coupling port: kinematic (the absorber's drive <- the carriage's "
+                        "motion; recommended, the default) or force (F_ext <- the carriage's "
+                        "F_striker; docs/cosim.md)")
+    p.add_argument("--ssp", default=None, metavar="OUT.ssp",
+                   help="write the system (the port's FMUs, its connections, the scenario's "
+                        "values as parameter sets, the step) as an SSP 1.0 package and stop")
+    p.add_argument("--partner", default=None, metavar="X.fmu",
+                   help="with --ssp: the absorber joined to this FMU (your system) instead of "
+                        "the carriage; give the connections with --connect")
+    p.add_argument("--connect", action="append", default=None, metavar="A.OUT=B.IN",
+                   help="with --partner: one connection, e.g. partner.y=absorber.y_drive "
+                        "(repeat)")
+    p.add_argument("--from-ssp", default=None, metavar="X.ssp",
+                   help="run an SSP package as it stands (nothing set) in --master, against "
+                        "the monolithic ODE")
     p.add_argument("--master", choices=MASTERS, default="project",
                    help="the project's fixed-step master on fmpy, or libcosim's (libcosimpy; "
                         "Jacobi, no rollback)")

@@ -78,8 +78,55 @@ def run_libcosim(sc: Scenario, H: float, absorber_fmu: str | Path, carriage_fmu:
             "libcosim_wall_s": out["wall_s"]}
 
 
+def run_libcosim_ssp(ssp_path: str | Path, timeout: float = 900) -> dict:
+    """Run an SSP package in libcosim as it stands (``CosimExecution.from_ssp_file``: its
+    components, connections, parameter sets, stop time and fixed step, nothing set here; a
+    fresh process): the absorber's results (RESULTS), steps and wall time."""
+    from .ssp import read_ssp
+    ssp = read_ssp(ssp_path)  # the schemas first: a clear error, not libcosim's
+    if ssp["stop"] is None:
+        raise ValueError(f"{ssp_path} has no DefaultExperiment stopTime: libcosim would not stop")
+    job = {"ssp": str(Path(ssp_path).resolve()), "stop_ns": int(round(ssp["stop"] * 1e9))}
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "harness.cosim.libcosim_master", json.dumps(job)],
+                          capture_output=True, text=True, timeout=timeout)
+    lines = proc.stdout.strip().splitlines()
+    if proc.returncode != 0 or not lines or not lines[-1].startswith("{"):
+        raise RuntimeError(f"the libcosim run of {ssp_path} failed (exit status "
+                           f"{proc.returncode}): {(proc.stdout + proc.stderr)[-2000:]}")
+    out = json.loads(lines[-1])
+    if not out["ok"]:
+        raise RuntimeError(f"libcosim: {out['error']}")
+    return {**out, "wall_s": time.perf_counter() - t0}
+
+
+def _run_ssp(job: dict) -> dict:
+    """An SSP package in libcosim, inside the fresh process."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy._internal import get_last_error_message
+    log_output_level(CosimLogLevel.WARNING)
+    ex = CosimExecution.from_ssp_file(job["ssp"])
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    index = {s.name.decode(): s.index for s in ex.slave_infos()}
+    if "absorber" not in index:
+        return {"ok": False, "error": f"no component named absorber among {sorted(index)}"}
+    refs = {v.name.decode(): v.reference for v in ex.slave_variables(index["absorber"])}
+    t0 = time.perf_counter()
+    ok = ex.simulate_until(job["stop_ns"])
+    names = [n for n in RESULTS if n in refs]
+    values = obs.last_real_values(index["absorber"], [refs[n] for n in names])
+    return {"ok": bool(ok), "error": None if ok else get_last_error_message(),
+            "absorber": dict(zip(names, values)), "t_end": ex.status().current_time / 1e9,
+            "libcosim_wall_s": time.perf_counter() - t0}
+
+
 def _run(job: dict) -> dict:
     """The run itself, inside the fresh process."""
+    if "ssp" in job:
+        return _run_ssp(job)
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver

@@ -20,6 +20,8 @@ from .scenario import Scenario
 
 PORTS = ("force", "kinematic")
 DEFAULT_PORT = "force"
+#: the port docs/cosim.md recommends (and ``harness cosim`` and its SSP package use by default)
+RECOMMENDED_PORT = "kinematic"
 
 
 @dataclass(frozen=True)
@@ -28,13 +30,16 @@ class Port:
     named "absorber" and "carriage"; ``absorber_build`` / ``carriage_build``: their
     harness.fmu.build.build options; ``force``: the (FMU, output) of the interface force (for
     divergence and step control); ``marker``: an (absorber input, carriage variable) pair
-    that tells a built FMU pair of this port."""
+    that tells a built FMU pair of this port; ``recommended_step``: the largest communication
+    step [s] from which on both compared errors stay below 1e-3 in the project's master
+    (docs/cosim.md, measured by ``cosim --sweep-ports``)."""
     name: str
     connections: tuple
     absorber_build: dict
     carriage_build: dict
     force: tuple
     marker: tuple
+    recommended_step: float
 
     def absorber_start(self, sc: Scenario) -> dict:
         reals = {"M": sc.M, "V": sc.V, "eta": sc.eta}
@@ -61,7 +66,7 @@ FORCE = Port(
                  (("absorber", "y_impactor"), ("carriage", "y_striker")),
                  (("absorber", "v_impactor"), ("carriage", "v_striker"))),
     absorber_build={"force_input": True}, carriage_build={},
-    force=("carriage", "F_striker"), marker=("F_ext", "F_striker"))
+    force=("carriage", "F_striker"), marker=("F_ext", "F_striker"), recommended_step=5e-6)
 
 KINEMATIC = Port(
     "kinematic",
@@ -71,7 +76,7 @@ KINEMATIC = Port(
                  (("absorber", "F_drive"), ("carriage", "F_drive")),
                  (("absorber", "dF_drive"), ("carriage", "dF_drive"))),
     absorber_build={"drive_input": True}, carriage_build={"port": "kinematic"},
-    force=("absorber", "F_drive"), marker=("y_drive", "a_carriage"))
+    force=("absorber", "F_drive"), marker=("y_drive", "a_carriage"), recommended_step=1e-4)
 
 BY_NAME = {"force": FORCE, "kinematic": KINEMATIC}
 

@@ -6,11 +6,13 @@ from dataclasses import asdict
 
 from ..hosts.fmpy_host import FMUError
 from .master import CoSimulation
+from .ports import FORCE
 from .scenario import Scenario
 from .system_ode import monolithic
 
-#: The recommended communication step (see docs/cosim.md, measured by ``error_vs_step``).
-RECOMMENDED_STEP_S = 5e-6
+#: The force port's recommended communication step (docs/cosim.md, measured by
+#: ``error_vs_step``; ports.Port.recommended_step holds each port's).
+RECOMMENDED_STEP_S = FORCE.recommended_step
 #: (label, method, order) of the coupling schemes compared.
 SCHEMES = (("jacobi", "jacobi", "absorber-first"),
            ("gauss-seidel (absorber first)", "gauss-seidel", "absorber-first"),

@@ -103,18 +103,22 @@ class DropCarriage(_base.SlaveBase):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        # the drop-tower example's (harness/cosim/scenario.py, docs/cosim.md): a master that
+        # sets nothing runs the example
         self.Mc = 0.15
-        self.k_s = 5.0e3
+        self.k_s = 2.0e4
         self.c_s = 4.0
         self.g = 9.81
         self.M_striker = 0.05
-        self.V = 3.5900709
+        self.V = 5.385106324314067  # 1.5 V0 toward the wall
         self.max_step_size = 0.0
         self.y_striker = 0.0
         self.v_striker = -self.V
         self.F_drive = self.dF_drive = 0.0
         self._y, self._v, self._a = 0.0, -self.V, -self.g
-        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=0.1, step_size=1e-5)
+        # the example's run: T_s of the N = 100 chain, at the kinematic port's recommended step
+        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=0.08377449317477424,
+                                                    step_size=1e-4)
         path = Path(self.resources) / "port.json" if self.resources else None
         self.port = json.loads(path.read_text())["port"] if path and path.exists() else "force"
         if self.port == "kinematic":

@@ -1,0 +1,94 @@
+"""The drop tower as an SSP 1.0 package (harness/cosim/ssp.py): valid against the SSP schemas,
+complete (a connection, a unit or a parameter binding taken out is caught), and run unchanged
+-- nothing set -- in libcosim (``CosimExecution.from_ssp_file``) and in the project's master,
+within 1e-3 of the independently computed monolithic solution."""
+from __future__ import annotations
+
+import re
+import zipfile
+
+import pytest
+
+from harness import cosim
+from harness.cosim.libcosim_master import run_libcosim_ssp
+from harness.cosim.ssp import read_ssp, run_in_project_master, scenario_of, write_ssp
+
+pytest.importorskip("libcosimpy")
+
+#: the drop tower's monolithic solution, written independently of this project's code (issue
+#: "The coupled system as a standard file"): max KE at layer N/2 and the peak contact force
+KE_MID_MAX_J, PEAK_FORCE_N = 0.44233900297, 2118.6237
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    return cosim.build_fmus(tmp_path_factory.mktemp("ssp_fmus"), port_name="kinematic")
+
+
+@pytest.fixture(scope="module")
+def package(fmus, tmp_path_factory):
+    return write_ssp(tmp_path_factory.mktemp("ssp") / "drop_tower.ssp", fmus=fmus)
+
+
+def test_the_package_runs_unchanged_in_libcosim_and_the_projects_master(package):
+    ssp = read_ssp(package)
+    assert ssp["step"] == 1e-4 and ssp["components"]["absorber"]["reals"]["M"] == 0.05
+    lc = run_libcosim_ssp(package)["absorber"]
+    assert abs(lc["KE_mid_max"] / KE_MID_MAX_J - 1) < 1e-3
+    assert abs(lc["contact_force_max"] / PEAK_FORCE_N - 1) < 1e-3
+    own = run_in_project_master(package)
+    assert own["port"] == "kinematic" and own["steps"] == 838
+    # no feedthrough in the kinematic port: every master gets the same numbers
+    assert abs(own["ke_mid_max"] / lc["KE_mid_max"] - 1) < 1e-10
+    assert abs(own["peak_contact_force"] / lc["contact_force_max"] - 1) < 1e-10
+
+
+def _without(package, tmp_path, pattern):
+    """The package with the first match of ``pattern`` cut out of SystemStructure.ssd."""
+    bad = tmp_path / "bad.ssp"
+    with zipfile.ZipFile(package) as src, zipfile.ZipFile(bad, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == "SystemStructure.ssd":
+                text, n = re.subn(pattern, "", data.decode(), count=1, flags=re.S)
+                assert n == 1, pattern
+                data = text.encode()
+            dst.writestr(item, data)
+    return bad
+
+
+@pytest.mark.parametrize("piece, pattern", [
+    ("a connection", r"<ssd:Connection [^>]*endConnector=\"a_drive\"\s*/>"),
+    ("a unit", r"<ssc:Unit name=\"m/s2\">.*?</ssc:Unit>"),
+    ("a parameter binding", r"<ssd:ParameterBindings>\s*<ssd:ParameterBinding "
+                            r"source=\"resources/absorber.ssv\"\s*/>\s*</ssd:ParameterBindings>"),
+])
+def test_the_check_fails_when_a_piece_is_taken_out(package, tmp_path, piece, pattern):
+    scenario_of(read_ssp(package))  # complete: the schema check and the recipe pass
+    with pytest.raises(ValueError):
+        scenario_of(read_ssp(_without(package, tmp_path, pattern)))
+
+
+def test_the_absorber_drops_into_a_users_system(fmus, package, tmp_path):
+    # the carriage as "your partner FMU", with its own defaults (the example's) and the
+    # connections given on the command line's form: the same run as the drop tower's
+    absorber, carriage = fmus
+    mine = write_ssp(tmp_path / "mine.ssp", fmus=(absorber,), partner=carriage,
+                     partner_connections=["partner.y_carriage=absorber.y_drive",
+                                          "partner.v_carriage=absorber.v_drive",
+                                          "partner.a_carriage=absorber.a_drive",
+                                          "absorber.F_drive=partner.F_drive",
+                                          "absorber.dF_drive=partner.dF_drive"])
+    ssp = read_ssp(mine)
+    assert set(ssp["components"]) == {"absorber", "partner"}
+    assert not ssp["components"]["partner"]["reals"]  # nothing set on the partner
+    with pytest.raises(ValueError, match="drop tower"):
+        scenario_of(ssp)  # the project's master runs the drop tower only
+    assert run_libcosim_ssp(mine)["absorber"] == run_libcosim_ssp(package)["absorber"]
+
+
+def test_a_connection_spec_names_component_and_variable(tmp_path):
+    from harness.cosim.ssp import parse_connections
+    assert parse_connections(["a.x=b.y"]) == [(("a", "x"), ("b", "y"))]
+    with pytest.raises(ValueError, match="COMPONENT.OUTPUT"):
+        parse_connections(["ax=b.y"])
