@@ -7,10 +7,16 @@ row: the wall time of the run (best of REPEATS), the cost per communication step
 one-step run's (the physics), and KE_mid_max, which must be the same to the bit at every step
 count (the results do not depend on the communication step). With ``--against OLD.fmu`` the
 same table for another build, the two alternated in one process run after run, so that the
-ratio compares like with like on the same machine.
+ratio compares like with like on the same machine. ``--libcosim`` adds the same runs in
+libcosim's fixed-step master (the absorber alone in an execution stepped by libcosim's own
+loop, ``simulate_until``, a time-series observer reading the two outputs after every step;
+a fresh process per FMU, libcosim's steps in whole nanoseconds).
 """
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import time
 from ctypes import c_double, c_uint
 
@@ -68,7 +74,7 @@ def measure(paths: dict) -> dict:
 def format_rows(rows: dict) -> str:
     from .work_precision import machine
     m = machine()
-    lines = [f"communication step cost, one nominal impact over T_s, through fmpy "
+    lines = [f"communication step cost, one nominal impact over T_s "
              f"(machine: {m['cpu']}, {m['cores']} cores, Python {m['python']})",
              "", "| FMU | steps | wall | per step over the physics | KE_mid_max |", "|---|---|---|---|---|"]
     for label, runs in rows.items():
@@ -77,9 +83,67 @@ def format_rows(rows: dict) -> str:
             same = "same bits" if ke == ke1 else f"DIFFERS from 1 step ({ke1!r})"
             lines.append(f"| {label} | {n:,} | {wall * 1e3:.1f} ms | "
                          f"{per_step:.1f} us | {ke!r} ({same}) |")
-    if len(rows) == 2:
-        (a, ra), (b, rb) = rows.items()
+    fmpy_rows = [k for k in rows if not k.endswith("libcosim")]
+    if len(fmpy_rows) == 2:
+        (a, ra), (b, rb) = ((k, rows[k]) for k in fmpy_rows)
         lines += ["", "ratio per step " + ", ".join(
             f"{x[0]:,} steps: {y[2] / x[2]:.2f}x" for x, y in zip(ra, rb) if x[0] > 1 and x[2] > 0)
             + f" ({b} / {a})"]
     return "\n".join(lines)
+
+
+def measure_libcosim(paths: dict) -> dict:
+    """measure's rows for each FMU in libcosim's fixed-step master (a fresh process each)."""
+    from harness.hosts.fmpy_host import HostedFMU
+    rows = {}
+    for label, path in paths.items():
+        host = HostedFMU(path, "comm-n")
+        t_end = UNDAMPED.with_(n_layers=int(host.get_integers("N")[0])).T_s_s
+        host.close()
+        proc = subprocess.run([sys.executable, "-m", "harness.bench.comm_step", str(path),
+                               repr(t_end)],
+                              capture_output=True, text=True, timeout=1800)
+        lines = proc.stdout.strip().splitlines()
+        if proc.returncode != 0 or not lines:
+            raise RuntimeError(f"the libcosim timing of {path} failed (exit status "
+                               f"{proc.returncode}): {(proc.stdout + proc.stderr)[-2000:]}")
+        runs = {int(n): tuple(v) for n, v in json.loads(lines[-1]).items()}
+        physics = runs[1][0]
+        rows[f"{label}, libcosim"] = [(n, wall, (wall - physics) / n * 1e6 if n > 1 else 0.0, ke)
+                                      for n, (wall, ke) in sorted(runs.items())]
+    return rows
+
+
+def _libcosim_runs(path, t_end: float) -> dict:
+    """{steps: (best wall s, KE_mid_max)} of the impact over t_end in libcosim (inside the
+    fresh process)."""
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+    log_output_level(CosimLogLevel.WARNING)
+    best = {}
+    for _ in range(REPEATS):
+        for n in STEP_COUNTS:
+            h_ns = max(1, int(t_end * 1e9) // n)
+            ex = CosimExecution.from_step_size(step_size=h_ns)
+            obs = CosimObserver.create_time_series(buffer_size=n + 2)
+            ex.add_observer(obs)
+            i = ex.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name="absorber"))
+            refs = {v.name.decode(): v.reference for v in ex.slave_variables(i)}
+            for k in OUTPUTS:  # exactly these two read after every step
+                obs.start_time_series(i, refs[k], CosimVariableType.REAL)
+            t0 = time.perf_counter()  # the first step initialises: in every row alike
+            ex.simulate_until(n * h_ns)  # libcosim's own loop: no Python between the steps
+            wall = time.perf_counter() - t0
+            _, _, samples = obs.time_series_real_samples(i, refs["KE_mid_max"], n, 1)
+            ke = float(samples[-1])
+            old = best.get(n)
+            best[n] = (min(wall, old[0]) if old else wall, ke)
+            del ex
+    return best
+
+
+if __name__ == "__main__":
+    print(json.dumps(_libcosim_runs(sys.argv[1], float(sys.argv[2]))))

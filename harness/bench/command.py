@@ -34,7 +34,11 @@ def _cmd_bench(args) -> int:
         paths = {"this": args.fmu or _sweep_fmu(args.out)}
         if args.against:
             paths["against"] = args.against
-        table = format_rows(measure(paths))
+        rows = measure(paths)
+        if args.libcosim:
+            from .comm_step import measure_libcosim
+            rows.update(measure_libcosim(paths))
+        table = format_rows(rows)
         Path(args.out).mkdir(parents=True, exist_ok=True)
         (Path(args.out) / "comm_step.md").write_text(table + "\n")
         print(table)
@@ -71,6 +75,8 @@ def register(sub) -> None:
     p.add_argument("--comm-step", action="store_true",
                    help="only time the communication step through fmpy: one impact in 1 .. "
                         "10,000 steps (harness/bench/comm_step.py)")
+    p.add_argument("--libcosim", action="store_true",
+                   help="with --comm-step: also in libcosim's fixed-step master (libcosimpy)")
     p.add_argument("--against", default=None, metavar="FMU",
                    help="with --comm-step: also time this FMU (e.g. an older build), alternated "
                         "with --fmu in one process")

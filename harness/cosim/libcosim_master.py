@@ -58,15 +58,7 @@ def run_libcosim(sc: Scenario, H: float, absorber_fmu: str | Path, carriage_fmu:
            "connections": [list(map(list, c)) for c in p.connections],
            "scenario": asdict(sc)}
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "harness.cosim.libcosim_master", json.dumps(job)],
-                          capture_output=True, text=True, timeout=timeout)
-    lines = proc.stdout.strip().splitlines()
-    if proc.returncode != 0 or not lines or not lines[-1].startswith("{"):
-        raise RuntimeError(f"the libcosim run failed (exit status {proc.returncode}): "
-                           f"{(proc.stdout + proc.stderr)[-2000:]}")
-    out = json.loads(lines[-1])
-    if not out["ok"]:
-        raise RuntimeError(f"libcosim: {out['error']}")
+    out = _in_fresh_process(job, timeout, "the libcosim run")
     r = out["absorber"]
     return {"H": H, "method": "jacobi", "order": None, "port": port_name, "master": "libcosim",
             "peak_contact_force": r["contact_force_max"],
@@ -88,16 +80,23 @@ def run_libcosim_ssp(ssp_path: str | Path, timeout: float = 900) -> dict:
         raise ValueError(f"{ssp_path} has no DefaultExperiment stopTime: libcosim would not stop")
     job = {"ssp": str(Path(ssp_path).resolve()), "stop_ns": int(round(ssp["stop"] * 1e9))}
     t0 = time.perf_counter()
+    out = _in_fresh_process(job, timeout, f"the libcosim run of {ssp_path}")
+    return {**out, "wall_s": time.perf_counter() - t0}
+
+
+def _in_fresh_process(job: dict, timeout: float, what: str) -> dict:
+    """``job`` run by this module in a fresh Python process: its result dict (RuntimeError
+    naming ``what`` where the process or libcosim failed)."""
     proc = subprocess.run([sys.executable, "-m", "harness.cosim.libcosim_master", json.dumps(job)],
                           capture_output=True, text=True, timeout=timeout)
     lines = proc.stdout.strip().splitlines()
     if proc.returncode != 0 or not lines or not lines[-1].startswith("{"):
-        raise RuntimeError(f"the libcosim run of {ssp_path} failed (exit status "
-                           f"{proc.returncode}): {(proc.stdout + proc.stderr)[-2000:]}")
+        raise RuntimeError(f"{what} failed (exit status {proc.returncode}): "
+                           f"{(proc.stdout + proc.stderr)[-2000:]}")
     out = json.loads(lines[-1])
     if not out["ok"]:
         raise RuntimeError(f"libcosim: {out['error']}")
-    return {**out, "wall_s": time.perf_counter() - t0}
+    return out
 
 
 def _run_ssp(job: dict) -> dict:
