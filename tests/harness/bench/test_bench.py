@@ -158,3 +158,16 @@ def test_profile_fmu_refuses_a_baseline_that_is_no_checkout(tmp_path):
     from harness.bench import fmu_profile
     with pytest.raises(ValueError, match="--baseline .* no build_fmu.py"):
         fmu_profile._builds(tmp_path, tmp_path)
+
+
+def test_comm_step_rows_keep_the_bits_at_every_step_count(small_fmu, monkeypatch):
+    # bench --comm-step: the results must not depend on the communication step (the table
+    # says "same bits"), and the per-step cost is the run's less the one-step run's, per step
+    from harness.bench import comm_step
+    monkeypatch.setattr(comm_step, "REPEATS", 1)
+    rows = comm_step.measure({"small": small_fmu})["small"]
+    assert [n for n, *_ in rows] == list(comm_step.STEP_COUNTS)
+    assert len({ke for *_, ke in rows}) == 1 and rows[0][3] > 0
+    for n, wall, per_step, _ in rows[1:]:
+        assert per_step == pytest.approx((wall - rows[0][1]) / n * 1e6)
+    assert "same bits" in comm_step.format_rows({"small": rows})
