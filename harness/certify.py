@@ -11,7 +11,10 @@ ladder       rtol climbs a ladder (default 1e-11 .. 1e-16, the core's precision 
              two successive values agree: |r_k - r_{k-1}| / |r_k| <= target. That difference
              is the value's *convergence* estimate; ``rtol`` is the tolerance it needed.
 ensemble     V scaled by 1 + k step (k = -K..K, step 1e-9): physically identical impacts. Their
-             relative spread (max - min) / |mean| is measured at the final tolerance. A spread
+             relative spread (max - min) / |mean| is measured at the final tolerance; the
+             nearest member (k = 1) first: where it and the value agree to SETTLE * target,
+             those two are the ensemble (a spread 100x below the target is no evidence of
+             sensitivity; the other members are run only near or above it). A spread
              above the target is only believed when it is a property of the impact: measured
              again one decade tighter, it must stay within a factor 2. A spread that shrinks
              (or grows) by more is each member's own integration error: the ladder climbs on.
@@ -43,6 +46,10 @@ DEFAULT_ENSEMBLE = 3           # k = -3..3: 7 impacts
 DEFAULT_ENSEMBLE_STEP = 1e-9   # V scaled by 1 + k * step
 #: A spread is tolerance-independent when one decade tighter moves it by less than this factor.
 STABLE_FACTOR = 2.0
+#: The ensemble's nearest member settles it where it and the value agree to SETTLE * target:
+#: then the other members are not run. Measured on both default sweeps: every verdict, value and
+#: tolerance the same as with the whole ensemble (docs/numerics.md, "Certifying a value").
+SETTLE = 1e-2
 DEFAULT_SAMPLES = 32
 VERDICTS = ("converged", "sensitive", "chaotic", "unresolved")
 
@@ -139,12 +146,23 @@ class Certificate:
         return self.verdict in ("sensitive", "chaotic")
 
 
-def _ensemble(run: Run, rtol: float, centre: float, half_width: int, step: float) -> list[float]:
-    members = [centre]
+def _ensemble(run: Run, rtol: float, centre: float, half_width: int, step: float,
+              settle_below: float | None = None) -> list[float]:
+    """The KE ratios [centre, k = -K..K without 0] at rtol; with ``settle_below``, the nearest
+    member (k = 1) first, and only it where its spread with the centre is below settle_below."""
+    value = {}
+
+    def member(k):
+        value[k] = float(run(1.0, 1.0 + k * step, rtol)["ke_ratio"])
+
+    if settle_below is not None and half_width > 1:
+        member(1)
+        if spread([centre, value[1]]) < settle_below:
+            return [centre, value[1]]
     for k in range(-half_width, half_width + 1):
-        if k:
-            members.append(float(run(1.0, 1.0 + k * step, rtol)["ke_ratio"]))
-    return members
+        if k and k not in value:
+            member(k)
+    return [centre] + [value[k] for k in range(-half_width, half_width + 1) if k]
 
 
 def _stable(previous: float, current: float) -> bool:
@@ -158,17 +176,20 @@ def _fmt_spreads(spreads) -> str:
 
 
 def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
-            ensemble: int = DEFAULT_ENSEMBLE, ensemble_step: float = DEFAULT_ENSEMBLE_STEP
-            ) -> Certificate:
-    """Climb the ladder, then judge the ensemble spread as the module docstring says."""
+            ensemble: int = DEFAULT_ENSEMBLE, ensemble_step: float = DEFAULT_ENSEMBLE_STEP,
+            settle: float | None = SETTLE) -> Certificate:
+    """Climb the ladder, then judge the ensemble spread as the module docstring says
+    (``settle``: SETTLE, or None for the whole ensemble everywhere)."""
     rtols = [float(r) for r in rtols]
+    settle_below = None if settle is None else settle * target
     ladder = climb(lambda r: run(1.0, 1.0, r), rtols, target)
     where = len(ladder.rtols)           # rungs of `rtols` used so far
     spreads: list = []
     members: list = []
     if ensemble > 0:
         while True:
-            members = _ensemble(run, ladder.rtol, ladder.value, ensemble, ensemble_step)
+            members = _ensemble(run, ladder.rtol, ladder.value, ensemble, ensemble_step,
+                                settle_below)
             spreads.append((ladder.rtol, spread(members)))
             s = spreads[-1][1]
             if math.isfinite(s) and s <= target:
@@ -178,7 +199,7 @@ def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
             if where >= len(rtols):                     # at the floor: no tighter rung, so
                 if len(spreads) == 1 and len(ladder.rtols) >= 2:   # compare one rung looser
                     looser = _ensemble(run, ladder.rtols[-2], ladder.values[-2], ensemble,
-                                       ensemble_step)
+                                       ensemble_step, settle_below)
                     spreads.insert(0, (ladder.rtols[-2], spread(looser)))
                 break
             ladder.add(rtols[where], run(1.0, 1.0, rtols[where]))  # one decade tighter

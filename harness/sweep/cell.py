@@ -7,7 +7,7 @@ import time
 import numpy as np
 from bistable_absorber import DEFAULT_READING
 
-from ..certify import (DEFAULT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP, DEFAULT_LADDER, DEFAULT_TARGET,
+from ..certify import (DEFAULT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP, DEFAULT_LADDER, DEFAULT_TARGET, SETTLE,
                        certify, local_distribution, sample_seed)
 from ..certify import relative as _relative  # noqa: F401  (re-exported for compare)
 # "ode45": MATLAB's ode45 (harness/reference/ode45.py) at its default tolerances, rtol 1e-3,
@@ -58,6 +58,7 @@ class CellConfig:
     target: float = DEFAULT_TARGET
     ensemble: int = DEFAULT_ENSEMBLE
     ensemble_step: float = DEFAULT_ENSEMBLE_STEP
+    settle: float | None = SETTLE  # the nearest pair settles the ensemble below settle * target
     uncertainty: float = 0.0      # > 0: the local distribution over M, V * (1 +- uncertainty)
     samples: int = DEFAULT_SAMPLES
     reading: str = DEFAULT_READING
@@ -97,7 +98,8 @@ def evaluate_cell(log10_m: float, log10_v: float, config: CellConfig) -> dict:
         return pair(mr * m_scale, vr * v_scale, config, rtol)
 
     try:
-        cert = certify(run, config.rtols, config.target, config.ensemble, config.ensemble_step)
+        cert = certify(run, config.rtols, config.target, config.ensemble, config.ensemble_step,
+                       config.settle)
         lad = cert.ladder
         final = lad.results[-1]
         row.update({k: final[k] for k in ("ke_mid_max_bistable", "ke_mid_max_linear", "ke_ratio",

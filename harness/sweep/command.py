@@ -44,6 +44,7 @@ from .cell import (
     DAMPING,
     DEFAULT_ENSEMBLE,
     DEFAULT_ENSEMBLE_STEP,
+    SETTLE,
     DEFAULT_RTOLS,
     DEFAULT_SWEEP_BACKEND,
     DEFAULT_TARGET,
@@ -96,7 +97,8 @@ def _cmd_sweep(args) -> int:
         tuple(dict.fromkeys(args.etas))
     configs = [CellConfig(backend=args.backend, eta=eta, rtols=tuple(args.rtols or default_rtols),
                           target=args.target, ensemble=args.ensemble,
-                          ensemble_step=args.ensemble_step, uncertainty=args.uncertainty or 0.0,
+                          ensemble_step=args.ensemble_step, settle=args.settle or None,
+                          uncertainty=args.uncertainty or 0.0,
                           samples=args.samples, reading=args.reading, fmu_path=args.fmu)
                for eta in etas]
     if args.fmu:  # a named FMU must exist, whatever the backend (only the default is built)
@@ -211,6 +213,11 @@ def register(subparsers) -> None:
                    help="ensemble half-width K: V * (1 + k*step), k = -K..K (default 3; 0 = none)")
     p.add_argument("--ensemble-step", type=float, default=DEFAULT_ENSEMBLE_STEP,
                    help="relative V step of the ensemble (default 1e-9)")
+    p.add_argument("--settle", type=float, default=SETTLE, metavar="F",
+                   help=f"the ensemble's nearest member settles it where it and the value agree "
+                        f"to F * target: the other members are run only near or above the "
+                        f"target (default {SETTLE:g}; 0 = the whole ensemble everywhere, as "
+                        "sweeps before it did)")
     p.add_argument("--uncertainty", type=float, default=None, metavar="U",
                    help="also the local distribution of every cell: M and V sampled within +-U "
                         "(relative, e.g. 0.01), each sample converged (columns local_*)")

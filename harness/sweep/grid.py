@@ -49,6 +49,9 @@ def check_config(config: CellConfig) -> None:
     if config.ensemble and not (math.isfinite(step) and 0 < step * config.ensemble < 1):
         raise ValueError(f"ensemble_step = {step!r} is invalid: must be > 0 with ensemble * step "
                          f"< 1 (V * (1 + k*step) > 0 for |k| <= {config.ensemble})")
+    if config.settle is not None and not (math.isfinite(config.settle) and 0 < config.settle < 1):
+        raise ValueError(f"settle = {config.settle!r} is invalid: must be in (0, 1) (a fraction "
+                         "of the target), or 0 for the whole ensemble everywhere")
     u = config.uncertainty  # (certify.local_distribution refuses the same, but cell by cell)
     if u and not (math.isfinite(u) and 0 < u < 1):
         raise ValueError(f"uncertainty = {u!r} is invalid: give a relative uncertainty in (0, 1), "

@@ -107,3 +107,29 @@ def test_local_distribution_samples_m_and_v_within_the_uncertainty():
     assert again["values"] == loc["values"]       # reproducible per cell
     with pytest.raises(ValueError, match="uncertainty"):
         local_distribution(run, 0.0)
+
+
+def test_the_nearest_member_settles_a_smooth_ensemble_and_only_it():
+    # a value 1e-8 apart from its neighbours: the nearest member (k = 1) settles the ensemble
+    # (spread < SETTLE * target) and the other five are never run
+    asked = []
+
+    def run(m, v, rtol):
+        asked.append(v)
+        return {"ke_ratio": 3.0 * (1.0 + 10.0 * (v - 1.0))}
+    cert = certify(run, (1e-11, 1e-12), 1e-3, ensemble=3, ensemble_step=1e-9)
+    assert cert.verdict == "converged" and len(cert.members) == 2
+    assert sorted(set(asked)) == [1.0, 1.0 + 1e-9]
+    full = certify(run, (1e-11, 1e-12), 1e-3, ensemble=3, ensemble_step=1e-9, settle=None)
+    assert full.verdict == "converged" and len(full.members) == 7
+
+
+def test_a_spread_near_the_target_runs_the_whole_ensemble_in_the_old_order():
+    # neighbours 1e-4 apart (above SETTLE * target): all seven members, as without settling,
+    # the same members in the same order, so the same verdict and the same numbers
+    def run(m, v, rtol):
+        return {"ke_ratio": 5.0 * (1.0 + 1e5 * (v - 1.0) ** 1 + 3e4 * _noise(v, 1e-12) * 1e-9)}
+    settled = certify(run, (1e-11, 1e-12), 1e-3, ensemble=3, ensemble_step=1e-9)
+    full = certify(run, (1e-11, 1e-12), 1e-3, ensemble=3, ensemble_step=1e-9, settle=None)
+    assert settled.members == full.members and len(settled.members) == 7
+    assert (settled.verdict, settled.robustness) == (full.verdict, full.robustness)
