@@ -9,7 +9,7 @@ The package: ``SystemStructure.ssd`` (the components, their connectors with unit
 connections, the units' SI definitions, a DefaultExperiment from 0 to the example's T_s with
 the recommended step as libcosim's fixed-step annotation), ``resources/`` with the two FMUs and
 one parameter set (``.ssv``) per component holding every start value of the example (ports.Port's
-recipe), bound to its component. Written with the standard library's ElementTree in the
+recipe), bound to its component, each named after the system (``drop_tower``). Written with the standard library's ElementTree in the
 namespaces and prefixes of SSP 1.0 (libcosim's SSP 1.0 reader goes by the prefixes); read back
 and checked against the SSP 1.0 schemas by fmpy's SSP reader (``fmpy.ssp.ssd``, which bundles
 them: no second library for what fmpy does).
@@ -133,8 +133,10 @@ def system_structure(components: dict, connections, H: float, t_stop: float,
             if fmu.variable(var).unit:
                 used.add(fmu.variable(var).unit)
         if reals or integers:
+            # every component's set carries the system's name: a tool that applies a
+            # parameter set by name (ecos: init(parameter_set="drop_tower")) selects them all
             ssv = f"resources/{cname}.ssv"
-            sets[ssv] = _parameter_set(cname, fmu, reals, integers)
+            sets[ssv] = _parameter_set(name, fmu, reals, integers)
             bindings = ET.SubElement(comp, _q("ssd", "ParameterBindings"))
             ET.SubElement(bindings, _q("ssd", "ParameterBinding"), source=ssv)
     conns = ET.SubElement(system, _q("ssd", "Connections"))

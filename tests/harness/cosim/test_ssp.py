@@ -92,3 +92,35 @@ def test_a_connection_spec_names_component_and_variable(tmp_path):
     assert parse_connections(["a.x=b.y"]) == [(("a", "x"), ("b", "y"))]
     with pytest.raises(ValueError, match="COMPONENT.OUTPUT"):
         parse_connections(["ax=b.y"])
+
+
+ECOS = r'''
+import json, sys
+from ecospy import EcosSimulation
+path, step, stop, pset = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
+with EcosSimulation(step_size=step, ssp_path=path) as sim:
+    sim.init(parameter_set=pset)
+    sim.step_until(stop)
+    print(json.dumps({k: sim.get_real(f"absorber::{k}") for k in ("KE_mid_max", "contact_force_max")}))
+    sim.terminate()
+'''
+
+
+def test_the_package_runs_in_ecos_choosing_its_parameter_set_by_name(package):
+    # ecos (an independent C++ SSP engine) applies a package's parameter sets only by name:
+    # the package's single name selects them all, nothing else is set
+    import subprocess
+    import sys
+    try:
+        import ecospy  # noqa: F401  (loads libecosc.so, which needs Debian's libtbb12)
+    except (ImportError, OSError) as exc:
+        pytest.skip(f"ecospy cannot load: {exc} (.ci/run installs libtbb12 where apt works)")
+    ssp = read_ssp(package)
+    proc = subprocess.run([sys.executable, "-c", ECOS, str(package), repr(ssp["step"]),
+                           repr(ssp["stop"]), "drop_tower"], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    import json
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert abs(r["KE_mid_max"] / KE_MID_MAX_J - 1) < 1e-3
+    assert abs(r["contact_force_max"] / PEAK_FORCE_N - 1) < 1e-3
