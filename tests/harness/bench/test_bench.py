@@ -171,3 +171,16 @@ def test_comm_step_rows_keep_the_bits_at_every_step_count(small_fmu, monkeypatch
     for n, wall, per_step, _ in rows[1:]:
         assert per_step == pytest.approx((wall - rows[0][1]) / n * 1e6)
     assert "same bits" in comm_step.format_rows({"small": rows})
+
+
+def test_the_cyrk_peer_runs_the_same_impact_and_converges_toward_the_core():
+    # the bench's public peer (CyRK's numba DOP853 on the core's right-hand side, the maximum
+    # at its accepted steps): the nominal KE ratio within 1e-3 of the core's at rtol 1e-12
+    pytest.importorskip("CyRK")
+    from bistable_absorber import UNDAMPED as p
+    from harness.bench.work_precision import _core, _cyrk_dop853
+    ratio = {}
+    for name, fn in (("cyrk", _cyrk_dop853), ("core", _core)):
+        b, l = (fn(p.M0_kg, p.V0_m_per_s, 0.0, p, m, 1e-12)[0] for m in ("bistable", "linear"))
+        ratio[name] = l / b
+    assert abs(ratio["cyrk"] / ratio["core"] - 1) < 1e-3
