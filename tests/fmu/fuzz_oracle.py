@@ -21,7 +21,12 @@ INSTANTIATED, INIT, STEP_COMPLETE, STEP_FAILED, TERMINATED = (
 #: The defaults of the variables the fuzzer sets (README, docs/model.md: the paper's chain;
 #: M's, the nominal M0, depends on N: the test reads it)
 DEFAULTS = {"eta": 0.0, "b2": 11870000.0, "b3": 1524000000.0, "tolerance": 1e-12,
-            "M": None, "V": 3.5900708828760446}
+            "M": None, "V": 3.5900708828760446,
+            # the kinematic port's (README: --drive-input): its suspension, a body at rest
+            "k_drive": 2.0e4, "c_drive": 4.0, "F_ext": 0.0, "y_drive": 0.0, "v_drive": 0.0,
+            "a_drive": 0.0}
+#: inputs read at every step: any finite number, at any time a value may be set
+FREE_INPUTS = ("F_ext", "y_drive", "v_drive", "a_drive")
 B1 = 22570.0
 #: the run span without a stop time, in the paper's duration T_s (docs/fmu.md)
 SPAN_MAX_T_S = 1e4
@@ -40,7 +45,7 @@ def valid_alone(name, value) -> bool:
         return 0.0 <= value <= 1e3
     if name == "tolerance":
         return 1e-16 <= value < 1.0
-    if name == "eta":
+    if name in ("eta", "k_drive", "c_drive"):
         return value >= 0.0
     if name == "b3":
         return value > 0.0
@@ -120,6 +125,11 @@ class Model:
         started = self.life == STEP_COMPLETE
         status, new = OK, dict(self.values)
         for name, value in pairs:
+            if name in FREE_INPUTS:
+                if not valid_alone(name, value):
+                    return ERROR
+                new[name] = value  # read at the next step, before and after initialisation
+                continue
             if name in ("M", "V"):
                 if not valid_alone(name, value):
                     return ERROR

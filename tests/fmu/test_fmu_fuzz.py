@@ -12,7 +12,8 @@ The calls run in a worker process (fuzz_host.py): a crash or a call over 10 s fa
 sequence, and Hypothesis shrinks it to a minimal one.  Through fmpy (fuzz_worker.py) and
 through a C host with no Python in it (fuzz_worker.c, bare environment).
 
-Seeded (derandomised): the same sequences every run.  The default run draws 240 sequences;
+Seeded (derandomised): the same sequences every run.  The default run draws 360 sequences
+(the N = 10 build through fmpy and the C host; the kinematic-port build through fmpy);
 ``-m slow`` 10,000 (7,000 fmpy, 3,000 C host).
 """
 from __future__ import annotations
@@ -37,18 +38,25 @@ VALUES = {
     "b2": [11870000.0, 11871187.0, 5e-324, float("nan")],
     "b3": [1524000000.0, 1.02 * 1524000000.0, 1.03 * 1524000000.0, 2 * 1524000000.0, -1.0],
     "tolerance": [1e-12, 1e-9, 0.5, 0.0, 1e-20, 1.0, float("nan")],
+    # the kinematic port's, where the build has it
+    "k_drive": [2.0e4, 0.0, 5.0e3, -1.0, float("nan")],
+    "c_drive": [4.0, 0.0, -2.0, float("inf")],
+    "F_ext": [0.0, -0.49, 5.0, float("nan"), float("-inf")],
+    "y_drive": [0.0, 1e-3, -1e-3, float("nan")],
+    "v_drive": [0.0, -3.59, 1.0, float("inf")],
+    "a_drive": [0.0, -9.81, float("nan")],
 }
 #: variables that cannot be set (an output, a calculated parameter) and a reference nobody has
 NOT_SETTABLE = ("KE_mid_max", "T_s", 99999)
-#: outputs compared bit for bit after a state is restored
+#: outputs compared bit for bit after a state is restored (those the build has)
 OUTPUTS = ("KE_mid_max", "t_KE_mid_max", "y_impactor", "v_impactor", "contact_force",
-           "energy_error", "E_kinetic")
+           "energy_error", "E_kinetic", "F_drive", "dF_drive")
 
 
 class FMIFuzzer(RuleBasedStateMachine):
     """Two instances, four state slots, four buffers; ``worker``, ``vr``, ``T_s`` are set on
     the class by the test that runs it."""
-    worker = vr = T_s = defaults = None
+    worker = vr = T_s = defaults = values = outputs = None
 
     def __init__(self):
         super().__init__()
@@ -158,11 +166,12 @@ class FMIFuzzer(RuleBasedStateMachine):
     @rule(i=st.sampled_from(INSTANCES), data=st.data())
     def set_real(self, i, data):
         i = self.live(i)
-        names = data.draw(st.lists(st.sampled_from(list(VALUES) + list(NOT_SETTABLE)),
+        values = self.values  # the variables this build has
+        names = data.draw(st.lists(st.sampled_from(list(values) + list(NOT_SETTABLE)),
                                    min_size=1, max_size=2))
-        pairs = [(n, data.draw(st.sampled_from(VALUES[n])) if n in VALUES else 1.0) for n in names]
+        pairs = [(n, data.draw(st.sampled_from(values[n])) if n in values else 1.0) for n in names]
         m = self.model[i]
-        expected = m.expect_set_real([(n if n in VALUES else None, v) for n, v in pairs])
+        expected = m.expect_set_real([(n if n in values else None, v) for n, v in pairs])
         refs = [self.vr.get(n, n) for n, _ in pairs]
         self.call(expected, "setr", i, len(pairs), *refs, *(v for _, v in pairs))
         self.check_values(i)  # a refused vector changed nothing, an accepted one all of it
@@ -198,7 +207,7 @@ class FMIFuzzer(RuleBasedStateMachine):
     def get_state(self, i, s):
         i = self.live(i)
         self.call(OK, "gets", i, s)  # a live state in the slot is overwritten (freed)
-        self.slots[s] = (i, self.model[i].copy(), self.read(i, OUTPUTS))
+        self.slots[s] = (i, self.model[i].copy(), self.read(i, self.outputs))
 
     @precondition(lambda self: self.model)
     @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS), live_slot=st.booleans())
@@ -214,7 +223,7 @@ class FMIFuzzer(RuleBasedStateMachine):
         self.call(OK, "sets", i, s)
         self.model[i] = saved.copy()
         self.check_values(i)
-        assert self.read(i, OUTPUTS) == outputs, "a restored state gives other outputs"
+        assert self.read(i, self.outputs) == outputs, "a restored state gives other outputs"
 
     @precondition(lambda self: self.model)
     @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS))
@@ -269,7 +278,11 @@ def _run(worker_kind, fmu_path, tmp_path, examples):
     FMIFuzzer.vr = {v.name: v.valueReference for v in md.modelVariables}
     worker.call("new", 0, 0)  # T_s, a calculated parameter, has no start value to read
     T_s, M0 = worker.call("getr", 0, 2, FMIFuzzer.vr["T_s"], FMIFuzzer.vr["M"]).values
-    FMIFuzzer.T_s, FMIFuzzer.defaults = float(T_s), dict(DEFAULTS, M=float(M0))
+    FMIFuzzer.T_s = float(T_s)
+    FMIFuzzer.defaults = {k: v for k, v in dict(DEFAULTS, M=float(M0)).items()
+                          if k in FMIFuzzer.vr}
+    FMIFuzzer.values = {k: v for k, v in VALUES.items() if k in FMIFuzzer.vr}
+    FMIFuzzer.outputs = [k for k in OUTPUTS if k in FMIFuzzer.vr]
     worker.call("free", 0)
     try:
         run_state_machine_as_test(FMIFuzzer, settings=settings(
@@ -279,10 +292,24 @@ def _run(worker_kind, fmu_path, tmp_path, examples):
         worker.close()
 
 
+@pytest.fixture(scope="module")
+def drive_fmu(tmp_path_factory):
+    """N = 10 with the kinematic port (F_ext, the drive's inputs and parameters)."""
+    from harness.fmu import build as fmubuild
+    return fmubuild.build(tmp_path_factory.mktemp("fuzz_drive") / "BistableAbsorber.fmu",
+                          n_layers=10, outputs=(), drive_input=True, warm=False,
+                          reference=False)
+
+
 @pytest.mark.parametrize("worker_kind, examples", [("python", 160), ("c", 80)])
 def test_fuzzed_call_sequences_get_the_statuses_the_standard_asks_for(
         small_fmu, tmp_path, worker_kind, examples):
     _run(worker_kind, small_fmu, tmp_path, examples)
+
+
+def test_fuzzed_call_sequences_on_the_kinematic_port(drive_fmu, tmp_path):
+    # the build a coupled system uses: inputs set every step, at any time
+    _run("python", drive_fmu, tmp_path, 120)
 
 
 @pytest.mark.slow
