@@ -43,18 +43,49 @@ MASS_RATIO_RANGE = (1e-4, 1e3)
 VELOCITY_RATIO_RANGE = (1e-4, 1e2)
 
 
+#: The chain parameters a point may set (``point --set NAME=VALUE``), by their FMU names.
+CHAIN_PARAMETERS = {"N": "n_layers", "b1": "b1_N_per_m", "b2": "b2_N_per_m2",
+                    "b3": "b3_N_per_m3", "k_lin": "k_lin_N_per_m", "m": "m_kg",
+                    "K_c": "K_c_N_per_m1p5", "a": "a_m"}
+
+
 def chain_for(eta: float, reading: str | None = None):
     """The paper's chain (the named reading, default exact-roots) with damping eta [N s/m]."""
     return chain_reading(reading or DEFAULT_READING, float(eta))
 
 
+def chain_with(base, settings: dict):
+    """``base`` (a ChainParameters) with ``settings`` {FMU name: value} applied (k_lin stays
+    unless set); ValueError naming an unknown name, a bad value, or a law that is not
+    bistable."""
+    unknown = sorted(set(settings) - set(CHAIN_PARAMETERS))
+    if unknown:
+        raise ValueError(f"chain parameter(s) {unknown} unknown: set one of "
+                         f"{', '.join(CHAIN_PARAMETERS)}")
+    changes = {}
+    for name, value in settings.items():
+        if name == "N":
+            if isinstance(value, bool) or not float(value).is_integer() or value < 2:
+                raise ValueError(f"N = {value!r} is invalid: the number of layers must be a whole "
+                                 "number >= 2")
+            changes["n_layers"] = int(value)
+        else:
+            changes[CHAIN_PARAMETERS[name]] = float(value)
+    chain = base.with_(**changes)  # validates each value (finite, > 0 ...)
+    chain.check_spring_law()
+    return chain
+
+
 def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: str = DEFAULT_BACKEND,
           rtol: float | None = None, fmu_path=None, reading: str | None = None,
-          atol: float | None = None) -> dict:
+          atol: float | None = None, settings: dict | None = None) -> dict:
     """KE ratio at M = mass_ratio M0, V = velocity_ratio V0 (M0, V0 of the reading).
 
     atol: ode45's absolute tolerance (default 1e-6, MATLAB's); the other backends scale their
-    absolute tolerances with rtol.
+    absolute tolerances with rtol. settings: chain parameters by their FMU names
+    (CHAIN_PARAMETERS, e.g. {"b2": 1.3e7, "N": 50}); M0 and V0 stay the paper's chain's, so
+    that a point with other settings is the same impact in kg and m/s, and the run lasts T_s
+    of the chain set. The FMU backend runs a sweep build of that N (built on first use).
 
     Raises ValueError for a ratio outside MASS_RATIO_RANGE / VELOCITY_RATIO_RANGE and, with the
     reference backend, for an rtol below what solve_ivp honours (reference.MIN_RTOL)."""
@@ -70,9 +101,11 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
             raise ValueError(f"rtol = {rtol!r} is invalid for the {backend} backend: it "
                              f"raises any rtol below 100 machine epsilons to {MIN_RTOL:.3g}; "
                              f"use a value in [{MIN_RTOL:.3g}, 1)")
-    params = chain_for(eta, reading)
-    M = mass_ratio * params.M0_kg
-    V = velocity_ratio * params.V0_m_per_s
+    settings = dict(settings or {})
+    base = chain_for(eta, reading)
+    params = chain_with(base, settings) if settings else base
+    M = mass_ratio * base.M0_kg
+    V = velocity_ratio * base.V0_m_per_s
     # the independent solvers take the chain as plain numbers (their physics is their own)
     chain = dict(eta=eta, n_layers=params.n_layers, b1=params.b1_N_per_m, b2=params.b2_N_per_m2,
                  b3=params.b3_N_per_m3, k_lin=params.k_lin_N_per_m, m=params.m_kg,
@@ -90,16 +123,26 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
         rtol = ODE45_RTOL if rtol is None else rtol
         res = ode45_ke_ratio(M, V, rtol=rtol, atol=ODE45_ATOL if atol is None else atol, **chain)
     else:
-        from .hosts.fmu_backend import default_fmu, fmu_pair, warn_if_stale
+        from .fmu.build import ensure_default_fmu
+        from .hosts.fmu_backend import default_fmu, fmu_pair, shared_fmu, warn_if_stale
         if fmu_path:
             warn_if_stale(fmu_path)
+        elif params.n_layers != base.n_layers:
+            fmu_path = ensure_default_fmu(f"sweep-n{params.n_layers}")
         else:
             fmu_path = default_fmu()  # built where it is missing, warned about where stale
+        n_fmu = shared_fmu(fmu_path).n_layers
+        if "N" in settings and n_fmu != params.n_layers:
+            raise ValueError(f"the FMU {fmu_path} has N = {n_fmu} layers, not "
+                             f"{params.n_layers}: build one with --n-layers {params.n_layers} "
+                             "or leave out --fmu")
+        params = params.with_(n_layers=n_fmu)  # a given FMU's N rules (its run's T_s)
         rtol = DEFAULT_RTOL if rtol is None else rtol
-        custom = params.m_kg != chain_for(0.0).m_kg
+        custom = params.m_kg != chain_for(0.0).m_kg or bool(settings)
         res = fmu_pair(M, V, eta=eta, rtol=rtol, fmu_path=fmu_path,
                        layer_mass_kg=params.m_kg if custom else None,
-                       stop_time=params.T_s_s if custom else None)
+                       stop_time=params.T_s_s if custom else None,
+                       params={k: v for k, v in settings.items() if k != "N"})
     wall = time.perf_counter() - start
     return {
         "mass_ratio": mass_ratio, "velocity_ratio": velocity_ratio, "M": M, "V": V, "eta": eta,
@@ -108,5 +151,5 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
         "ke_ratio": res["ke_mid_max_linear"] / res["ke_mid_max_bistable"]
         if res["ke_mid_max_bistable"] > 0 else float("nan"),
         "rtol": rtol, "backend": backend, "wall_s": wall, "energy_error": res["energy_error"],
-        "reading": reading or DEFAULT_READING,
+        "reading": reading or DEFAULT_READING, "settings": settings,
     }

@@ -51,7 +51,8 @@ def certified_point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0,
                     backend: str | None = None, rtol: float | None = None, fmu_path=None,
                     reading: str | None = None, check: bool = True,
                     target: float = DEFAULT_TARGET, uncertainty: float | None = None,
-                    samples: int = DEFAULT_SAMPLES, repeat: int = 0) -> dict:
+                    samples: int = DEFAULT_SAMPLES, repeat: int = 0,
+                    settings: dict | None = None) -> dict:
     """backends.point plus its certificate (and local distribution): the keys above."""
     from . import backends
     backend = backend or backends.DEFAULT_BACKEND
@@ -62,7 +63,7 @@ def certified_point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0,
         raise ValueError(f"target = {target!r} is invalid: give a relative difference > 0, "
                          "e.g. 1e-3")
     start = time.perf_counter()
-    kw = dict(eta=eta, backend=backend, fmu_path=fmu_path, reading=reading)
+    kw = dict(eta=eta, backend=backend, fmu_path=fmu_path, reading=reading, settings=settings)
 
     def run(m_scale: float, v_scale: float, r: float) -> dict:
         return backends.point(mass_ratio * m_scale, velocity_ratio * v_scale, rtol=r, **kw)
@@ -136,12 +137,27 @@ def _fmt(x, spec=".3g") -> str:
     return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
 
 
+def parse_settings(specs) -> dict:
+    """["b2=1.3e7", "N=50", ...] (``--set``) as {name: number}; ValueError naming a bad one."""
+    out = {}
+    for spec in specs or ():
+        name, sep, value = spec.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = None
+        if not sep or not name or number is None:
+            raise ValueError(f"--set {spec!r} is invalid: give NAME=NUMBER, e.g. --set b2=1.3e7")
+        out[name.strip()] = int(number) if name.strip() == "N" and number.is_integer() else number
+    return out
+
+
 def _cmd_point(args) -> int:
     res = certified_point(args.mass_ratio, args.velocity_ratio, eta=args.eta,
                           backend=args.backend, rtol=args.rtol, fmu_path=args.fmu,
                           reading=args.reading, check=not args.no_check, target=args.target,
                           uncertainty=args.uncertainty, samples=args.samples,
-                          repeat=args.repeat)
+                          repeat=args.repeat, settings=parse_settings(args.set))
     if args.json:
         print(json.dumps(_finite_or_none(res)))
         return 0
@@ -155,6 +171,9 @@ def _cmd_point(args) -> int:
         f"{_fmt(res['convergence'], '.2g')} ({res['verdict']}), ensemble spread "
         f"{_fmt(res['robustness'], '.2g')}, energy-balance error {res['energy_error']:.2e}, "
         f"wall {res.get('total_wall_s', res['wall_s']):.3f} s"]
+    if res.get("settings"):
+        lines.insert(1, "  chain: " + ", ".join(f"{k} = {v:g}" for k, v in res["settings"].items())
+                     + " (the rest the paper's)")
     if "local" in res:
         loc = res["local"]
         lines.append(f"  over M, V * (1 +- {loc['uncertainty']:g}), {loc['n']} samples: median "
@@ -208,5 +227,9 @@ def register(subparsers) -> None:
     p.add_argument("--repeat", type=int, default=0, metavar="K",
                    help="then run the pair K more times at the tolerance used and report "
                         "first_wall_s and wall_s = the best warm run (default 0)")
+    p.add_argument("--set", action="append", default=None, metavar="NAME=VALUE",
+                   help="a chain parameter other than the paper's, by its FMU name: N, b1, b2, "
+                        "b3, k_lin, m, K_c, a (repeat; e.g. --set b2=1.3e7 --set N=50). M0 and "
+                        "V0 stay the paper's: the same impact in kg and m/s")
     p.add_argument("--json", action="store_true", help="print one JSON line")
     p.set_defaults(func=_cmd_point)

@@ -137,16 +137,19 @@ class ChainParameters:
 
     def check_spring_law(self) -> None:
         """ValueError naming b1, b2, b3 where F_L is not bistable (no snap, or no second stable
-        point) or its derived scales (V0, M0, T_s) are not finite positive numbers."""
+        point) or its derived scales are not numbers: V0 and T_s must be finite and > 0, M0 =
+        2 PE / V0^2 finite (negative where the snapped state lies below the unstretched one:
+        a law that releases energy as it snaps, still bistable)."""
         self.u0_m, self.u2_m  # noqa: B018 -- each raises where its root is missing
-        for name in ("V0_m_per_s", "M0_kg", "T_s_s"):
+        for name, positive in (("V0_m_per_s", True), ("T_s_s", True), ("M0_kg", False)):
             try:
                 value = getattr(self, name)
             except (ArithmeticError, ValueError):
                 value = math.nan
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(self._not_bistable(f"its derived {name} = {value!r} is not a "
-                                                    "finite number > 0"))
+            if not (math.isfinite(value) and (value > 0 or not positive)):
+                raise ValueError(self._not_bistable(
+                    f"its derived {name} = {value!r} is not a finite number"
+                    + (" > 0" if positive else "")))
 
     def _not_bistable(self, why: str) -> str:
         return (f"b1, b2, b3 = {self.b1_N_per_m!r}, {self.b2_N_per_m2!r}, {self.b3_N_per_m3!r} "

@@ -22,11 +22,21 @@ DEFAULT_FMUS = {"default": ("BistableAbsorber.fmu", {}),
                 "sweep": ("BistableAbsorber_sweep.fmu", {"outputs": ()})}
 
 
+def _spec(kind: str) -> tuple:
+    """(file name, build options) of a default FMU kind: DEFAULT_FMUS, or "sweep-n<N>", the
+    sweep build of a chain of N layers (what ``point --set N=...`` runs through the FMU)."""
+    if kind in DEFAULT_FMUS:
+        return DEFAULT_FMUS[kind]
+    if kind.startswith("sweep-n") and kind[7:].isdigit():
+        n = int(kind[7:])
+        return f"BistableAbsorber_sweep_n{n}.fmu", {"outputs": (), "n_layers": n}
+    raise ValueError(f"default FMU kind {kind!r} is unknown: choose from "
+                     f"{', '.join(DEFAULT_FMUS)} or sweep-n<N>")
+
+
 def default_fmu_path(kind: str = "default") -> Path:
     """Where the default FMU of ``kind`` is: dist/ in a checkout, else the per-user cache."""
-    if kind not in DEFAULT_FMUS:
-        raise ValueError(f"default FMU kind {kind!r} is unknown: choose from {', '.join(DEFAULT_FMUS)}")
-    return fmu_paths.fmu_dir() / DEFAULT_FMUS[kind][0]
+    return fmu_paths.fmu_dir() / _spec(kind)[0]
 
 
 def owns_default_fmu(kind: str = "default") -> bool:
@@ -34,7 +44,7 @@ def owns_default_fmu(kind: str = "default") -> bool:
     sweep FMU, and every default FMU of an installed package (in its cache).  A checkout's
     dist/BistableAbsorber.fmu is the one the README builds (`python build_fmu.py`, perhaps
     with options): a stale one is warned about (fmu_backend.warn_if_stale), not replaced."""
-    return kind == "sweep" or fmu_paths.checkout_root() is None
+    return kind.startswith("sweep") or fmu_paths.checkout_root() is None
 
 
 def ensure_default_fmu(kind: str = "default") -> Path:
@@ -53,7 +63,7 @@ def ensure_default_fmu(kind: str = "default") -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(f".{path.stem}.{os.getpid()}.partial.fmu")
     try:
-        fmu_builder.build(partial, **DEFAULT_FMUS[kind][1])
+        fmu_builder.build(partial, **_spec(kind)[1])
         os.replace(partial, path)
     finally:
         partial.unlink(missing_ok=True)

@@ -44,11 +44,12 @@ class AbsorberFMU(HostedFMU):
     def run(self, mass_kg: float, velocity_m_per_s: float, material: str = "bistable",
             eta: float = 0.0, rtol: float | None = None, stop_time: float | None = None,
             step_size: float | None = None, outputs=("KE_mid_max", "energy_error"),
-            layer_mass_kg: float | None = None) -> dict:
+            layer_mass_kg: float | None = None, params: dict | None = None) -> dict:
         """Initialise, step to stop_time (default T_s) with step_size (default: one step),
         read the outputs, and fmi2Reset. Raises FMUError with the FMU's log on failure
         (FMUInputError for a refused value, FMUIntegrationError for a discarded step).
-        layer_mass_kg sets the FMU's parameter m (default: the FMU's own, 0.011 kg)."""
+        layer_mass_kg sets the FMU's parameter m (default: the FMU's own, 0.011 kg); params
+        sets other chain parameters by their FMU names (b1, b2, b3, k_lin, m, K_c, a)."""
         if stop_time is None:
             stop_time = UNDAMPED.with_(n_layers=self.n_layers).T_s_s
         step_size = stop_time if step_size is None else step_size
@@ -57,6 +58,7 @@ class AbsorberFMU(HostedFMU):
             reals = {"eta": eta, "M": mass_kg, "V": velocity_m_per_s}
             if layer_mass_kg is not None:
                 reals["m"] = layer_mass_kg
+            reals.update(params or {})
             self.start(0.0, stop_time, tolerance=rtol,
                        integers={"material": MATERIAL_CODE[material]}, reals=reals)
             n_steps = max(1, int(math.ceil(stop_time / step_size - 1e-9)))
@@ -131,11 +133,11 @@ def shared_fmu(fmu_path=None) -> AbsorberFMU:
 
 def fmu_pair(mass_kg: float, velocity_m_per_s: float, eta: float = 0.0, rtol: float = 1e-12,
              fmu_path=None, layer_mass_kg: float | None = None,
-             stop_time: float | None = None) -> dict:
+             stop_time: float | None = None, params: dict | None = None) -> dict:
     """Both materials through the FMU; the same keys as bistable_absorber.scene.impact_pair."""
     fmu = shared_fmu(fmu_path)
     runs = {mat: fmu.run(mass_kg, velocity_m_per_s, mat, eta=eta, rtol=rtol,
-                         layer_mass_kg=layer_mass_kg, stop_time=stop_time)
+                         layer_mass_kg=layer_mass_kg, stop_time=stop_time, params=params)
             for mat in ("bistable", "linear")}
     b, lin = runs["bistable"]["KE_mid_max"], runs["linear"]["KE_mid_max"]
     return {"ke_mid_max_bistable": b, "ke_mid_max_linear": lin,

@@ -135,3 +135,37 @@ def test_ode45_prints_its_check_beside_its_value(monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "KE ratio (linear / bistable) = 27.83" in out and "backend ode45, rtol 0.001" in out
     assert "check: rtol 0.0001 (10x tighter) gives KE ratio 9.95" in out
+
+
+# -- point --set: a chain other than the paper's ------------------------------------------------
+def test_a_set_chain_is_the_same_impact_through_the_core_the_fmu_and_the_reference(small_fmu):
+    # b2 and N set: M0 and V0 stay the paper's (the same impact in kg and m/s); the core and
+    # the FMU (a build of that N) agree to the bit, the independent reference within 1e-6
+    settings = {"b2": 1.2e7, "N": 10, "m": 0.02}
+    core = backends.point(1.0, 1.0, backend="core", rtol=1e-12, settings=settings)
+    fmu = backends.point(1.0, 1.0, backend="fmu", rtol=1e-12, settings=settings,
+                         fmu_path=small_fmu)
+    ref = backends.point(1.0, 1.0, backend="reference", rtol=1e-12, settings=settings)
+    paper = backends.point(1.0, 1.0, backend="core", rtol=1e-12)
+    assert core["M"] == paper["M"] and core["V"] == paper["V"] and core["settings"] == settings
+    assert fmu["ke_ratio"] == core["ke_ratio"]
+    assert abs(ref["ke_ratio"] / core["ke_ratio"] - 1) < 1e-6
+    assert abs(core["ke_ratio"] / paper["ke_ratio"] - 1) > 1e-2  # another chain, another value
+
+
+def test_a_set_chain_is_refused_naming_what_is_wrong(small_fmu):
+    for settings, match in (({"b9": 1.0}, r"\['b9'\] unknown"), ({"N": 1.5}, "whole number"),
+                            ({"b2": 5e-324}, "not bistable"), ({"m": -1.0}, "m_kg = -1.0")):
+        with pytest.raises(ValueError, match=match):
+            backends.point(1.0, 1.0, backend="core", settings=settings)
+    with pytest.raises(ValueError, match="N = 10 layers, not 12"):
+        backends.point(1.0, 1.0, backend="fmu", settings={"N": 12}, fmu_path=small_fmu)
+
+
+def test_set_from_the_command_line(capsys):
+    from harness.cli import main
+    assert main(["point", "--set", "b2=1.2e7", "--no-check", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["settings"] == {"b2": 1.2e7} and math.isfinite(res["ke_ratio"])
+    assert main(["point", "--set", "b2"]) == 2
+    assert "NAME=NUMBER" in capsys.readouterr().err
