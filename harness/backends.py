@@ -123,12 +123,11 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
         rtol = ODE45_RTOL if rtol is None else rtol
         res = ode45_ke_ratio(M, V, rtol=rtol, atol=ODE45_ATOL if atol is None else atol, **chain)
     else:
-        from .fmu.build import ensure_default_fmu
-        from .hosts.fmu_backend import default_fmu, fmu_pair, shared_fmu, warn_if_stale
+        from .hosts.fmu_backend import default_fmu, fmu_of_n, fmu_pair, shared_fmu, warn_if_stale
         if fmu_path:
             warn_if_stale(fmu_path)
         elif params.n_layers != base.n_layers:
-            fmu_path = ensure_default_fmu(f"sweep-n{params.n_layers}")
+            fmu_path = fmu_of_n(params.n_layers)
         else:
             fmu_path = default_fmu()  # built where it is missing, warned about where stale
         n_fmu = shared_fmu(fmu_path).n_layers

@@ -9,7 +9,8 @@ Owns, each module importing only those above it in this list:
   built from, with their digest (``is_stale``);
 * ``builder``: the build itself (``build``), the status shim, the reference run, the FMU's
   documentation;
-* ``defaults``: the harness's default FMUs (``default_fmu_path``, ``ensure_default_fmu``);
+* ``defaults``: the harness's default FMUs (``default_fmu_path``, ``ensure_default_fmu``; the
+  default build, the sweep build, and the sweep build of another N, "sweep-n<N>");
 * ``build``: the one entry point: every name of the four above, and the command line
   (``python -m harness.fmu.build``; in a checkout ``python build_fmu.py``).
 

@@ -23,7 +23,8 @@ from .fmpy_host import (FMUError, FMUInputError, FMUIntegrationError, Fmi2Status
 
 #: The names other modules import from here (the host's error types and helpers among them).
 __all__ = ["AbsorberFMU", "DEFAULT_FMU", "MATERIAL_CODE", "FMUError", "FMUInputError",
-           "FMUIntegrationError", "Fmi2Status", "check_fmu_file", "default_fmu", "fmu_pair",
+           "FMUIntegrationError", "Fmi2Status", "check_fmu_file", "default_fmu", "fmu_of_n",
+           "fmu_pair",
            "log_text", "shared_fmu"]
 
 #: Where the default FMU is (dist/BistableAbsorber.fmu in a checkout, else the per-user cache):
@@ -97,6 +98,12 @@ def default_fmu() -> Path:
         warn_if_stale(path)
         _DEFAULT_READY["default"] = path
     return _DEFAULT_READY["default"]
+
+
+def fmu_of_n(n_layers: int) -> Path:
+    """The harness's sweep build of a chain of n_layers (fmubuild's "sweep-n<N>"), built first
+    where it is missing or stale (what ``point --set N=...`` runs through the FMU)."""
+    return fmubuild.ensure_default_fmu(f"sweep-n{int(n_layers)}")
 
 
 _WARNED: set = set()
