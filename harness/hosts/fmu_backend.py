@@ -24,8 +24,7 @@ from .fmpy_host import (FMUError, FMUInputError, FMUIntegrationError, Fmi2Status
 #: The names other modules import from here (the host's error types and helpers among them).
 __all__ = ["AbsorberFMU", "DEFAULT_FMU", "MATERIAL_CODE", "FMUError", "FMUInputError",
            "FMUIntegrationError", "Fmi2Status", "check_fmu_file", "default_fmu", "fmu_of_n",
-           "fmu_pair",
-           "log_text", "shared_fmu"]
+           "fmu_pair", "log_text", "shared_fmu"]
 
 #: Where the default FMU is (dist/BistableAbsorber.fmu in a checkout, else the per-user cache):
 #: ``default_fmu()`` builds it there when it is missing.
