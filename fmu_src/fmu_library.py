@@ -167,14 +167,7 @@ def refusal_mark(lib):
     as fmi2Error, where pythonfmu alone would say fmi2Fatal.  Other exceptions stay fatal.
     The mark is the calling thread's: the call runs in the host's thread, and another thread
     calling another instance meanwhile never sees it."""
-    if lib is None:
-        return None
-    try:
-        mark = lib.fmi2_status_shim_refuse
-    except AttributeError:
-        return None  # built without the shim (no compiler): pythonfmu's statuses
-    mark.restype, mark.argtypes = None, []
-    return mark
+    return _shim_function(lib, "fmi2_status_shim_refuse", [])
 
 
 def invalid_state_mark(lib):
@@ -184,15 +177,23 @@ def invalid_state_mark(lib):
     calls this instead, and the shim's fmi2DeSerializeFMUstate returns fmi2Error with ``why``
     logged.  The mark is the calling thread's, and each library clears its own before it
     decodes: calling the marks of every library loaded is safe."""
+    import ctypes
+    mark = _shim_function(lib, "fmi2_status_shim_invalid_state", [ctypes.c_char_p])
+    return None if mark is None else lambda why: mark(str(why).encode("utf-8", "replace"))
+
+
+def _shim_function(lib, name, argtypes):
+    """The status shim's void function ``name`` in the loaded library ``lib``, or None where
+    there is no library or it was built without the shim (no compiler: pythonfmu's
+    statuses)."""
     if lib is None:
         return None
-    import ctypes
     try:
-        mark = lib.fmi2_status_shim_invalid_state
+        fn = getattr(lib, name)
     except AttributeError:
         return None
-    mark.restype, mark.argtypes = None, [ctypes.c_char_p]
-    return lambda why: mark(str(why).encode("utf-8", "replace"))
+    fn.restype, fn.argtypes = None, argtypes
+    return fn
 
 
 def install(slave, model_identifier):

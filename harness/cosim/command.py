@@ -147,15 +147,12 @@ def _run_ssp(args, out) -> int:
     ssp = read_ssp(args.from_ssp)
     if args.master == "libcosim":
         res = run_libcosim_ssp(args.from_ssp)
-        r = res["absorber"]
-        summary = {"master": "libcosim", "ke_mid_max": r["KE_mid_max"],
-                   "peak_contact_force": r["contact_force_max"], "t_end": res["t_end"],
-                   "wall_s": res["wall_s"], "step": ssp["step"]}
+        ke, fc = res["absorber"]["KE_mid_max"], res["absorber"]["contact_force_max"]
     else:
         res = run_in_project_master(args.from_ssp)
-        summary = {"master": "project", "ke_mid_max": res["ke_mid_max"],
-                   "peak_contact_force": res["peak_contact_force"], "t_end": res["t_end"],
-                   "wall_s": res["wall_s"], "step": ssp["step"]}
+        ke, fc = res["ke_mid_max"], res["peak_contact_force"]
+    summary = {"master": args.master, "ke_mid_max": ke, "peak_contact_force": fc,
+               "t_end": res["t_end"], "wall_s": res["wall_s"], "step": ssp["step"]}
     if not args.no_reference and set(ssp["components"]) == {"absorber", "carriage"}:
         import warnings
         with warnings.catch_warnings():

@@ -52,7 +52,7 @@ def run_libcosim(sc: Scenario, H: float, absorber_fmu: str | Path, carriage_fmu:
     p = port_named(port_name)
     job = {"H_ns": step_ns(H), "steps": int(math.ceil(sc.t_stop / H - 1e-9)),
            "fmus": {"absorber": str(absorber_fmu), "carriage": str(carriage_fmu)},
-           "start": {"absorber": {**p.absorber_start(sc), "tolerance": sc.rtol},
+           "start": {"absorber": p.absorber_values(sc),
                      "carriage": p.carriage_start(sc)},
            "integers": {"absorber": p.absorber_integers(sc)},
            "connections": [list(map(list, c)) for c in p.connections],

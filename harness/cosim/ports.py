@@ -48,6 +48,11 @@ class Port:
         return {**reals, "F_ext": -sc.M * sc.g, "k_drive": sc.k_s, "c_drive": sc.c_s,
                 "y_drive": 0.0, "v_drive": -sc.V, "a_drive": -sc.g}
 
+    def absorber_values(self, sc: Scenario) -> dict:
+        """absorber_start with the integrator's tolerance as the parameter ``tolerance``: what
+        a master that gives fmi2SetupExperiment no tolerance (libcosim, an SSP package) sets."""
+        return {**self.absorber_start(sc), "tolerance": sc.rtol}
+
     def carriage_start(self, sc: Scenario, max_step: float = 0.0) -> dict:
         reals = {"Mc": sc.Mc, "g": sc.g, "V": sc.V, "max_step_size": max_step}
         if self.name == "force":

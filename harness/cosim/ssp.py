@@ -156,10 +156,13 @@ def system_structure(components: dict, connections, H: float, t_stop: float,
 def drop_tower_components(sc: Scenario, absorber_fmu, carriage_fmu, port_name: str) -> tuple:
     """(components, connections) of the drop tower: ports.Port's recipe as SSP components."""
     p = port_named(port_name)
-    absorber = (absorber_fmu, {**p.absorber_start(sc), "tolerance": sc.rtol},
-                p.absorber_integers(sc), ABSORBER_RESULTS)
     carriage = (carriage_fmu, p.carriage_start(sc), {}, ())
-    return {"absorber": absorber, "carriage": carriage}, list(p.connections)
+    return {"absorber": _absorber(sc, absorber_fmu, p), "carriage": carriage}, list(p.connections)
+
+
+def _absorber(sc: Scenario, fmu, p) -> tuple:
+    """The absorber as a component: its FMU, the port's values for the scenario, its results."""
+    return fmu, p.absorber_values(sc), p.absorber_integers(sc), ABSORBER_RESULTS
 
 
 def write_package(out, components: dict, connections, H: float, t_stop: float,
@@ -201,9 +204,7 @@ def write_ssp(out, sc: Scenario | None = None, port_name: str = RECOMMENDED_PORT
             components, connections = drop_tower_components(sc, absorber, carriage, port_name)
             return write_package(out, components, connections, H, sc.t_stop)
         absorber = fmus[0] if fmus else build_absorber(tmp, sc.n_layers, port_name)
-        p = port_named(port_name)
-        components = {"absorber": (absorber, {**p.absorber_start(sc), "tolerance": sc.rtol},
-                                   p.absorber_integers(sc), ABSORBER_RESULTS),
+        components = {"absorber": _absorber(sc, absorber, port_named(port_name)),
                       "partner": (Path(partner), {}, {}, ())}
         return write_package(out, components, parse_connections(partner_connections or []),
                              H, sc.t_stop, name="absorber_system")
@@ -302,7 +303,7 @@ def scenario_of(ssp: dict, port_name: str | None = None) -> tuple[Scenario, str]
         kw["t_stop"] = ssp["stop"]
     sc = Scenario(**kw)
     p = port_named(name)
-    expected = {**p.absorber_start(sc), "tolerance": sc.rtol}
+    expected = p.absorber_values(sc)
     differ = [k for k, v in expected.items() if k in a and a[k] != v]
     if differ:
         raise ValueError(f"the absorber's start values {differ} are not the {name} port's "

@@ -16,11 +16,7 @@ OK, WARNING, DISCARD, ERROR = 0, 1, 2, 3
 def small(small_fmu, tmp_path_factory):
     """A Python worker on the N = 10 FMU, and its value references; instance 0 made with
     loggingOn = fmi2False (every refusal must still be logged)."""
-    md = read_model_description(str(small_fmu))
-    unzipdir = extract(str(small_fmu), unzipdir=str(tmp_path_factory.mktemp("findings")))
-    w = Worker("python", unzipdir, md.coSimulation.modelIdentifier, md.guid)
-    w.vr = {v.name: v.valueReference for v in md.modelVariables}
-    w.unzipdir, w.guid = unzipdir, md.guid
+    w = _worker(small_fmu, tmp_path_factory.mktemp("findings"))
     yield w
     w.close()
 

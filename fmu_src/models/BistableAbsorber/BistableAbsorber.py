@@ -365,22 +365,17 @@ class BistableAbsorber(_base.SlaveBase):
         """The output value ``key`` (absorber_outputs.value_at) at the communication point,
         computed with its group on the first read after a step that needs it; before
         initialisation the instant of impact (not kept: the inputs may still change)."""
-        out = self._out
-        if out is not None and key in out:
-            return out[key]
         if self._sim is not None:
-            if out is None:
-                out = self._out = {}
-            return _outputs.value_at(out, key, self._sim, self._t_now, self._t_start, self.K_c,
-                                     self.a)
-        if self._out is None:
-            drive = None
-            if self.scene["drive_input"]:
-                drive = tuple(getattr(self, k) for k in ("F_ext", "k_drive", "c_drive",
-                                                         *self.DRIVE_INPUTS))
-            return _outputs.values_before_start(self.n_layers, state_size(self.n_layers),
-                                                self.M, self.V, drive)[key]
-        return self._out[key]
+            if self._out is None:
+                self._out = {}
+            return _outputs.value_at(self._out, key, self._sim, self._t_now, self._t_start,
+                                     self.K_c, self.a)
+        drive = None
+        if self.scene["drive_input"]:
+            drive = tuple(getattr(self, k) for k in ("F_ext", "k_drive", "c_drive",
+                                                     *self.DRIVE_INPUTS))
+        return _outputs.values_before_start(self.n_layers, state_size(self.n_layers),
+                                            self.M, self.V, drive)[key]
 
     # -- complete state (rollback by a master) ---------------------------------------------
     def get_model_state(self):
@@ -430,8 +425,9 @@ class BistableAbsorber(_base.SlaveBase):
         sim = self._make_sim(float(state["rtol"]), float(t_stop), values)
         sim.set_state(state["sim"])  # ChainSimulation.check_state: sizes, dtypes, values
         out = self._checked_outputs(state["out"], len(sim.x))
-        # outputs computed from the integrator need t_now in its last step
-        if (out is None or len(out) < len(_outputs.keys(self.scene))) and not sim.t_old - 1e-15 * max(1.0, sim.t) <= t_now <= sim.t:
+        # outputs still to be computed from the integrator need t_now in its last step
+        all_saved = out is not None and len(out) == len(_outputs.keys(self.scene))
+        if not all_saved and not sim.t_old - 1e-15 * max(1.0, sim.t) <= t_now <= sim.t:
             raise ValueError(f"saved t_now = {t_now!r} is outside the integrator's last step "
                              f"[{sim.t_old!r}, {sim.t!r}]")
         peak = state["contact_peak"]
