@@ -44,28 +44,40 @@ def _time_run(host, n_steps: int, t_end: float):
     return time.perf_counter() - t0, out[0]
 
 
+def _duration(host) -> float:
+    """T_s of the hosted absorber FMU's chain (its N)."""
+    return UNDAMPED.with_(n_layers=int(host.get_integers("N")[0])).T_s_s
+
+
+def _keep_best(best: dict, n: int, wall: float, ke: float) -> None:
+    """best[n] = (the least wall time of the runs in n steps so far, their KE_mid_max)."""
+    old = best.get(n)
+    best[n] = (min(wall, old[0]) if old else wall, ke)
+
+
+def _rows(runs: dict) -> list:
+    """[(steps, wall, us per step over the one-step run's wall, KE_mid_max)] of {steps: (wall,
+    KE_mid_max)}."""
+    physics = runs[1][0]
+    return [(n, wall, (wall - physics) / n * 1e6 if n > 1 else 0.0, ke)
+            for n, (wall, ke) in sorted(runs.items())]
+
+
 def measure(paths: dict) -> dict:
     """{label: [(steps, wall s, us per step over the physics, KE_mid_max)]} for the FMUs
     ``paths`` ({label: .fmu}), all of them instantiated in this process and timed in turn."""
     from harness.hosts.fmpy_host import HostedFMU
     hosts = {label: HostedFMU(path, f"comm-{label}") for label, path in paths.items()}
     try:
-        t_end = UNDAMPED.with_(n_layers=int(next(iter(hosts.values())).get_integers("N")[0])).T_s_s
+        t_end = _duration(next(iter(hosts.values())))
         for host in hosts.values():
             _time_run(host, 1, t_end)  # warm: compiled code, first-call costs
         best = {label: {} for label in hosts}
         for _ in range(REPEATS):
             for n in STEP_COUNTS:
                 for label, host in hosts.items():
-                    wall, ke = _time_run(host, n, t_end)
-                    old = best[label].get(n)
-                    best[label][n] = (min(wall, old[0]) if old else wall, ke)
-        rows = {}
-        for label, runs in best.items():
-            physics = runs[1][0]
-            rows[label] = [(n, wall, (wall - physics) / n * 1e6 if n > 1 else 0.0, ke)
-                           for n, (wall, ke) in sorted(runs.items())]
-        return rows
+                    _keep_best(best[label], n, *_time_run(host, n, t_end))
+        return {label: _rows(runs) for label, runs in best.items()}
     finally:
         for host in hosts.values():
             host.close()
@@ -98,7 +110,7 @@ def measure_libcosim(paths: dict) -> dict:
     rows = {}
     for label, path in paths.items():
         host = HostedFMU(path, "comm-n")
-        t_end = UNDAMPED.with_(n_layers=int(host.get_integers("N")[0])).T_s_s
+        t_end = _duration(host)
         host.close()
         proc = subprocess.run([sys.executable, "-m", "harness.bench.comm_step", str(path),
                                repr(t_end)],
@@ -108,9 +120,7 @@ def measure_libcosim(paths: dict) -> dict:
             raise RuntimeError(f"the libcosim timing of {path} failed (exit status "
                                f"{proc.returncode}): {(proc.stdout + proc.stderr)[-2000:]}")
         runs = {int(n): tuple(v) for n, v in json.loads(lines[-1]).items()}
-        physics = runs[1][0]
-        rows[f"{label}, libcosim"] = [(n, wall, (wall - physics) / n * 1e6 if n > 1 else 0.0, ke)
-                                      for n, (wall, ke) in sorted(runs.items())]
+        rows[f"{label}, libcosim"] = _rows(runs)
     return rows
 
 
@@ -138,9 +148,7 @@ def _libcosim_runs(path, t_end: float) -> dict:
             ex.simulate_until(n * h_ns)  # libcosim's own loop: no Python between the steps
             wall = time.perf_counter() - t0
             _, _, samples = obs.time_series_real_samples(i, refs["KE_mid_max"], n, 1)
-            ke = float(samples[-1])
-            old = best.get(n)
-            best[n] = (min(wall, old[0]) if old else wall, ke)
+            _keep_best(best, n, wall, float(samples[-1]))
             del ex
     return best
 

@@ -7,8 +7,8 @@ import time
 import numpy as np
 from bistable_absorber import DEFAULT_READING
 
-from ..certify import (DEFAULT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP, DEFAULT_LADDER, DEFAULT_TARGET, SETTLE,
-                       certify, local_distribution, sample_seed)
+from ..certify import (DEFAULT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP, DEFAULT_LADDER, DEFAULT_TARGET,
+                       SETTLE, certify, local_distribution, sample_seed)
 from ..certify import relative as _relative  # noqa: F401  (re-exported for compare)
 # "ode45": MATLAB's ode45 (harness/reference/ode45.py) at its default tolerances, rtol 1e-3,
 # atol 1e-6
@@ -58,7 +58,7 @@ class CellConfig:
     target: float = DEFAULT_TARGET
     ensemble: int = DEFAULT_ENSEMBLE
     ensemble_step: float = DEFAULT_ENSEMBLE_STEP
-    settle: float | None = SETTLE  # the nearest pair settles the ensemble below settle * target
+    settle: float | None = SETTLE  # the nearest member settles the ensemble (certify.SETTLE)
     uncertainty: float = 0.0      # > 0: the local distribution over M, V * (1 +- uncertainty)
     samples: int = DEFAULT_SAMPLES
     reading: str = DEFAULT_READING
