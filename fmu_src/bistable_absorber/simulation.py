@@ -414,6 +414,7 @@ class ChainSimulation:
     def check_state(self, state) -> dict:
         """Validate a get_state() dict against this simulation; return C-contiguous copies
         (validation.check_state: shapes for this N and layout, dtypes, finite values but in
-        the last step's stages and interpolant, consistent scalars, this run's parameters).
+        the last step's stages and interpolant and the running maxima, consistent scalars,
+        this run's parameters).
         Raises ValueError naming the first problem."""
         return _valid.check_state(self, state)

@@ -138,9 +138,10 @@ def check_state(sim, state) -> dict:
     finite values, the integrator's scalars must be consistent (times in order within
     [0, t_stop], counters >= 0, positive step sizes), and the parameter vector must be this
     simulation's (the inputs held over a step aside: F_ext, a_d).  The last step's stages K
-    and interpolant F are the state's own and may be non-finite: after a step the integrator
-    could not complete (K), or one a far too loose tolerance accepted (rtol 0.5: K and F); a
-    saved state restores what was saved.  Raises ValueError naming the first problem."""
+    and interpolant F, and the running KE maxima taken on that interpolant, are the state's
+    own and may be non-finite: after a step the integrator could not complete (K), or one a
+    far too loose tolerance accepted (rtol 0.5: K, F and the maxima); a saved state restores
+    what was saved.  Raises ValueError naming the first problem."""
     names = sim.state_array_names
     if not isinstance(state, dict):
         raise ValueError(f"the integrator state is a {type(state).__name__}, not a dict")
@@ -169,13 +170,21 @@ def check_state(sim, state) -> dict:
             raise ValueError(f"integrator array {name} has shape {a.shape}: expected "
                              f"{shapes[name]} for N = {n} layers"
                              f"{' with the drive' if lay.drive else ''}")
-        if name not in ("sv", "_y_out", "_out_pos", "K", "F") and not np.all(np.isfinite(a)):
+        if name not in _MAY_BE_NON_FINITE and not np.all(np.isfinite(a)):
             raise ValueError(f"integrator array {name} holds non-finite values")
         out[name] = np.array(a, dtype=dtype, order="C", copy=True)
     for bad, what in _scalar_problems(sim, out, n_out):
         if bad:
             raise ValueError(f"the integrator state is invalid: {what}")
     return out
+
+
+#: the arrays of a state that check_state lets hold non-finite values: the scalars (checked
+#: one by one in _scalar_problems), the recorded outputs, and what an accepted step of a run
+#: gone wild overflows -- the last step's stages and interpolant, and the running KE maxima
+#: taken on it
+_MAY_BE_NON_FINITE = ("sv", "_y_out", "_out_pos", "K", "F", "ke_max", "t_at_max",
+                      "ke_max_prev", "t_at_max_prev")
 
 
 def _scalar_problems(sim, out, n_out):

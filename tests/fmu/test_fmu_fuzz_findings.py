@@ -88,6 +88,23 @@ def test_f6_a_state_saved_after_a_discard_restores(inst):
     assert inst.call("frees", 0, 0).status == OK
 
 
+def test_a_state_of_a_run_gone_wild_restores_bit_for_bit(inst):
+    # found by the fuzzer (slow run): damped, rtol 0.5, one tiny step accepted with the running
+    # KE maximum overflowed to inf; getFMUstate, then setFMUstate of that state was refused
+    # ("integrator array ke_max holds non-finite values"); it must restore what was saved
+    outputs = ("KE_mid_max", "t_KE_mid_max", "y_impactor", "v_impactor", "energy_error")
+    vrs = [inst.vr[o] for o in outputs]
+    T_s = float(inst.call("getr", 0, 1, inst.vr["T_s"]).values[0])
+    assert inst.call("setr", 0, 1, inst.vr["eta"], 0.164).status == OK
+    _start(inst, tol=0.5)
+    assert inst.call("step", 0, 0.0, 1e-3 * T_s).status == OK
+    assert inst.call("gets", 0, 0).status == OK
+    saved = inst.call("getr", 0, len(vrs), *vrs).values
+    assert "inf" in saved  # the case itself: KE_mid_max overflowed
+    assert inst.call("sets", 0, 0).status == OK
+    assert inst.call("getr", 0, len(vrs), *vrs).values == saved
+
+
 @pytest.mark.parametrize("build, differs", [("sweep_fmu", "N = 100 there, 10 here"),
                                              ("drive_fmu", "drive_input = True there")])
 def test_f8_a_state_of_another_build_is_refused_naming_what_differs(inst, build, differs,
