@@ -2,7 +2,8 @@
 that hosts one FMU and runs the FMI calls it is sent, one line each (the protocol is
 fuzz_worker.py's).  A crash or a call that hangs is the worker's death, reported as
 ``WorkerDied`` with its exit status and the end of its stderr; the next request starts a
-fresh worker.
+fresh worker, which first runs a warm-up (WARM_UP) with a generous timeout, so that the
+core's compilation on a cold cache is not taken for a hang.
 """
 from __future__ import annotations
 
@@ -18,6 +19,14 @@ from pathlib import Path
 HERE = Path(__file__).parent
 #: the longest one FMI call may take (a hang is a failure, not a slow test)
 CALL_TIMEOUT_S = 10.0
+#: the longest a new worker's warm-up may take: the first run of the FMU's core in a process
+#: compiles it where the compile cache is cold (a fresh machine: tens of seconds)
+WARM_UP_TIMEOUT_S = 600.0
+#: the warm-up: every path the fuzzer takes through the core, once, on an instance and a state
+#: slot of its own (3), forgotten after
+WARM_UP = (("new", 3, 0), ("setup", 3, 0, 0.0, 0.0, 0, 0.0), ("enter", 3), ("exit", 3),
+           ("step", 3, 0.0, 1e-6), ("gets", 3, 3), ("ser", 3, 3, 3), ("deser", 3, 3, 3),
+           ("sets", 3, 3), ("frees", 3, 3), ("free", 3), ("clear", 0))
 #: what a host without Python has for an environment (the FMU finds its own Python)
 BARE_ENV = {"PATH": "/usr/bin:/bin"}
 
@@ -67,9 +76,11 @@ class Worker:
                                      stderr=self._stderr, env=self.env, text=True, bufsize=1)
         self.requests = []
         self.starts += 1
+        for words in WARM_UP:  # so that no fuzzed call pays for compiling the core
+            self.call(*words, timeout=WARM_UP_TIMEOUT_S)
 
-    def call(self, *words) -> Reply:
-        """Send one request; its reply, or WorkerDied."""
+    def call(self, *words, timeout: float = CALL_TIMEOUT_S) -> Reply:
+        """Send one request; its reply, or WorkerDied (none within ``timeout`` s: a hang)."""
         self.ensure_started()
         line = " ".join(str(w) for w in words)
         self.requests.append(line)
@@ -80,10 +91,10 @@ class Worker:
             self._died("could not send")
         sel = selectors.DefaultSelector()
         sel.register(self.proc.stdout, selectors.EVENT_READ)
-        ready = sel.select(CALL_TIMEOUT_S)
+        ready = sel.select(timeout)
         sel.close()
         if not ready:
-            self._died(f"no reply within {CALL_TIMEOUT_S:g} s (a hang)")
+            self._died(f"no reply within {timeout:g} s (a hang)")
         answer = self.proc.stdout.readline()
         if not answer:
             self._died("it exited")
