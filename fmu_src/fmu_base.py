@@ -284,6 +284,15 @@ class SlaveBase(Fmi2Slave):
     def terminate(self):
         library.on_terminate(self, self.modelName)
 
+    def before_fmi_call(self):
+        """First thing in every FMI call the slave answers (pythonfmu_fixes.fmi2_checked): a
+        model with a fast path (the status shim answering calls in C) takes over here what
+        it did since the slave's last call."""
+
+    def after_fmi_call(self):
+        """Last thing in every FMI call the slave answers, whatever its outcome: a model with
+        a fast path hands it the instance here where the instance may step."""
+
     # -- model description: what pythonfmu leaves out --------------------------------------------
     def to_xml(self, model_options=dict()):
         """pythonfmu's modelDescription plus units, UnitDefinitions, InitialUnknowns and the

@@ -9,6 +9,8 @@ tests/harness/hosts/test_chost_absorber.py):
   is used from Python directly, or at build time: then nothing here does anything);
 * refusal_mark: with the status shim (fmu_src/status_shim) a refused value gives
   fmi2Error instead of pythonfmu's fmi2Fatal (pythonfmu_fixes.balanced_on_error sets it);
+* fast_arm: the shim's fast path for the every-step calls (a slave hands it its compiled
+  communication step);
 * guard_process_exit / guard_c_host_exit: pythonfmu's library crashed Python and C hosts at
   exit.
 
@@ -19,6 +21,9 @@ import os
 import sys
 from pathlib import Path
 
+#: the variable that switches the status shim's fast path off where it is "0" (read at
+#: fmi2Instantiate)
+FAST_PATH_VARIABLE = "BISTABLE_ABSORBER_FAST_PATH"
 #: what this process has registered already (one Python exit handler; C ones per library)
 _registered = {"python_exit": False, "c_exit": set()}
 
@@ -182,6 +187,19 @@ def invalid_state_mark(lib):
     return None if mark is None else lambda why: mark(str(why).encode("utf-8", "replace"))
 
 
+def fast_arm(lib):
+    """The status shim's ``fmi2_status_shim_fast_arm(step, output, arrays, dims, live, codes,
+    n_codes, inputs_set_slot)`` in the loaded library ``lib`` (fmu_src/status_shim/fast_path.c),
+    or None (no library, or a shim without the fast path).  A slave calls it at the end of a
+    call it answered, where the instance may step: the shim then answers fmi2DoStep and the
+    scalar fmi2GetReal / fmi2SetReal in C (bistable_absorber/fast_path.py) until it forwards
+    the next call."""
+    import ctypes
+    p = ctypes.c_void_p
+    return _shim_function(lib, "fmi2_status_shim_fast_arm",
+                          [p, p, p, p, p, p, ctypes.c_size_t, ctypes.c_longlong])
+
+
 def _shim_function(lib, name, argtypes):
     """The status shim's void function ``name`` in the loaded library ``lib``, or None where
     there is no library or it was built without the shim (no compiler: pythonfmu's
@@ -201,6 +219,8 @@ def install(slave, model_identifier):
     lib = own_library(slave.resources, model_identifier)
     slave._hosted = lib is not None
     slave._mark_refused = refusal_mark(lib)
+    # BISTABLE_ABSORBER_FAST_PATH=0: every call through the Python slave (a check, a debug aid)
+    slave._fast_arm = None if os.environ.get(FAST_PATH_VARIABLE) == "0" else fast_arm(lib)
     invalid = invalid_state_mark(lib)
     if invalid is not None:  # on the class: decoding a state has no instance at hand
         marks = type(slave).__dict__.get("_invalid_state_marks")

@@ -212,6 +212,15 @@ def fmi2_checked(name, method):
 
     @functools.wraps(method)
     def checked(self, *args, **kwargs):
+        # the slave takes over what the shim's fast path did since its last call, and hands
+        # the instance back to it when this call is done (SlaveBase.before_fmi_call)
+        self.before_fmi_call()
+        try:
+            return _checked_call(self, args, kwargs)
+        finally:
+            self.after_fmi_call()
+
+    def _checked_call(self, args, kwargs):
         state = self._fmi2_state
         if allowed is not None and state not in allowed:
             raise ValueError(f"{fmi_name} is not allowed in FMI state {state!r} (FMI 2.0: only "

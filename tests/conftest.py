@@ -39,3 +39,12 @@ def carriage_fmu(tmp_path_factory):
     """The drop-tower carriage of the co-simulation example."""
     return fmubuild.build(tmp_path_factory.mktemp("carriage") / "DropCarriage.fmu",
                           model="DropCarriage", reference=False)
+
+
+@pytest.fixture(scope="session")
+def small_drive_fmu(tmp_path_factory):
+    """N = 10 with every per-layer output and the kinematic port (F_ext, the drive's inputs,
+    F_drive, contact_force_max)."""
+    return fmubuild.build(tmp_path_factory.mktemp("fmu_small_drive") / "BistableAbsorber.fmu",
+                          n_layers=10, outputs=("ke", "strain", "ke_max"), drive_input=True,
+                          warm=False, reference=False)

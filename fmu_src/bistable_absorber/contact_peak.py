@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import dop853 as _dp
-from .equations import contact_force
+from .comm_step import contact_peak_step
+from .dop853_state import Integrator
 
 
 class ContactPeak:
@@ -29,20 +29,10 @@ class ContactPeak:
         self.value, self.time = float(value), float(time)
 
     def __call__(self, sim) -> None:
-        lay = sim.layout
-        top, imp = lay.top_layer, lay.impactor_position
-        if sim.x[top] - sim.x[imp] <= 0.0 and sim.x_old[top] - sim.x_old[imp] <= 0.0:
-            return  # no contact in this step
-        p = sim.parameter_vector
-        _dp.ensure_dense(sim._integrator(), p, sim.n)  # the core's own arrays: built once per step
-        # the interpolant is linear in each component's coefficients: the overlap's is the
-        # difference of layer N's and the impactor's
-        coeff = np.ascontiguousarray((sim.F[:, top] - sim.F[:, imp]).reshape(-1, 1))
-        start = np.array([sim.x_old[top] - sim.x_old[imp]])
-        d_max, theta = _dp.interval_peak(coeff, start, 0, 1.0)
-        force = contact_force(d_max, p)
-        if force > self.value:
-            self.value, self.time = force, sim.t_old + theta * sim.last_step_size
+        peak = np.array([self.value, self.time])
+        ig, p, n, _, _, _ = sim.compiled_arguments()
+        contact_peak_step(Integrator(*ig), p, n, peak)  # the FMU's rule (comm_step)
+        self.value, self.time = float(peak[0]), float(peak[1])
 
     def state(self) -> tuple[float, float]:
         return self.value, self.time

@@ -292,19 +292,26 @@ class ChainSimulation:
                 while status == _dp.REACHED_TARGET and self.t < t_target:
                     status = self._advance(np.nextafter(self.t, math.inf))  # exactly one step
                     on_step(self)
-        except IntegrationError as exc:
-            if budget is not None and budget < self.max_steps and (
-                    self.sv[_dp.SV_NACC] + self.sv[_dp.SV_NREJ] >= budget):
-                raise IntegrationError(f"{exc} (this call's budget of {max_new_steps} steps, "
-                                       f"from t = {self.t_old:.9g} s toward {t_target:.9g} s)"
-                                       ) from None
-            raise
+        except IntegrationError:
+            raise self.integration_error(self._last_status, budget, max_new_steps,
+                                         t_target) from None
         finally:
             self.sv[_dp.SV_T_STOP] = t_stop
             self.sv[_dp.SV_MAX_STEPS] = self.max_steps
         if status == _dp.REACHED_STOP and self.t < t_stop:
             status = _dp.REACHED_TARGET
         return status
+
+    def compiled_arguments(self) -> tuple:
+        """(Integrator fields, p, n, Peaks fields, Outputs fields, the drive inputs last
+        applied): the arrays the compiled code works on, as they are now (comm_step; reset,
+        set_state and request_outputs replace them)."""
+        return (self._integrator(), self._p, self.n, self._peaks(),
+                (self._t_out, self._y_out, self._out_pos), self._drive_in)
+
+    def _peaks(self) -> tuple:
+        return (self.ke_max, self.t_at_max, self.ke_max_prev, self.t_at_max_prev, self._masses,
+                self._lo, self._hi)
 
     # The compiled code's argument groups (dop853.Integrator, Peaks, Outputs), as plain tuples:
     # numba dispatches those in C, a namedtuple costs ~5 us more per call.
@@ -313,16 +320,26 @@ class ChainSimulation:
                 self.W)
 
     def _advance(self, t_target: float) -> int:
-        status = _dp.advance(
-            float(t_target), self._integrator(), self._p, self.n,
-            (self.ke_max, self.t_at_max, self.ke_max_prev, self.t_at_max_prev, self._masses,
-             self._lo, self._hi),
-            (self._t_out, self._y_out, self._out_pos))
+        status = _dp.advance(float(t_target), self._integrator(), self._p, self.n,
+                             self._peaks(), (self._t_out, self._y_out, self._out_pos))
         if status < 0:
-            raise IntegrationError(
-                f"integration failed at t = {self.t:.9g} s ({self.material}, M = {self.mass:g} kg, "
-                f"V = {self.velocity:g} m/s, rtol = {self.rtol:g}): {_STATUS_TEXT[status]}")
+            self._last_status = status
+            raise self.integration_error(status)
         return status
+
+    def integration_error(self, status: int, budget: float | None = None,
+                          max_new_steps: int | None = None, t_target: float | None = None):
+        """The IntegrationError of a failed advance (dop853's negative ``status``); with a
+        call's step budget (``budget`` of the run's steps, ``max_new_steps`` of its own,
+        toward ``t_target``) that ran out, it says so."""
+        message = (f"integration failed at t = {self.t:.9g} s ({self.material}, M = "
+                   f"{self.mass:g} kg, V = {self.velocity:g} m/s, rtol = {self.rtol:g}): "
+                   f"{_STATUS_TEXT[status]}")
+        if budget is not None and budget < self.max_steps and (
+                self.sv[_dp.SV_NACC] + self.sv[_dp.SV_NREJ] >= budget):
+            message += (f" (this call's budget of {max_new_steps} steps, from t = "
+                        f"{self.t_old:.9g} s toward {t_target:.9g} s)")
+        return IntegrationError(message)
 
     def run(self) -> "ChainSimulation":
         """Integrate to t_stop."""

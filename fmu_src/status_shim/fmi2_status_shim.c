@@ -36,6 +36,11 @@
  * large (pythonfmu read past the end of its own buffer); fmi2FreeInstance frees the states
  * the instance still holds.
  *
+ * The fast path.  While the Python slave says the instance may step, fmi2DoStep, fmi2GetReal
+ * of scalar outputs and fmi2SetReal of the coupling inputs are answered here by the slave's
+ * compiled communication step, without the interpreter; everything else is forwarded, and the
+ * slave takes over first (fast_path.c).
+ *
  * Python.  The shim starts the Python the FMU runs in where the host process has none (a C or
  * C++ host: fmusim, OMSimulator, ecos's command line, harness/hosts/c_host/fmi2_host.c):
  * pythonfmu's library does not link libpython, so on its own it does not even load there
@@ -56,6 +61,7 @@
 #include <dlfcn.h>
 #include <errno.h>
 #include <limits.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -117,7 +123,21 @@ EXPORT void fmi2_status_shim_invalid_state(const char *why)
 
 #include "start_python.c"     /* start_python(): the Python pythonfmu's library needs */
 #include "instantiate_args.c" /* check_instantiate_args(): what pythonfmu would crash on */
+#include "fast_path.c"        /* the every-step calls answered in C */
 #include "instances.c"        /* the live instances and FMU states */
+
+/* Called by the Python slave (ctypes) at the end of a call it answered, where the instance
+ * may step: the shim answers the every-step calls with these callbacks until the next call
+ * it forwards (fast_path.c). */
+EXPORT void fmi2_status_shim_fast_arm(void *step, void *output, void **arrays, long long *dims,
+                                      double *live, const long long *codes, size_t n_codes,
+                                      long long inputs_set_slot)
+{
+    if (!calling || !step || !output || !arrays || !dims || !live || !codes)
+        return;
+    calling->fast = (FastPath){1, (FastStep)step, (FastOutput)output, arrays, dims, live,
+                               codes, n_codes, inputs_set_slot};
+}
 
 static void *real_library;
 static pthread_mutex_t real_lock = PTHREAD_MUTEX_INITIALIZER;
@@ -194,6 +214,26 @@ static void *real(const char *name)
 {
     return real_library ? dlsym(real_library, name) : NULL;
 }
+
+/* Before a call goes to the slave: the fast path off (the slave takes the instance over and
+ * arms it again at the end where it may step), the thread's calling instance set, the
+ * status marks clear.  FORWARDED(w, call) does that, makes the call, and settles. */
+static struct Instance *forwarding(struct Instance *w)
+{
+    struct Instance *outer = calling;
+    w->fast.armed = 0;
+    calling = w;
+    refused = warned = 0;
+    return outer;
+}
+
+#define settle_forwarded(W, CALL)                                                            \
+    ({                                                                                       \
+        struct Instance *outer_ = forwarding(W);                                             \
+        fmi2Status status_ = (CALL);                                                         \
+        calling = outer_;                                                                    \
+        settle(status_);                                                                     \
+    })
 
 static fmi2Status settle(fmi2Status status)
 {
@@ -353,8 +393,7 @@ EXPORT void finalizePythonInterpreter(void)
         Fn f = (Fn)real(SYMBOL);                                                 \
         if (!f)                                                                  \
             return fmi2Fatal;                                                    \
-        refused = warned = 0;                                                    \
-        return settle(f ARGS);                                                   \
+        return settle_forwarded(w, f ARGS);                                      \
     }
 #define FORWARD(NAME, PARAMS, ARGS) FORWARD_TO(EXPORT, NAME, #NAME, PARAMS, ARGS, (void)w)
 /* an array function: n values at vr and v, neither NULL unless n is 0 */
@@ -386,9 +425,8 @@ EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
     if (!f)
         return fmi2Fatal;
     w->host_logging = on != 0;
-    refused = warned = 0;
     /* pythonfmu keeps logging on (its messages are filtered in shim_logger) */
-    return settle(on ? f(c, fmi2True, n, cat) : f(c, fmi2True, 0, NULL));
+    return settle_forwarded(w, on ? f(c, fmi2True, n, cat) : f(c, fmi2True, 0, NULL));
 }
 
 FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol,
@@ -398,8 +436,15 @@ FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (c))
 FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (c))
 FORWARD(fmi2Terminate, (fmi2Component c), (c))
 FORWARD(fmi2Reset, (fmi2Component c), (c))
-FORWARD_ARRAYS(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
-               (c, vr, n, v))
+/* an array function the fast path may answer: FAST(w) returns 1 where it did */
+#define FORWARD_ARRAYS_FAST(NAME, PARAMS, ARGS, FAST)                                          \
+    FORWARD_TO(EXPORT, NAME, #NAME, PARAMS, ARGS,                                              \
+               if (n && (!vr || !v)) return refuse(w, #NAME ": %s is NULL for %zu values",     \
+                                                   !vr ? "vr" : "value", n);                   \
+               if (FAST) return fmi2OK)
+FORWARD_ARRAYS_FAST(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                  fmi2Real v[]),
+                    (c, vr, n, v), fast_get_real(&w->fast, vr, n, v))
 FORWARD_ARRAYS(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                 fmi2Integer v[]),
                (c, vr, n, v))
@@ -409,9 +454,9 @@ FORWARD_ARRAYS(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], 
 FORWARD_ARRAYS(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                fmi2String v[]),
                (c, vr, n, v))
-FORWARD_ARRAYS(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                             const fmi2Real v[]),
-               (c, vr, n, v))
+FORWARD_ARRAYS_FAST(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                  const fmi2Real v[]),
+                    (c, vr, n, v), fast_set_real(&w->fast, vr, n, v))
 FORWARD_ARRAYS(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                 const fmi2Integer v[]),
                (c, vr, n, v))
@@ -527,8 +572,9 @@ FORWARD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference 
 FORWARD(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                        const fmi2Integer order[], fmi2Real v[]),
         (c, vr, n, order, v))
-FORWARD(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior),
-        (c, t, h, noSetPrior))
+FORWARD_TO(EXPORT, fmi2DoStep, "fmi2DoStep",
+           (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior),
+           (c, t, h, noSetPrior), if (fast_do_step(&w->fast, t, h)) return fmi2OK)
 FORWARD(fmi2CancelStep, (fmi2Component c), (c))
 FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (c, k, v))
 FORWARD(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v), (c, k, v))

@@ -21,6 +21,7 @@ typedef struct Instance {
     fmi2Component component; /* pythonfmu's */
     char name[256];          /* the instance name, for the shim's own messages */
     int host_logging;        /* loggingOn, then fmi2SetDebugLogging: debug messages wanted */
+    FastPath fast;           /* the slave's compiled communication step (fast_path.c) */
     struct Instance *next;
 } Instance;
 

@@ -22,12 +22,9 @@ def small(small_fmu, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def drive_fmu(tmp_path_factory):
+def drive_fmu(small_drive_fmu):
     """N = 10 with every per-layer output and the kinematic port: another build of the same N."""
-    from harness.fmu import build as fmubuild
-    return fmubuild.build(tmp_path_factory.mktemp("fmu_drive") / "BistableAbsorber.fmu",
-                          n_layers=10, outputs=("ke", "strain", "ke_max"), drive_input=True,
-                          warm=False, reference=False)
+    return small_drive_fmu
 
 
 def _worker(fmu, folder):

@@ -72,7 +72,8 @@ ChainSimulation = _sim_mod.ChainSimulation
 IntegrationError = _sim_mod.IntegrationError
 DEFAULT_RTOL = _sim_mod.DEFAULT_RTOL
 state_size = sys.modules[_core.__name__ + ".equations"].state_size
-ContactPeak = importlib.import_module(_core.__name__ + ".contact_peak").ContactPeak
+_comm_mod = importlib.import_module(_core.__name__ + ".comm_step")
+CommStep = _comm_mod.CommStep
 CP, OUT, FIXED = _base.CP, _base.OUT, _base.FIXED
 
 MATERIAL_CODES = {0: "bistable", 1: "linear"}
@@ -123,6 +124,8 @@ class BistableAbsorber(_base.SlaveBase):
                   "contact_peak", "out")
     #: the drive's inputs, in set_drive's order
     DRIVE_INPUTS = ("y_drive", "v_drive", "a_drive")
+    #: the inputs a communication step takes (F_ext with either port, the drive's with it)
+    PORT_INPUTS = ("F_ext",) + DRIVE_INPUTS
     #: the inputs check_value takes any finite number for (its messages name their units)
     FREE_INPUTS = {"F_ext": "N", "y_drive": "m", "v_drive": "m/s", "a_drive": "m/s2"}
     STATE_ARRAYS = ("sim", "out")
@@ -152,12 +155,15 @@ class BistableAbsorber(_base.SlaveBase):
         # the example's suspension, and a driving body at rest at the impact point
         self.k_drive, self.c_drive = 2.0e4, 4.0
         self.y_drive = self.v_drive = self.a_drive = 0.0
-        self._peak = ContactPeak()
         self._tolerance_set = False
         self._sim = None
+        self._comm = None  # the run's communication steps (comm_step.CommStep)
+        self._fast = None  # their C callbacks for the status shim (fast_path.Handles)
+        self._fast_failure = 0
         self._t_start = 0.0
-        self._out = None
+        self._out = None  # the per-layer arrays at the communication point
         self._register_all()
+        self._fast_codes = self._fast_path_codes()
 
     # -- variables ------------------------------------------------------------------
     def _register_all(self):
@@ -197,13 +203,13 @@ class BistableAbsorber(_base.SlaveBase):
             ("T_s", "s", "the paper's duration 1.2 tau_l", lambda: self._chain().T_s_s),
         ):
             self.add_real(name, unit, desc, CP, FIXED, getter=fn, initial=Fmi2Initial.calculated)
-        _outputs.declare(self.add_output, self._o, n, self.scene)
+        _outputs.declare(self.add_output, self._o, self._scalar, n, self.scene)
         if self._port():
             self.add_output("contact_force_max", "N", "running continuous-time maximum of "
                             "contact_force (on the integrator's dense output, every internal step)",
-                            lambda: self._peak.value)
+                            lambda: self._scalar("contact_force_max"))
             self.add_output("t_contact_force_max", "s", "time of contact_force_max",
-                            lambda: self._peak.time + self._t_start)
+                            lambda: self._scalar("t_contact_force_max"))
         self.add_integer("solver_steps", "accepted integrator steps so far", OUT, _base.DISCRETE,
                          getter=lambda: int(self._sim.stats["n_accepted"]) if self._sim else 0)
 
@@ -223,9 +229,9 @@ class BistableAbsorber(_base.SlaveBase):
                            "inside the step as y + v tau + a tau^2/2; applied when it changes)")
         self.add_output("F_drive", "N", "force of the drive on the impactor, k_drive (y_d - "
                         "y_impactor) + c_drive (v_d - v_impactor), at the communication point "
-                        "(the partner feels -F_drive)", lambda: self._o("drive")[0])
+                        "(the partner feels -F_drive)", lambda: self._scalar("F_drive"))
         self.add_output("dF_drive", "N/s", "time derivative of F_drive at the communication "
-                        "point, exact from the state", lambda: self._o("drive")[1])
+                        "point, exact from the state", lambda: self._scalar("dF_drive"))
 
     # -- values -----------------------------------------------------------------------
     def check_value(self, name, value):
@@ -308,11 +314,11 @@ class BistableAbsorber(_base.SlaveBase):
             raise ValueError(f"fmi2ExitInitializationMode: the run cannot start "
                              f"({type(exc).__name__}: {exc})") from None
         self._sim, self._t_start = sim, self._setup["start"]
-        self._peak = ContactPeak()
         if self.scene["drive_input"]:  # F_drive at t = 0 is read before the first step
             sim.set_external_force(self.F_ext)
             sim.set_drive(*(getattr(self, k) for k in self.DRIVE_INPUTS))
-        self._mark_outputs(0.0)
+        self._start_comm(sim, self._t_start)
+        self._out = None
 
     def _make_sim(self, rtol, t_stop, values=None):
         v = values or {k: getattr(self, k) for k in self.SAVED_VALUES}
@@ -337,45 +343,63 @@ class BistableAbsorber(_base.SlaveBase):
             raise ValueError(f"fmi2DoStep: t = {current_time + step_size!r} is invalid: a run "
                              f"spans at most {_valid.SPAN_MAX_T_S:g} T_s = {span:.6g} s from "
                              f"startTime {self._t_start!r}; refused, the instance is unchanged")
-        try:
+        t_run = min(t_target, sim.t_stop)
+        comm = self._comm
+        status, self._fast_failure = self._fast_failure, 0
+        if not status:  # (else the shim's fast path took this step and it failed)
             if self._port():
-                sim.set_external_force(self.F_ext)
-            if self.scene["drive_input"]:
-                drive = tuple(getattr(self, k) for k in self.DRIVE_INPUTS)
-                if drive != sim.drive_input:  # unchanged: keep extrapolating (sub-steps)
-                    sim.set_drive(*drive)
-            sim.advance_to(min(t_target, sim.t_stop), on_step=self._peak if self._port() else None,
-                           max_new_steps=STEPS_PER_DO_STEP)
-        except IntegrationError as exc:
+                comm.set_inputs({k: getattr(self, k) for k in self._inputs()})
+            status = comm.advance(t_run)
+        if status < 0:
             # the outputs stay those of the last communication point; those not read there
             # nothing can compute now: NaN (a saved state keeps them)
-            self._out = {**_outputs.values_unknown(self.n_layers, len(sim.x), self.scene),
+            comm.forget_unknown()
+            self._out = {**_outputs.arrays_unknown(self.n_layers, len(sim.x), self.scene),
                          **(self._out or {})}
-            return self.discard(str(exc))
-        self._mark_outputs(min(t_target, sim.t_stop))
+            return self.discard(str(sim.integration_error(status, comm.budget,
+                                                          STEPS_PER_DO_STEP, t_run)))
+        comm.at(t_run)
+        self._out = None
         return True
 
-    def _mark_outputs(self, t):
-        """Outputs at t are computed on the first fmi2Get after the step (a master that
-        reads rarely pays nothing per step)."""
-        self._out = None
-        self._t_now = t
+    def _inputs(self):
+        """The port inputs this build has."""
+        return self.PORT_INPUTS if self.scene["drive_input"] else self.PORT_INPUTS[:1]
+
+    def _start_comm(self, sim, t_start):
+        """The run's communication steps (comm_step.CommStep: the port's inputs as set now)."""
+        span = _valid.SPAN_MAX_T_S * sim.params.T_s_s
+        self._comm = CommStep(sim, self._port(), self.scene["drive_input"], STEPS_PER_DO_STEP,
+                              t_start, span)
+        self._comm.set_inputs({k: getattr(self, k) for k in self._inputs()})
+        self._fast = None
 
     def _o(self, key):
-        """The output value ``key`` (absorber_outputs.value_at) at the communication point,
-        computed with its group on the first read after a step that needs it; before
-        initialisation the instant of impact (not kept: the inputs may still change)."""
+        """The per-layer array ``key`` (absorber_outputs.value_at) at the communication point,
+        computed on the first read after a step that needs it; before initialisation the
+        instant of impact (not kept: the inputs may still change)."""
         if self._sim is not None:
             if self._out is None:
                 self._out = {}
-            return _outputs.value_at(self._out, key, self._sim, self._t_now, self._t_start,
-                                     self.K_c, self.a)
+            return _outputs.value_at(self._out, key, self._sim, self._comm.t_now, self.a)
+        return self._before_start()[key]
+
+    def _scalar(self, name):
+        """The scalar output ``name`` at the communication point (comm_step, its group
+        computed on the first read after a step); before initialisation as _o."""
+        if self._comm is not None:
+            return self._comm.output(name)
+        if name in ("contact_force_max", "t_contact_force_max"):
+            return 0.0 if name == "contact_force_max" else self._t_start
+        return self._before_start()[name]
+
+    def _before_start(self):
         drive = None
         if self.scene["drive_input"]:
             drive = tuple(getattr(self, k) for k in ("F_ext", "k_drive", "c_drive",
                                                      *self.DRIVE_INPUTS))
         return _outputs.values_before_start(self.n_layers, state_size(self.n_layers),
-                                            self.M, self.V, drive)[key]
+                                            self.M, self.V, drive)
 
     # -- complete state (rollback by a master) ---------------------------------------------
     def get_model_state(self):
@@ -384,13 +408,20 @@ class BistableAbsorber(_base.SlaveBase):
                 "t_start": self._t_start,
                 "rtol": None if sim is None else sim.rtol,
                 "t_stop": None if sim is None else sim.t_stop,
-                "t_now": None if sim is None else self._t_now,
+                "t_now": None if sim is None else self._comm.t_now,
                 "sim": None if sim is None else sim.get_state(),
-                "contact_peak": None if sim is None else list(self._peak.state()),
+                "contact_peak": None if sim is None else list(self._comm.peak),
                 # the outputs at the communication point where computed (after fmi2Discard
                 # nothing can compute them again)
-                "out": None if sim is None or self._out is None else
-                {k: np.asarray(v, dtype=float) for k, v in self._out.items()}}
+                "out": None if sim is None else self._known_outputs()}
+
+    def _known_outputs(self):
+        """{key: float64 array} of the outputs known at the communication point (the arrays
+        computed, the scalar groups read), or None where none is."""
+        names = _outputs.scalar_names(self.scene)
+        known = {k: v for k, v in self._comm.known().items() if k in names}
+        known.update(self._out or {})
+        return {k: np.asarray(v, dtype=float) for k, v in known.items()} or None
 
     def check_model_state(self, state, values, started):
         """(tolerance_set, t_start, the simulation or None, t_now), checked against this
@@ -433,7 +464,7 @@ class BistableAbsorber(_base.SlaveBase):
         peak = state["contact_peak"]
         if not isinstance(peak, (list, tuple)) or len(peak) != 2:
             raise ValueError(f"saved contact_peak {peak!r} is not a (force, time) pair")
-        peak = ContactPeak(*(_base.fixes.finite_value(v, "saved contact_peak") for v in peak))
+        peak = tuple(_base.fixes.finite_value(v, "saved contact_peak") for v in peak)
         return rest + (sim, t_now, peak, out)
 
     def _checked_outputs(self, out, size):
@@ -453,11 +484,57 @@ class BistableAbsorber(_base.SlaveBase):
 
     def restore_model_state(self, checked):
         self._tolerance_set, self._t_start, sim, t_now, peak, out = checked
-        self._sim, self._out = sim, None
-        self._peak = peak or ContactPeak()
+        self._sim, self._out, self._comm, self._fast_failure = sim, None, None, 0
         if sim is not None:
-            self._mark_outputs(t_now)
-            self._out = out
+            self._start_comm(sim, self._t_start)
+            self._comm.at(t_now)
+            self._comm.peak = peak
+            out = out or {}
+            self._comm.know({k: v for k, v in out.items() if not _outputs.shape(k, 1, 1)})
+            self._out = {k: v for k, v in out.items() if _outputs.shape(k, 1, 1)} or None
+
+    # -- the status shim's fast path (fmu_src/status_shim/fast_path.c) ----------------------
+    def _fast_path_codes(self):
+        """By value reference, what the shim's fast path answers: k >= 0 the scalar output
+        comm_step.OUTPUTS[k] (fmi2GetReal), -2 - slot the input at live[slot] (fmi2SetReal),
+        -1 neither (the call goes to this slave)."""
+        codes = np.full(max(self.vars) + 1, -1, dtype=np.int64)
+        for vr, var in self.vars.items():
+            if var.causality == OUT and var.name in _comm_mod.OUTPUTS:
+                codes[vr] = _comm_mod.OUTPUTS.index(var.name)
+            elif var.causality == _base.IN and var.name in _comm_mod.INPUT_SLOTS:
+                codes[vr] = -2 - _comm_mod.INPUT_SLOTS[var.name]
+        return codes
+
+    def before_fmi_call(self):
+        comm = self._comm
+        if comm is None or self._fast is None:
+            return
+        steps, inputs, failed = comm.take_fast_steps()
+        if steps:  # the fast path stepped: its time, its communication point
+            self._fmi2_time = comm.fmi_time
+            self._out = None
+        if inputs:
+            for name in self._inputs():
+                setattr(self, name, comm.input_value(name))
+        self._fast_failure = failed
+
+    def after_fmi_call(self):
+        arm = self._fast_arm
+        if arm is None or self._comm is None or self._fmi2_state != _base.fixes.STEP_COMPLETE:
+            return  # the shim disarmed the fast path when it forwarded this call
+        if self._fast is None:
+            fast = importlib.import_module(_core.__name__ + ".fast_path")
+            self._fast = fast.Handles(self._comm)
+            self._fast_args = (fast.DO_STEP_ADDRESS, fast.OUTPUT_ADDRESS,
+                               self._fast.arrays.ctypes.data, self._comm.dims.ctypes.data,
+                               self._comm.live.ctypes.data, self._fast_codes.ctypes.data,
+                               self._fast_codes.size, _comm_mod.L_INPUTS_SET)
+        self._fast.update()
+        comm = self._comm
+        comm.live[_comm_mod.L_FMI_TIME] = self._fmi2_time
+        comm.set_inputs({k: getattr(self, k) for k in self._inputs()})
+        arm(*self._fast_args)
 
 
 BistableAbsorber = _base.end_of_slave_file(BistableAbsorber, globals(), locals(), _core, _outputs)

@@ -1,145 +1,127 @@
 """The absorber's outputs of the chain's state: which exist (``declare``) and their values at a
-communication point (``value_at``) or before initialisation (``values_before_start``).
+communication point or before initialisation (``values_before_start``).
 
 A module of the model folder, bundled beside the slave (resources/ in the FMU,
 fmu_src/models/BistableAbsorber/ in the source tree) and loaded by it by content
-(fmu_base.load_by_content).  The outputs read one dict of values, each group of them computed
-on the first fmi2Get after a step that needs it (BistableAbsorber._o, ``value_at``); its keys
-(``keys``):
+(fmu_base.load_by_content).  Two kinds:
 
-    x       the state at t (positions y_1..y_N, y_impactor, then the velocities)
-    ke      kinetic energy of each body (layers 1..N, the impactor last)
-    ke_mid_max, t_ke_mid_max   the running maximum of KE at layer N/2 and its time
-    d, fc   the contact overlap and the Hertz force K_c [d]_+^{3/2}
-    ek, es, ec, ed, ew, eerr   the energy terms and the balance error
-    strain, ke_max, drive      per layer and the kinematic port's (F_drive, dF_drive), where
-                               the scene has them
+* the scalar outputs (SCALARS: KE_mid, KE_mid_max, the impactor, the contact, the energy
+  terms, F_drive ...) are the core's: bistable_absorber.comm_step computes them, by group on
+  the first read after a step, for the slave and the status shim's fast path alike;
+* the per-layer arrays (KE[n], KE_max[n], strain[n]) are computed here (``value_at``), one
+  dict of arrays per communication point (its keys ``ARRAYS``: x, the state at t; ke, the
+  kinetic energy of each body; strain; ke_max).
 
-The coupling ports' other outputs (contact_force_max, and solver_steps) are the slave's:
-they read its own state, not the chain's.
+The coupling ports' running maxima (contact_force_max) and solver_steps are the slave's.
 """
-import math
 
 import numpy as np
 
 
-def declare(add_output, value, n, scene):
+#: the scalar outputs of the chain's state, in the FMU's variable order (the drive's last)
+SCALARS = (
+    ("KE_mid", "J", "kinetic energy of layer N/2 = {mid}"),
+    ("KE_mid_max", "J", "running continuous-time maximum of KE_mid"),
+    ("t_KE_mid_max", "s", "time of KE_mid_max"),
+    ("KE_impactor", "J", "kinetic energy of the impactor"),
+    ("y_impactor", "m", "impactor displacement (positive away from the wall)"),
+    ("v_impactor", "m/s", "impactor velocity (negative toward the wall)"),
+    ("contact_force", "N", "Hertz contact force K_c [d]_+^{{3/2}}"),
+    ("contact_overlap", "m", "overlap d = y_N - y_impactor (contact if > 0)"),
+    ("E_kinetic", "J", "kinetic energy of layers and impactor"),
+    ("E_spring", "J", "energy stored in the layer springs"),
+    ("E_contact", "J", "energy stored in the contact, 2/5 K_c d^{{5/2}}"),
+    ("E_dissipated", "J", "energy dissipated by the dashpots"),
+    ("W_external", "J", "work done on the impactor by F_ext (0 without the force port)"),
+    ("energy_error", "1", "largest relative departure of the energy balance over the "
+                          "integrator's completed steps"),
+)
+#: the drive's scalar outputs (declared by the slave with the kinematic port's variables)
+DRIVE_SCALARS = ("F_drive", "dF_drive")
+
+
+def declare(add_output, array_value, scalar, n, scene):
     """Register the outputs of the chain's state, in the FMU's variable order:
-    ``add_output(name, unit, description, getter)``, each getter reading ``value(key)`` (the
-    values at the current communication point); the per-layer ones as ``scene`` has them."""
-    outputs = [
-        ("KE_mid", "J", f"kinetic energy of layer N/2 = {n // 2}", lambda: value("ke")[n // 2 - 1]),
-        ("KE_mid_max", "J", "running continuous-time maximum of KE_mid", lambda: value("ke_mid_max")),
-        ("t_KE_mid_max", "s", "time of KE_mid_max", lambda: value("t_ke_mid_max")),
-        ("KE_impactor", "J", "kinetic energy of the impactor", lambda: value("ke")[n]),
-        ("y_impactor", "m", "impactor displacement (positive away from the wall)", lambda: value("x")[n]),
-        ("v_impactor", "m/s", "impactor velocity (negative toward the wall)", lambda: value("x")[2 * n + 1]),
-        ("contact_force", "N", "Hertz contact force K_c [d]_+^{3/2}", lambda: value("fc")),
-        ("contact_overlap", "m", "overlap d = y_N - y_impactor (contact if > 0)", lambda: value("d")),
-        ("E_kinetic", "J", "kinetic energy of layers and impactor", lambda: value("ek")),
-        ("E_spring", "J", "energy stored in the layer springs", lambda: value("es")),
-        ("E_contact", "J", "energy stored in the contact, 2/5 K_c d^{5/2}", lambda: value("ec")),
-        ("E_dissipated", "J", "energy dissipated by the dashpots", lambda: value("ed")),
-        ("W_external", "J", "work done on the impactor by F_ext (0 without the force port)",
-         lambda: value("ew")),
-        ("energy_error", "1", "largest relative departure of the energy balance over the "
-                              "integrator's completed steps", lambda: value("eerr")),
-    ]
-    for name, unit, desc, fn in outputs:
-        add_output(name, unit, desc, fn)
+    ``add_output(name, unit, description, getter)``; a scalar's getter reads ``scalar(name)``,
+    a per-layer one ``array_value(key)[i]`` (the values at the current communication point),
+    as ``scene`` has them."""
+    for name, unit, desc in SCALARS:
+        add_output(name, unit, desc.format(mid=n // 2), lambda name=name: scalar(name))
     if scene["ke_per_layer"]:
         for i in range(n):
             add_output(f"KE[{i + 1}]", "J", f"kinetic energy of layer {i + 1} (1 = at the wall)",
-                       lambda i=i: value("ke")[i])
+                       lambda i=i: array_value("ke")[i])
     if scene["ke_max_per_layer"]:
         for i in range(n):
             add_output(f"KE_max[{i + 1}]", "J", f"running maximum of KE[{i + 1}]",
-                       lambda i=i: value("ke_max")[i])
+                       lambda i=i: array_value("ke_max")[i])
     if scene["strain_per_layer"]:
         for i in range(n):
             add_output(f"strain[{i + 1}]", "1", f"strain u_{i + 1} / a of spring {i + 1}",
-                       lambda i=i: value("strain")[i])
+                       lambda i=i: array_value("strain")[i])
 
 
-#: the values each group computes together (one group per key that needs its own work)
-GROUPS = {"x": ("x",), "ke": ("ke",), "mid": ("ke_mid_max", "t_ke_mid_max"), "contact": ("d", "fc"),
-          "energies": ("ek", "es", "ec", "ed", "ew"), "eerr": ("eerr",), "strain": ("strain",),
-          "ke_max": ("ke_max",), "drive": ("drive",)}
-GROUP_OF = {k: g for g, ks in GROUPS.items() for k in ks}
-
-
-def value_at(out, key, sim, t, t_start, K_c, a):
-    """The output value ``key`` at run time t, computed with the values of its group into the
-    dict ``out`` (the values known so far at this communication point: a master that reads two
-    outputs pays for those two); a ChainSimulation ``sim`` whose last step ends at or after t,
-    ``t_start`` the FMU time of t = 0, ``K_c``, ``a`` the contact constant and cell length in
-    use."""
+def value_at(out, key, sim, t, a):
+    """The per-layer array ``key`` (ARRAYS) at run time t, computed into the dict ``out`` of
+    the arrays known at this communication point; a ChainSimulation ``sim`` whose last step
+    ends at or after t, ``a`` the cell length in use."""
     if key in out:
         return out[key]
-    group = GROUP_OF[key]
-    if group == "mid":
-        ke_mid_max, t_mid_max = sim.ke_max_until(t, sim.mid_body)
-        out.update(ke_mid_max=ke_mid_max, t_ke_mid_max=t_mid_max + t_start)
-    elif group == "eerr":
-        out["eerr"] = sim.energy_error_max
-    elif group == "ke_max":
+    if key == "ke_max":
         out["ke_max"] = np.array([sim.ke_max_until(t, b)[0] for b in range(sim.layout.n_layers)])
-    elif group == "drive":
-        x = None if t >= sim.t else value_at(out, "x", sim, t, t_start, K_c, a)
-        out["drive"] = sim.drive_force(x)
-    elif group == "x":
+    elif key == "x":
         out["x"] = sim.state_at(t)
     else:
-        x = value_at(out, "x", sim, t, t_start, K_c, a)
-        if group == "ke":
+        x = value_at(out, "x", sim, t, a)
+        if key == "ke":
             out["ke"] = sim.kinetic_energies(x)
-        elif group == "strain":
-            out["strain"] = sim.layout.strains(x, a)
-        elif group == "contact":
-            d = float(sim.layout.overlap(x))
-            with np.errstate(over="ignore"):  # a run gone wild (rtol 0.5) reads inf, no raise
-                fc = float(K_c * np.float64(d) ** 1.5) if d > 0 else 0.0
-            out.update(d=d, fc=fc)
         else:
-            e = sim.energies(x)
-            out.update(ek=e["kinetic"], es=e["spring"], ec=e["contact"], ed=e["dissipated"],
-                       ew=e["external_work"])
+            out["strain"] = sim.layout.strains(x, a)
     return out[key]
 
 
+def scalar_names(scene):
+    """The scalar outputs of the chain's state that ``scene``'s build has."""
+    return tuple(name for name, _, _ in SCALARS) + (DRIVE_SCALARS if scene["drive_input"] else ())
+
+
+def array_keys(scene):
+    """The per-layer arrays' keys for ``scene`` (x and ke always: ke gives the others)."""
+    return (("x", "ke") + (("strain",) if scene["strain_per_layer"] else ())
+            + (("ke_max",) if scene["ke_max_per_layer"] else ()))
+
+
 def keys(scene):
-    """The keys of the output values for ``scene``."""
-    return (("x", "ke", "ke_mid_max", "t_ke_mid_max", "d", "fc", "ek", "es", "ec", "ed", "ew",
-             "eerr") + (("strain",) if scene["strain_per_layer"] else ())
-            + (("ke_max",) if scene["ke_max_per_layer"] else ())
-            + (("drive",) if scene["drive_input"] else ()))
+    """The keys of a saved state's output values for ``scene``: the arrays, then the scalars."""
+    return array_keys(scene) + scalar_names(scene)
 
 
 def shape(key, n, state_size):
     """The shape of the output value ``key`` (() for a number)."""
-    return {"x": (state_size,), "ke": (n + 1,), "strain": (n,), "ke_max": (n,),
-            "drive": (2,)}.get(key, ())
+    return {"x": (state_size,), "ke": (n + 1,), "strain": (n,), "ke_max": (n,)}.get(key, ())
 
 
-def values_unknown(n, state_size, scene):
-    """NaN for every value: the outputs at a communication point that a failed step left no
-    way to compute (they were not read before it; the integrator has moved on)."""
-    return {k: np.full(shape(k, n, state_size), np.nan) if shape(k, n, state_size) else math.nan
-            for k in keys(scene)}
+def arrays_unknown(n, state_size, scene):
+    """NaN for every per-layer array: what a failed step left no way to compute (they were
+    not read before it; the integrator has moved on)."""
+    return {k: np.full(shape(k, n, state_size), np.nan) for k in array_keys(scene)}
 
 
 def values_before_start(n, state_size, M, V, drive=None):
-    """The output values before initialisation: the instant of impact (the layers at rest,
-    the impactor at y = 0 moving at -V); ``drive``: (F_ext, k_drive, c_drive, y_drive,
+    """The output values before initialisation, arrays by key and scalars by name: the
+    instant of impact (the layers at rest, the impactor at y = 0 moving at -V); ``drive``: (F_ext, k_drive, c_drive, y_drive,
     v_drive, a_drive) with the kinematic port, else None."""
     x = np.zeros(state_size)
     x[2 * n + 1] = -V
     ke = np.zeros(n + 1)
     ke[n] = 0.5 * M * V ** 2
-    return {"x": x, "ke": ke, "ke_mid_max": 0.0, "t_ke_mid_max": 0.0, "d": 0.0, "fc": 0.0,
-            "ek": ke[n], "es": 0.0, "ec": 0.0, "ed": 0.0, "ew": 0.0, "eerr": 0.0,
-            "strain": np.zeros(n), "ke_max": ke[:n],
-            "drive": (0.0, 0.0) if drive is None else drive_before_start(M, V, *drive)}
+    f_drive, df_drive = (0.0, 0.0) if drive is None else drive_before_start(M, V, *drive)
+    return {"x": x, "ke": ke, "strain": np.zeros(n), "ke_max": ke[:n],
+            "KE_mid": ke[n // 2 - 1], "KE_mid_max": 0.0, "t_KE_mid_max": 0.0,
+            "KE_impactor": ke[n], "y_impactor": 0.0, "v_impactor": x[2 * n + 1],
+            "contact_force": 0.0, "contact_overlap": 0.0, "E_kinetic": ke[n], "E_spring": 0.0,
+            "E_contact": 0.0, "E_dissipated": 0.0, "W_external": 0.0, "energy_error": 0.0,
+            "F_drive": f_drive, "dF_drive": df_drive}
 
 
 def drive_before_start(M, V, F_ext, k_drive, c_drive, y_drive, v_drive, a_drive):
