@@ -10,7 +10,10 @@ same table for another build, the two alternated in one process run after run, s
 ratio compares like with like on the same machine. ``--libcosim`` adds the same runs in
 libcosim's fixed-step master (the absorber alone in an execution stepped by libcosim's own
 loop, ``simulate_until``, a time-series observer reading the two outputs after every step;
-a fresh process per FMU, libcosim's steps in whole nanoseconds).
+a fresh process per FMU, libcosim's steps in whole nanoseconds). A kinematic-port build
+(``--drive-input``) is driven as a master couples it: the driving body's three inputs set
+before every step, KE_mid_max and F_drive read after it; its steps end at every
+communication point, so its "over the physics" includes the integrator steps that adds.
 """
 from __future__ import annotations
 
@@ -25,21 +28,34 @@ from bistable_absorber import UNDAMPED
 #: communication steps per impact, and timed runs per row (the best is kept)
 STEP_COUNTS, REPEATS = (1, 100, 1000, 10000), 3
 OUTPUTS = ("KE_mid_max", "energy_error")
+#: what a master coupling the kinematic port reads
+PORT_OUTPUTS = ("KE_mid_max", "F_drive")
 
 
 def _time_run(host, n_steps: int, t_end: float):
-    """(wall s, KE_mid_max) of one impact in n_steps communication steps (after a reset)."""
+    """(wall s, KE_mid_max) of one impact in n_steps communication steps (after a reset).
+    With the kinematic port (a --drive-input build) every step also sets the driving body's
+    y_drive, v_drive, a_drive (moving on at the impact speed) and reads KE_mid_max and F_drive,
+    as a master coupling it does."""
     f = host.fmu
     host.reset()
     host.start(0.0, t_end)
-    vrs = (c_uint * len(OUTPUTS))(*(host.vr[k] for k in OUTPUTS))
-    out = (c_double * len(OUTPUTS))()
+    drive = "y_drive" in host.vr
+    outputs = PORT_OUTPUTS if drive else OUTPUTS
+    vrs = (c_uint * len(outputs))(*(host.vr[k] for k in outputs))
+    out = (c_double * len(outputs))()
+    dvrs = (c_uint * 3)(*(host.vr[k] for k in ("y_drive", "v_drive", "a_drive"))) if drive else None
+    dvals = (c_double * 3)()
+    speed = host.get("V")[0]
     h, t = t_end / n_steps, 0.0
     t0 = time.perf_counter()
     for k in range(n_steps):
         step = t_end - t if k == n_steps - 1 else h
+        if drive:
+            dvals[0], dvals[1] = -speed * t, -speed
+            f.fmi2SetReal(f.component, dvrs, 3, dvals)
         f.fmi2DoStep(f.component, t, step, 1)
-        f.fmi2GetReal(f.component, vrs, len(OUTPUTS), out)
+        f.fmi2GetReal(f.component, vrs, len(outputs), out)
         t += step
     return time.perf_counter() - t0, out[0]
 

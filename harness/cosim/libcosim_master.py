@@ -126,6 +126,7 @@ def _run(job: dict) -> dict:
     """The run itself, inside the fresh process."""
     if "ssp" in job:
         return _run_ssp(job)
+    from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
@@ -133,8 +134,6 @@ def _run(job: dict) -> dict:
     from libcosimpy._internal import get_last_error_message
     log_output_level(CosimLogLevel.WARNING)
     ex = CosimExecution.from_step_size(step_size=job["H_ns"])
-    obs = CosimObserver.create_last_value()
-    ex.add_observer(obs)
     idx, refs = {}, {}
     for name, path in job["fmus"].items():
         idx[name] = ex.add_local_slave(CosimLocalSlave(fmu_path=path, instance_name=name))
@@ -158,26 +157,44 @@ def _run(job: dict) -> dict:
         if ex.connect_real_variables(idx[a], ref(a, x), idx[b], ref(b, y)) != 0:
             raise RuntimeError(f"connecting {a}.{x} -> {b}.{y}: {get_last_error_message()}")
     absorber = idx["absorber"]
-    fc_ref = ref("absorber", "contact_force")
-    sc = job["scenario"]
-    e_in = 0.5 * (sc["M"] + sc["Mc"]) * sc["V"] ** 2
+    watched = ["contact_force", "KE_mid_max", *RESULTS]
+    obs = CosimObserver.create_time_series(buffer_size=job["steps"] + 2)
+    ex.add_observer(obs)
+    for name in dict.fromkeys(watched):
+        obs.start_time_series(absorber, ref("absorber", name), CosimVariableType.REAL)
     t0 = time.perf_counter()
-    sampled, diverged, ok, k = 0.0, None, True, 0
-    for k in range(1, job["steps"] + 1):
-        if not ex.step():
-            ok = False
-            break
-        fc, ke = obs.last_real_values(absorber, [fc_ref, ref("absorber", "KE_mid_max")])
-        sampled = max(sampled, fc)
+    # libcosim's own loop (C++): no Python between the steps; the observer keeps what is read
+    ok = ex.simulate_until(job["steps"] * job["H_ns"])
+    wall = time.perf_counter() - t0
+    series = {n: _series(obs, absorber, ref("absorber", n), job["steps"]) for n in set(watched)}
+    sc = job["scenario"]
+    k = len(series["contact_force"])
+    diverged = _divergence(series["contact_force"], series["KE_mid_max"],
+                           0.5 * (sc["M"] + sc["Mc"]) * sc["V"] ** 2)
+    if diverged is not None:
+        k = diverged  # the run as it stood at the step where the coupling created energy
+    sampled = max(series["contact_force"][:k], default=0.0)
+    return {"ok": bool(ok), "error": None if ok else get_last_error_message(),
+            "absorber": {n: series[n][k - 1] if k else math.nan for n in RESULTS},
+            "contact_force_sampled_max": sampled,
+            "diverged_at": None if diverged is None else diverged * job["H_ns"] / 1e9,
+            "steps": k, "t_end": k * job["H_ns"] / 1e9, "wall_s": wall}
+
+
+def _series(obs, slave, reference, steps):
+    """The values the time-series observer kept after each of the steps 1..steps (libcosim's
+    step numbers; not the initial values)."""
+    _, numbers, values = obs.time_series_real_samples(slave, reference, 1, steps)
+    return [float(v) for k, v in zip(numbers, values) if 1 <= k <= steps]
+
+
+def _divergence(contact_force, ke_mid_max, e_in):
+    """The first step (1-based) after which the absorber's values are not finite or KE_mid_max
+    exceeds the energy put in (the coupling creates energy: unstable), or None."""
+    for k, (fc, ke) in enumerate(zip(contact_force, ke_mid_max), start=1):
         if not (math.isfinite(fc) and math.isfinite(ke)) or ke > e_in:
-            diverged = k * job["H_ns"] / 1e9  # the coupling creates energy: unstable
-            break
-    names = list(RESULTS)
-    values = obs.last_real_values(absorber, [ref("absorber", n) for n in names])
-    return {"ok": ok, "error": None if ok else get_last_error_message(),
-            "absorber": dict(zip(names, values)), "contact_force_sampled_max": sampled,
-            "diverged_at": diverged, "steps": k, "t_end": k * job["H_ns"] / 1e9,
-            "wall_s": time.perf_counter() - t0}
+            return k
+    return None
 
 
 if __name__ == "__main__":

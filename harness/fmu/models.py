@@ -109,6 +109,7 @@ MODELS = {
         summary=_absorber_summary, requires=("numpy", "numba"),
         notes=lambda **o: _docs().absorber_notes(**o)),
     "DropCarriage": ModelBuild(
+        bundle=("carriage_step",), requires=("numpy", "numba"),
         options={"port": "force"}, check=_carriage_options, resources=_carriage_resources,
         summary=lambda port: f"{port} port", notes=lambda **o: _docs().carriage_notes(**o)),
 }

@@ -41,6 +41,7 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
 
@@ -61,6 +62,10 @@ def _load_base():
 
 # pythonfmu runs this file twice; the second run reuses what the import loaded (fmu_base)
 _base = globals().get("_base") or _load_base()
+# carriage_step: the kinematic port's compiled step and its C callbacks, bundled beside this
+# file (loaded by the import, like the absorber's core: one slave class per content outlives
+# the folder its file was imported from)
+_step_package = globals().get("_step_package") or _base.load_package(__file__, "carriage_step")
 
 
 def _propagate(y, v, h, k, c, mass, forcing):
@@ -121,8 +126,10 @@ class DropCarriage(_base.SlaveBase):
                                                     step_size=1e-4)
         path = Path(self.resources) / "port.json" if self.resources else None
         self.port = json.loads(path.read_text())["port"] if path and path.exists() else "force"
+        self._live = None  # the fast path's vector (carriage_step), the kinematic port's
         if self.port == "kinematic":
             self.DIRECT_FEEDTHROUGH = {}  # every output is the carriage's own state
+            self._step = _step_package
         self._register()
 
     # -- variables ------------------------------------------------------------------------
@@ -240,12 +247,48 @@ class DropCarriage(_base.SlaveBase):
         return True
 
     def _kinematic_step(self, h):
-        """Exact over the step: Mc y'' = -(F + dF tau) - Mc g, a polynomial in tau."""
-        f, df, mc, g = self.F_drive, self.dF_drive, self.Mc, self.g
-        y, v = self._y, self._v
-        self._y = y + v * h - 0.5 * g * h * h - (0.5 * f * h * h + df * h ** 3 / 6.0) / mc
-        self._v = v - g * h - (f * h + 0.5 * df * h * h) / mc
-        self._a = -g - (f + df * h) / mc
+        """Exact over the step: Mc y'' = -(F + dF tau) - Mc g, a polynomial in tau
+        (carriage_step.kinematic_step, the status shim's fast path's step too)."""
+        y, v, a = self._step.kinematic_step(self._y, self._v, float(h), self.F_drive,
+                                            self.dF_drive, self.Mc, self.g)
+        self._y, self._v, self._a = float(y), float(v), float(a)
+
+    # -- the status shim's fast path (kinematic port; fmu_src/status_shim/fast_path.c) ------
+    def before_fmi_call(self):
+        live = self._live
+        if live is None:
+            return
+        c = self._step
+        if live[c.L_FAST_STEPS]:  # the shim stepped: the time and the motion are its
+            self._fmi2_time = float(live[c.L_FMI_TIME])
+            self._y, self._v, self._a = (float(live[i]) for i in (c.L_Y, c.L_V, c.L_A))
+            live[c.L_FAST_STEPS] = 0.0
+        if live[c.L_INPUTS_SET]:
+            self.F_drive, self.dF_drive = float(live[c.L_F]), float(live[c.L_DF])
+            live[c.L_INPUTS_SET] = 0.0
+
+    def after_fmi_call(self):
+        if (self._fast_arm is None or self.port != "kinematic"
+                or self._fmi2_state != _base.fixes.STEP_COMPLETE):
+            return  # the shim disarmed the fast path when it forwarded this call
+        c = self._step
+        if self._live is None:
+            self._live = np.zeros(c.N_LIVE)
+            codes = np.full(max(self.vars) + 1, -1, dtype=np.int64)
+            for vr, var in self.vars.items():
+                if var.causality == _base.OUT and var.name in c.OUTPUTS:
+                    codes[vr] = c.OUTPUTS[var.name]
+                elif var.causality == _base.IN and var.name in c.INPUTS:
+                    codes[vr] = -2 - c.INPUTS[var.name]
+            self._fast_codes, self._no_arrays = codes, np.zeros(1, dtype=np.int64)
+            self._fast_args = (c.DO_STEP_ADDRESS, c.OUTPUT_ADDRESS, self._no_arrays.ctypes.data,
+                               self._no_arrays.ctypes.data, self._live.ctypes.data,
+                               codes.ctypes.data, codes.size, c.L_INPUTS_SET)
+        live = self._live
+        live[[c.L_FMI_TIME, c.L_Y, c.L_V, c.L_A, c.L_F, c.L_DF, c.L_MC, c.L_G, c.L_MAX_STEP]] = (
+            self._fmi2_time, self._y, self._v, self._a, self.F_drive, self.dF_drive, self.Mc,
+            self.g, self.max_step_size)
+        self._fast_arm(*self._fast_args)
 
     # -- complete state (rollback) --------------------------------------------------------
     def get_model_state(self):
@@ -258,4 +301,4 @@ class DropCarriage(_base.SlaveBase):
         self._y, self._v, self._a = checked
 
 
-DropCarriage = _base.end_of_slave_file(DropCarriage, globals(), locals())
+DropCarriage = _base.end_of_slave_file(DropCarriage, globals(), locals(), _step_package)
