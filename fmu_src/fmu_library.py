@@ -23,9 +23,19 @@ from pathlib import Path
 _registered = {"python_exit": False, "c_exit": set()}
 
 
+#: the Linux binaries' folder: FMI 2.0's name, then FMI 3.0's (fmu3_base.py)
+PLATFORM_FOLDERS = ("linux64", "x86_64-linux")
+
+
 def library_path(resources, model_identifier):
-    """The FMU's Linux binary in the extraction that ``resources`` belongs to."""
-    return str(Path(resources).parent / "binaries" / "linux64" / f"{model_identifier}.so")
+    """The FMU's Linux binary in the extraction that ``resources`` belongs to (the first of
+    PLATFORM_FOLDERS that has it: an FMU is of one FMI version)."""
+    binaries = Path(resources).parent / "binaries"
+    for folder in PLATFORM_FOLDERS:
+        path = binaries / folder / f"{model_identifier}.so"
+        if path.exists():
+            return str(path)
+    return str(binaries / PLATFORM_FOLDERS[0] / f"{model_identifier}.so")
 
 
 #: the libraries found loaded, by path (a library once loaded stays: see guard_process_exit)
@@ -188,8 +198,8 @@ def _shim_function(lib, name, argtypes):
     statuses)."""
     if lib is None:
         return None
-    try:
-        fn = getattr(lib, name)
+    try:  # the FMI 3.0 shim exports the same marks as fmi3_* (fmi3_status_shim.c)
+        fn = getattr(lib, name) if hasattr(lib, name) else getattr(lib, name.replace("fmi2", "fmi3", 1))
     except AttributeError:
         return None
     fn.restype, fn.argtypes = None, argtypes

@@ -1,7 +1,7 @@
 /* The instances and FMU states this library has handed out, so that no call passes pythonfmu
  * a pointer it did not make.
  *
- * Included by fmi2_status_shim.c.  pythonfmu 0.7 takes an fmi2Component and an fmi2FMUstate
+ * Included by fmi2_status_shim.c and fmi3_status_shim.c (SHIM_HOST_FIELDS: the host's side).  pythonfmu 0.7 takes an fmi2Component and an fmi2FMUstate
  * as they come: an FMU state is a Python object, and a NULL or freed one made pythonfmu
  * build its arguments from NULL ("NULL object passed to Py_BuildValue"), return fmi2Fatal
  * and release references it does not own -- the third such call crashed the process
@@ -14,10 +14,15 @@
  * its instances on worker threads).  The lock is never held while pythonfmu runs.
  */
 
-typedef struct Instance {
-    fmi2CallbackFunctions callbacks; /* what pythonfmu gets: the shim's logger, env = this */
-    fmi2CallbackLogger logger;       /* the host's */
+#ifndef SHIM_HOST_FIELDS /* the FMI 2.0 shim's; fmi3_status_shim.c defines its own */
+#define SHIM_HOST_FIELDS                                                                       \
+    fmi2CallbackFunctions callbacks; /* what pythonfmu gets: the shim's logger, env = this */ \
+    fmi2CallbackLogger logger;       /* the host's */                                         \
     fmi2ComponentEnvironment environment;
+#endif
+
+typedef struct Instance {
+    SHIM_HOST_FIELDS
     fmi2Component component; /* pythonfmu's */
     char name[256];          /* the instance name, for the shim's own messages */
     int host_logging;        /* loggingOn, then fmi2SetDebugLogging: debug messages wanted */

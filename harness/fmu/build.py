@@ -69,9 +69,11 @@ from .defaults import (  # noqa: F401
 from .models import (  # noqa: F401
     CARRIAGE_PORTS,
     DEFAULT_MODEL,
+    FMI_VERSIONS,
     MODELS,
     PER_LAYER,
     SHARED,
+    SHARED_FMI3,
     SOURCE_DIGEST,
     ModelBuild,
     _docs,
@@ -82,12 +84,14 @@ from .models import (  # noqa: F401
     model_build,
     model_modules,
     parse_outputs,
+    slave_file,
     source_digest,
     source_files,
 )
 from .paths import (  # noqa: F401
     ENV_PROBE,
     MODELS_DIR,
+    SHIM3_SOURCE,
     SHIM_SOURCE,
     SRC,
     build_command,
@@ -116,7 +120,7 @@ def main(argv=None, prog: str | None = None) -> int:
                              f"to {args.model}")
         path = build(args.out, args.model, warm=not args.no_warm,
                      status_shim=not args.no_status_shim, reference=not args.no_reference,
-                     verbose=not args.quiet, **options)
+                     verbose=not args.quiet, fmi_version=args.fmi_version, **options)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -134,6 +138,10 @@ def _parser(prog: str | None) -> argparse.ArgumentParser:
     ap.add_argument("--model", default=DEFAULT_MODEL, metavar="NAME",
                     help=f"the model folder fmu_src/models/NAME/ to build: "
                          f"{', '.join(available_models())} (default {DEFAULT_MODEL})")
+    ap.add_argument("--fmi-version", type=int, choices=FMI_VERSIONS, default=2,
+                    help="2: an FMI 2.0 Co-Simulation FMU (pythonfmu 0.7); 3: FMI 3.0 "
+                         "(pythonfmu3; the same model and numbers, the per-layer outputs as "
+                         "arrays of dimension N; BistableAbsorber only; default 2)")
     ap.add_argument("--out", metavar="PATH",
                     help=f"the FMU file to write, ending in .fmu (default {default_out}, e.g. "
                          f"{default_out.replace('NAME', DEFAULT_MODEL)})")

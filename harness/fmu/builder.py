@@ -20,15 +20,17 @@ from pathlib import Path
 from .models import (
     DEFAULT_MODEL,
     SHARED,
+    SHARED_FMI3,
     SOURCE_DIGEST,
     ModelBuild,
     _docs,
     model_build,
     model_modules,
+    slave_file,
     source_digest,
     source_files,
 )
-from .paths import ENV_PROBE, MODELS_DIR, SHIM_SOURCE, display_path, fmu_dir
+from .paths import ENV_PROBE, MODELS_DIR, SHIM3_SOURCE, SHIM_SOURCE, display_path, fmu_dir
 
 ENV_RECORD = "python_env.json"
 MODEL_IDENTIFIER = DEFAULT_MODEL  # the default of add_status_shim (callers pass their own)
@@ -39,7 +41,7 @@ FMI_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True,
 
 def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bool = True,
           status_shim: bool = True, reference: bool = True, verbose: bool = False,
-          **options) -> Path:
+          fmi_version: int = 2, **options) -> Path:
     """Build the FMU of ``model`` (a folder of fmu_src/models/) and return its path.
 
     ``out``: the .fmu file to write (default fmu_dir()/<model>.fmu: dist/<model>.fmu in a
@@ -60,22 +62,26 @@ def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bo
     documentation/<model>_ref.csv (this run also fills numba's cache, so ``warm`` then
     changes nothing).  Every FMU carries resources/python_env.json (the building interpreter,
     which the shim starts in a host without Python) and documentation/index.html.
-    ``verbose``: progress messages on stderr."""
+    ``verbose``: progress messages on stderr.  ``fmi_version``: 2 (pythonfmu 0.7) or 3 (an
+    FMI 3.0 Co-Simulation FMU through pythonfmu3, of a model with an FMI 3.0 slave: the
+    same model, its per-layer outputs as arrays; fmu_src/fmu3_base.py)."""
+    slave_file(model, fmi_version)  # ValueError for a version the model is not built for
     spec, options = _checked_options(model, options)
     out = Path(fmu_dir() / f"{model}.fmu" if out is None else out)
     if out.suffix != ".fmu":
         raise ValueError(f"out = {str(out)!r} is invalid: the FMU's path must end in .fmu")
     say = _progress(verbose)
-    say(f"building {model}{f' ({spec.summary(**options)})' if spec.summary else ''} -> {out}")
+    say(f"building {model}{f' ({spec.summary(**options)})' if spec.summary else ''}, FMI "
+        f"{fmi_version}.0 -> {out}")
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         env, resources = _write_resources(model, spec, options, Path(tmp), say)
-        path = _pythonfmu_build(model, spec, out, Path(tmp), resources, say)
+        path = _pythonfmu_build(model, spec, out, Path(tmp), resources, say, fmi_version)
         shimmed = False
         if status_shim:
-            say(f"compiling the status shim ({display_path(SHIM_SOURCE)}, gcc) as "
-                f"binaries/linux64/{model}.so")
-            shimmed = add_status_shim(path, model)
+            say(f"compiling the status shim ({display_path(_SHIMS[fmi_version][0])}, gcc) as "
+                f"{_SHIMS[fmi_version][1]}/{model}.so")
+            shimmed = add_status_shim(path, model, fmi_version)
         ref_text = _reference_run(path, model, spec, Path(tmp), reference, warm, say)
         _write_documentation(path, model, spec, options, env, ref_text, shimmed, say)
     say(f"done: {path}")
@@ -138,10 +144,13 @@ def _stage(model: str, dest: Path) -> Path:
 
 
 def _pythonfmu_build(model: str, spec: ModelBuild, out: Path, tmp: Path, extra: list,
-                     say) -> Path:
+                     say, fmi_version: int = 2) -> Path:
     """pythonfmu's FMU of the staged slave, with its folder's other modules, the shared pieces,
     the bundle and ``extra`` (the resources written by _write_resources) beside it in
-    resources/."""
+    resources/.  FMI 3.0: pythonfmu3's, the FMI 2.0 slave and pythonfmu 0.7's Python files
+    bundled too (its model; fmu_src/fmu3_base.py)."""
+    if fmi_version == 3:
+        return _pythonfmu3_build(model, spec, out, tmp, extra, say)
     from pythonfmu import FmuBuilder
     staged = tmp / "src"
     slave = _stage(model, staged)
@@ -155,6 +164,31 @@ def _pythonfmu_build(model: str, spec: ModelBuild, out: Path, tmp: Path, extra: 
                                          **FMI_OPTIONS))
     finally:
         sys.path[:] = sys_path  # pythonfmu leaves the (temporary) slave folder on it
+
+
+def _pythonfmu3_build(model: str, spec: ModelBuild, out: Path, tmp: Path, extra: list,
+                      say) -> Path:
+    """The FMI 3.0 FMU (see _pythonfmu_build): pythonfmu3 writes <model>.fmu into a folder."""
+    import pythonfmu
+    from pythonfmu3 import FmuBuilder
+    staged = tmp / "src"
+    slave = _stage(model, staged).parent / slave_file(model, 3)
+    package = tmp / "pythonfmu"  # its Python files, as pythonfmu bundles itself
+    package.mkdir()
+    for f in Path(pythonfmu.__file__).parent.glob("*.py"):
+        shutil.copy2(f, package)
+    bundled = [slave.parent / name for name in model_modules(model, 3)]
+    bundled += [staged / name for name in (*SHARED, *SHARED_FMI3, *spec.bundle)]
+    say(f"writing sources: {slave.name} with {', '.join(p.name for p in bundled + extra)} and "
+        "pythonfmu's Python files; pythonfmu3 instantiates the slave for modelDescription.xml")
+    sys_path = list(sys.path)
+    try:
+        built = Path(FmuBuilder.build_FMU(slave, dest=tmp / "fmu3",
+                                          project_files=[*bundled, *extra, package]))
+    finally:
+        sys.path[:] = sys_path
+    shutil.move(str(built), str(out))
+    return out
 
 
 def _reference_run(path: Path, model: str, spec: ModelBuild, tmp: Path, reference: bool,
@@ -220,10 +254,18 @@ def rewrite_fmu(fmu_path, add: dict, rename: dict | None = None) -> None:
         shutil.move(str(rebuilt), str(fmu_path))
 
 
-def add_status_shim(fmu_path, model_identifier: str = MODEL_IDENTIFIER) -> bool:
+#: FMI version -> (the status shim's source, the Linux binaries' folder, the suffix of the
+#: pythonfmu library the shim forwards to)
+_SHIMS = {2: (SHIM_SOURCE, "binaries/linux64", "_pythonfmu"),
+          3: (SHIM3_SOURCE, "binaries/x86_64-linux", "_pythonfmu3")}
+
+
+def add_status_shim(fmu_path, model_identifier: str = MODEL_IDENTIFIER,
+                    fmi_version: int = 2) -> bool:
     """Compile the status shim and make it the FMU's Linux binary (pythonfmu's library is kept
-    beside it as <id>_pythonfmu.so); False, with a message, where gcc is missing or the build
-    is not on Linux (the shim is Linux-only; the FMU then keeps pythonfmu's library)."""
+    beside it as <id>_pythonfmu.so, pythonfmu3's as <id>_pythonfmu3.so); False, with a
+    message, where gcc is missing or the build is not on Linux (the shim is Linux-only; the
+    FMU then keeps pythonfmu's library)."""
     import subprocess
     if not sys.platform.startswith("linux"):
         print(f"note: the status shim is Linux-only: on {sys.platform} the FMU keeps pythonfmu's "
@@ -236,12 +278,13 @@ def add_status_shim(fmu_path, model_identifier: str = MODEL_IDENTIFIER) -> bool:
               "input gives pythonfmu's fmi2Fatal instead of fmi2Error, and a host without Python "
               "must preload libpython itself", file=sys.stderr)
         return False
-    binary = f"binaries/linux64/{model_identifier}.so"
-    real = f"{model_identifier}_pythonfmu.so"
+    source, folder, suffix = _SHIMS[fmi_version]
+    binary = f"{folder}/{model_identifier}.so"
+    real = f"{model_identifier}{suffix}.so"
     with tempfile.TemporaryDirectory() as tmp:
         shim = Path(tmp) / "shim.so"
         cmd = [gcc, "-shared", "-fPIC", "-O2", "-pthread", "-fvisibility=hidden", "-o", str(shim),
-               str(SHIM_SOURCE), "-ldl", f'-DREAL_LIBRARY="{real}"']
+               str(source), "-ldl", f'-DREAL_LIBRARY="{real}"']
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             print(f"warning: compiling the status shim failed ({' '.join(cmd)}):\n{proc.stderr}"
@@ -250,7 +293,7 @@ def add_status_shim(fmu_path, model_identifier: str = MODEL_IDENTIFIER) -> bool:
         with zipfile.ZipFile(fmu_path) as src:
             if binary not in src.namelist():
                 raise RuntimeError(f"{fmu_path} has no {binary} to put the status shim in front of")
-        rewrite_fmu(fmu_path, {binary: shim}, rename={binary: f"binaries/linux64/{real}"})
+        rewrite_fmu(fmu_path, {binary: shim}, rename={binary: f"{folder}/{real}"})
     return True
 
 

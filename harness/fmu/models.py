@@ -21,6 +21,10 @@ from .paths import ENV_PROBE, MODELS_DIR, SHIM_SOURCE, SRC
 
 #: bundled into every FMU, beside the slave file in resources/
 SHARED = ("fmu_base.py", "pythonfmu_fixes.py", "fmu_library.py", "model_description.py")
+#: bundled besides into an FMI 3.0 FMU: the FMI 3.0 face of the slave (fmu_src/fmu3_base.py)
+SHARED_FMI3 = ("fmu3_base.py", "model_description3.py")
+#: the FMI versions the build makes (build_fmu.py --fmi-version)
+FMI_VERSIONS = (2, 3)
 DEFAULT_MODEL = "BistableAbsorber"
 PER_LAYER = {"ke": "ke_per_layer", "strain": "strain_per_layer", "ke_max": "ke_max_per_layer"}
 #: the FMU's record of the sources it was built from (resources/source_digest.txt)
@@ -48,6 +52,9 @@ class ModelBuild:
     requires: tuple = ("numpy",)
     #: options -> HTML for documentation/index.html: how to use the model in a system
     notes: object = None
+    #: the FMI 3.0 slave file of the model folder (None: the model builds for FMI 2.0 only);
+    #: it runs the FMI 2.0 slave, bundled beside it (fmu_src/fmu3_base.py)
+    fmi3_slave: str | None = None
 
 
 # -- the absorber -----------------------------------------------------------------------------
@@ -107,7 +114,7 @@ MODELS = {
         options={"n_layers": 100, "outputs": ("ke",), "force_input": False, "drive_input": False},
         check=_absorber_options, resources=_absorber_resources, warm_output="KE_mid_max",
         summary=_absorber_summary, requires=("numpy", "numba"),
-        notes=lambda **o: _docs().absorber_notes(**o)),
+        notes=lambda **o: _docs().absorber_notes(**o), fmi3_slave="BistableAbsorber3.py"),
     "DropCarriage": ModelBuild(
         options={"port": "force"}, check=_carriage_options, resources=_carriage_resources,
         summary=lambda port: f"{port} port", notes=lambda **o: _docs().carriage_notes(**o)),
@@ -156,13 +163,33 @@ def bundle_path(name: str) -> Path:
     raise FileNotFoundError(f"{name}, which the FMU bundles, is neither in {SRC} nor installed")
 
 
-def model_modules(model: str) -> list[str]:
-    """The modules of ``model``'s folder besides its slave (fmu_src/models/<NAME>/*.py): the
-    FMU has them beside the slave in resources/, so the slave finds each beside itself there
-    as in the source tree; ValueError for one named like a file the FMU bundles already."""
+def slave_file(model: str, fmi_version: int = 2) -> str:
+    """The slave file of ``model``'s folder for ``fmi_version``: <NAME>.py (FMI 2.0), or the
+    model's fmi3_slave; ValueError for a model without one or another version."""
+    if fmi_version not in FMI_VERSIONS:
+        raise ValueError(f"fmi_version = {fmi_version!r} is invalid: use one of "
+                         f"{', '.join(map(str, FMI_VERSIONS))}")
+    if fmi_version == 2:
+        return f"{model}.py"
     spec = model_build(model)
-    names = sorted(f.name for f in (MODELS_DIR / model).glob("*.py") if f.name != f"{model}.py")
-    taken = {*SHARED, *(PurePosixPath(name).name for name in spec.bundle), "pythonfmu"}
+    if spec.fmi3_slave is None:
+        raise ValueError(f"{model} builds for FMI 2.0 only (it has no FMI 3.0 slave)")
+    return spec.fmi3_slave
+
+
+def model_modules(model: str, fmi_version: int = 2) -> list[str]:
+    """The modules of ``model``'s folder besides its slave for ``fmi_version``
+    (fmu_src/models/<NAME>/*.py; the FMI 2.0 slave is a module of the FMI 3.0 one, the FMI
+    3.0 slave none of the FMI 2.0 one): the FMU has them beside the slave in resources/, so
+    the slave finds each beside itself there as in the source tree; ValueError for one named
+    like a file the FMU bundles already."""
+    spec = model_build(model)
+    slaves = {f"{model}.py", spec.fmi3_slave}
+    names = sorted(f.name for f in (MODELS_DIR / model).glob("*.py") if f.name not in slaves)
+    if fmi_version == 3:
+        names = sorted([*names, f"{model}.py"])
+    taken = {*SHARED, *SHARED_FMI3, *(PurePosixPath(name).name for name in spec.bundle),
+             "pythonfmu", "pythonfmu3"}
     clash = [name for name in names if name in taken or name[:-3] in taken]
     if clash:
         raise ValueError(f"fmu_src/models/{model}/ has {', '.join(clash)}, named like what every "
@@ -177,9 +204,11 @@ def source_files(model: str = DEFAULT_MODEL) -> dict[str, Path]:
     spec = model_build(model)
     files = {f"models/{model}/{name}": MODELS_DIR / model / name
              for name in (f"{model}.py", *model_modules(model))}
+    if spec.fmi3_slave:  # one digest for both versions: the FMI 3.0 build's sources too
+        files[f"models/{model}/{spec.fmi3_slave}"] = MODELS_DIR / model / spec.fmi3_slave
     for f in (SHIM_SOURCE, *SHIM_SOURCE.parent.glob("*.c"), ENV_PROBE):
         files[f"status_shim/{f.name}"] = f
-    for name in (*SHARED, *spec.bundle):
+    for name in (*SHARED, *(SHARED_FMI3 if spec.fmi3_slave else ()), *spec.bundle):
         path = bundle_path(name)
         if path.is_dir():
             for f in path.rglob("*.py"):

@@ -69,6 +69,8 @@ def build_command() -> str:
 SRC = source_dir()
 MODELS_DIR = SRC / "models"
 SHIM_SOURCE = SRC / "status_shim" / "fmi2_status_shim.c"
+#: the FMI 3.0 build's shim (in front of pythonfmu3's library)
+SHIM3_SOURCE = SRC / "status_shim" / "fmi3_status_shim.c"
 #: the shim's environment probe: bundled into resources/, run by the build (python_env.json)
 #: and by the shim for BISTABLE_ABSORBER_PYTHON
 ENV_PROBE = SRC / "status_shim" / "python_env.py"

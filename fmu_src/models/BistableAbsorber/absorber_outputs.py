@@ -47,18 +47,25 @@ def declare(add_output, value, n, scene):
     ]
     for name, unit, desc, fn in outputs:
         add_output(name, unit, desc, fn)
-    if scene["ke_per_layer"]:
-        for i in range(n):
-            add_output(f"KE[{i + 1}]", "J", f"kinetic energy of layer {i + 1} (1 = at the wall)",
-                       lambda i=i: value("ke")[i])
-    if scene["ke_max_per_layer"]:
-        for i in range(n):
-            add_output(f"KE_max[{i + 1}]", "J", f"running maximum of KE[{i + 1}]",
-                       lambda i=i: value("ke_max")[i])
-    if scene["strain_per_layer"]:
-        for i in range(n):
-            add_output(f"strain[{i + 1}]", "1", f"strain u_{i + 1} / a of spring {i + 1}",
-                       lambda i=i: value("strain")[i])
+    for name, (flag, key, unit, element, _) in ARRAYS.items():
+        if scene[flag]:
+            for i in range(n):
+                add_output(f"{name}[{i + 1}]", unit, element.format(i=i + 1),
+                           lambda i=i, key=key: value(key)[i])
+
+
+#: The per-layer outputs, in the FMU's variable order: name -> (the scene's flag, the value's
+#: key, unit, the description of element i (FMI 2.0: one variable name[i] each, i = 1..N), the
+#: description of the whole (FMI 3.0: one Float64 array of dimension N, element i at index
+#: i - 1, layer 1 at the wall first: fmu3_base.py)).  One table for both versions.
+ARRAYS = {
+    "KE": ("ke_per_layer", "ke", "J", "kinetic energy of layer {i} (1 = at the wall)",
+           "kinetic energy of each layer, layer 1 (at the wall) first"),
+    "KE_max": ("ke_max_per_layer", "ke_max", "J", "running maximum of KE[{i}]",
+               "running continuous-time maximum of KE, per layer"),
+    "strain": ("strain_per_layer", "strain", "1", "strain u_{i} / a of spring {i}",
+               "strain u_n / a of each spring, spring 1 (at the wall) first"),
+}
 
 
 #: the values each group computes together (one group per key that needs its own work)

@@ -1,0 +1,317 @@
+/* The FMI 3.0 calls after instantiation: forwarded with their statuses settled, the FMU
+ * states as FMI 3.0 says, and the functions this FMU does not support answered with
+ * fmi3Error.  Included by fmi3_status_shim.c (which says why each piece is there). */
+
+/* A live instance, CHECK (statements that may return refuse(w, ...)), forward, settle. */
+#define FORWARD3_TO(STORAGE, NAME, SYMBOL, PARAMS, ARGS, CHECK)                  \
+    STORAGE fmi3Status NAME PARAMS                                              \
+    {                                                                           \
+        Instance *w = instance_of(c, SYMBOL);                                   \
+        if (!w)                                                                 \
+            return fmi3Error;                                                   \
+        CHECK;                                                                  \
+        typedef fmi3Status(*Fn) PARAMS;                                         \
+        Fn f = (Fn)real(SYMBOL);                                                \
+        if (!f)                                                                 \
+            return fmi3Fatal;                                                   \
+        refused = warned = 0;                                                   \
+        return settle(f ARGS);                                                  \
+    }
+#define FORWARD3(NAME, PARAMS, ARGS) FORWARD3_TO(EXPORT, NAME, #NAME, PARAMS, ARGS, (void)w)
+/* get/set of nvr references and nValues values: neither array NULL where it has elements;
+ * the slave checks nValues against the variables (fmi3_status_shim_values) */
+#define VALUES3(NAME, TYPE)                                                                    \
+    FORWARD3_TO(EXPORT, NAME, #NAME,                                                           \
+                (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, TYPE v[],          \
+                 size_t nv),                                                                   \
+                (c, vr, nvr, v, nv),                                                           \
+                if ((nvr && !vr) || (nv && !v)) return refuse(w, #NAME ": %s is NULL for %zu " \
+                    "values", nvr && !vr ? "valueReferences" : "values", nvr && !vr ? nvr : nv); \
+                n_values = (long long)nv)
+#define LIVE_STATE3(NAME)                                                                      \
+    if (!state_is_live(s))                                                                     \
+        return refuse(w, NAME ": FMU state %p is %s: refused (a state from fmi3GetFMUState "   \
+                      "or fmi3DeserializeFMUState that fmi3FreeFMUState has not freed)", s,    \
+                      s ? "not live (freed, or never handed out)" : "NULL")
+
+EXPORT fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_t n,
+                                      const fmi3String cat[])
+{
+    Instance *w = instance_of(c, "fmi3SetDebugLogging");
+    if (!w)
+        return fmi3Error;
+    if (on && n && !cat)
+        return refuse(w, "fmi3SetDebugLogging: categories is NULL for %zu categories", n);
+    for (size_t i = 0; on && i < n; i++)
+        if (!cat[i] || !valid_utf8(cat[i]))
+            return refuse(w, "fmi3SetDebugLogging: category %zu is %s", i,
+                          cat[i] ? "not UTF-8" : "NULL");
+    typedef fmi3Status (*Fn)(fmi3Instance, fmi3Boolean, size_t, const fmi3String[]);
+    Fn f = (Fn)real("fmi3SetDebugLogging");
+    if (!f)
+        return fmi3Fatal;
+    w->host_logging = on != 0;
+    refused = warned = 0;
+    return settle(on ? f(c, 1, n, cat) : f(c, 1, 0, NULL)); /* pythonfmu3 keeps logging on */
+}
+
+EXPORT fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean tol_defined,
+                                              fmi3Float64 tol, fmi3Float64 start,
+                                              fmi3Boolean stop_defined, fmi3Float64 stop)
+{
+    Instance *w = instance_of(c, "fmi3EnterInitializationMode");
+    if (!w)
+        return fmi3Error;
+    typedef fmi3Status (*Fn)(fmi3Instance, fmi3Boolean, fmi3Float64, fmi3Float64, fmi3Boolean,
+                             fmi3Float64);
+    Fn f = (Fn)real("fmi3EnterInitializationMode");
+    if (!f)
+        return fmi3Fatal;
+    experiment[0] = tol_defined ? 1.0 : 0.0;
+    experiment[1] = tol;
+    experiment[2] = start;
+    experiment[3] = stop_defined ? 1.0 : 0.0;
+    experiment[4] = stop;
+    experiment_set = 1; /* pythonfmu3 drops them: the slave asks (fmu3_base.py) */
+    refused = warned = 0;
+    fmi3Status status = settle(f(c, tol_defined, tol, start, stop_defined, stop));
+    experiment_set = 0;
+    return status;
+}
+
+FORWARD3(fmi3ExitInitializationMode, (fmi3Instance c), (c))
+FORWARD3(fmi3EnterConfigurationMode, (fmi3Instance c), (c))
+FORWARD3(fmi3ExitConfigurationMode, (fmi3Instance c), (c))
+FORWARD3(fmi3Terminate, (fmi3Instance c), (c))
+FORWARD3(fmi3Reset, (fmi3Instance c), (c))
+VALUES3(fmi3GetFloat64, fmi3Float64)
+VALUES3(fmi3GetInt32, fmi3Int32)
+VALUES3(fmi3GetInt64, fmi3Int64)
+VALUES3(fmi3GetUInt64, fmi3UInt64)
+VALUES3(fmi3GetBoolean, fmi3Boolean)
+VALUES3(fmi3GetString, fmi3String)
+VALUES3(fmi3SetFloat64, const fmi3Float64)
+VALUES3(fmi3SetInt32, const fmi3Int32)
+VALUES3(fmi3SetInt64, const fmi3Int64)
+VALUES3(fmi3SetUInt64, const fmi3UInt64)
+VALUES3(fmi3SetBoolean, const fmi3Boolean)
+/* strings: pythonfmu3 builds Python str from each (NULL or not UTF-8: a crash) */
+FORWARD3_TO(EXPORT, fmi3SetString, "fmi3SetString",
+            (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3String v[],
+             size_t nv),
+            (c, vr, nvr, v, nv),
+            if ((nvr && !vr) || (nv && !v)) return refuse(w, "fmi3SetString: an array is NULL");
+            if (nv != nvr) return refuse(w, "fmi3SetString: nValues = %zu for %zu value "
+                                         "references (this FMU has no string arrays)", nv, nvr);
+            for (size_t i = 0; i < nv; i++) if (!v[i] || !valid_utf8(v[i]))
+                return refuse(w, "fmi3SetString: value %zu is %s: a string must be UTF-8 text",
+                              i, v[i] ? "not UTF-8" : "NULL");
+            n_values = (long long)nv)
+
+EXPORT fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h,
+                             fmi3Boolean no_set_prior, fmi3Boolean *event_handling,
+                             fmi3Boolean *terminate, fmi3Boolean *early_return,
+                             fmi3Float64 *last_time)
+{
+    Instance *w = instance_of(c, "fmi3DoStep");
+    if (!w)
+        return fmi3Error;
+    if (!event_handling || !terminate || !early_return || !last_time)
+        return refuse(w, "fmi3DoStep: %s is NULL (an output argument)",
+                      !event_handling ? "eventHandlingNeeded" : !terminate ? "terminateSimulation"
+                      : !early_return ? "earlyReturn" : "lastSuccessfulTime");
+    typedef fmi3Status (*Fn)(fmi3Instance, fmi3Float64, fmi3Float64, fmi3Boolean, fmi3Boolean *,
+                             fmi3Boolean *, fmi3Boolean *, fmi3Float64 *);
+    Fn f = (Fn)real("fmi3DoStep");
+    if (!f)
+        return fmi3Fatal;
+    *event_handling = *terminate = *early_return = 0; /* no events, never early */
+    *last_time = t;
+    refused = warned = 0;
+    return settle(f(c, t, h, no_set_prior, event_handling, terminate, early_return, last_time));
+}
+
+/* -- FMU states -------------------------------------------------------------------------- */
+FORWARD3_TO(static, real_get_state, "fmi3GetFMUState", (fmi3Instance c, fmi3FMUState *s), (c, s),
+            (void)w)
+FORWARD3_TO(static, real_free_state, "fmi3FreeFMUState", (fmi3Instance c, fmi3FMUState *s),
+            (c, s), (void)w)
+FORWARD3_TO(EXPORT, fmi3SetFMUState, "fmi3SetFMUState", (fmi3Instance c, fmi3FMUState s), (c, s),
+            LIVE_STATE3("fmi3SetFMUState"))
+FORWARD3_TO(EXPORT, fmi3SerializedFMUStateSize, "fmi3SerializedFMUStateSize",
+            (fmi3Instance c, fmi3FMUState s, size_t *size), (c, s, size),
+            LIVE_STATE3("fmi3SerializedFMUStateSize");
+            if (!size) return refuse(w, "fmi3SerializedFMUStateSize: size is NULL"))
+FORWARD3_TO(static, real_serialize, "fmi3SerializeFMUState",
+            (fmi3Instance c, fmi3FMUState s, fmi3Byte b[], size_t size), (c, s, b, size), (void)w)
+FORWARD3_TO(static, real_deserialize, "fmi3DeserializeFMUState",
+            (fmi3Instance c, const fmi3Byte b[], size_t size, fmi3FMUState *s), (c, b, size, s),
+            (void)w)
+
+EXPORT fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *s)
+{
+    Instance *w = instance_of(c, "fmi3FreeFMUState");
+    if (!w)
+        return fmi3Error;
+    if (!s)
+        return refuse(w, "fmi3FreeFMUState: FMUState is NULL (a pointer to the state is expected)");
+    if (!*s)
+        return fmi3OK; /* FMI 3.0: a NULL state is ignored */
+    if (!remove_state(*s))
+        return refuse(w, "fmi3FreeFMUState: FMU state %p is not live (freed already, or never "
+                      "handed out): refused", *s);
+    fmi3Status status = real_free_state(c, s);
+    *s = NULL;
+    return status;
+}
+
+EXPORT fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *s)
+{
+    Instance *w = instance_of(c, "fmi3GetFMUState");
+    if (!w)
+        return fmi3Error;
+    if (!s)
+        return refuse(w, "fmi3GetFMUState: FMUState is NULL (a pointer to the state is expected)");
+    fmi3FMUState previous = *s, fresh = NULL;
+    fmi3Status status = real_get_state(c, &fresh);
+    if (status > fmi3Warning)
+        return status;
+    if (previous && remove_state(previous))
+        real_free_state(c, &previous); /* "overwritten": the old state is released */
+    add_state(fresh, w);
+    *s = fresh;
+    return status;
+}
+
+EXPORT fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[], size_t size,
+                                          fmi3FMUState *s)
+{
+    Instance *w = instance_of(c, "fmi3DeserializeFMUState");
+    if (!w)
+        return fmi3Error;
+    if (!s || (size && !b))
+        return refuse(w, "fmi3DeserializeFMUState: %s is NULL", !s ? "FMUState" : "serializedState");
+    fmi3FMUState fresh = NULL;
+    invalid_state[0] = 0;
+    fmi3Status status = real_deserialize(c, b, size, &fresh);
+    if (status > fmi3Warning)
+        return status;
+    if (invalid_state[0]) {
+        real_free_state(c, &fresh);
+        return refuse(w, "%s", invalid_state);
+    }
+    add_state(fresh, w);
+    *s = fresh;
+    return status;
+}
+
+EXPORT fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState s, fmi3Byte b[], size_t size)
+{
+    Instance *w = instance_of(c, "fmi3SerializeFMUState");
+    if (!w)
+        return fmi3Error;
+    size_t needed = 0;
+    fmi3Status status = fmi3SerializedFMUStateSize(c, s, &needed);
+    if (status > fmi3Warning)
+        return status;
+    if (size < needed || !b)
+        return refuse(w, "fmi3SerializeFMUState: buffer of %zu bytes%s is too small: the state "
+                      "needs %zu (fmi3SerializedFMUStateSize)", size, b ? "" : " (NULL)", needed);
+    status = real_serialize(c, s, b, needed);
+    if (size > needed)
+        memset(b + needed, 0, size - needed);
+    return status;
+}
+
+/* -- what this FMU does not support: fmi3Error (pythonfmu3 aborts the host on several) ------ */
+#define UNSUPPORTED(NAME, PARAMS, WHY)                                                  \
+    EXPORT fmi3Status NAME PARAMS                                                       \
+    {                                                                                   \
+        Instance *w = instance_of(c, #NAME);                                            \
+        return w ? refuse(w, #NAME ": not supported: " WHY) : fmi3Error;                \
+    }
+#define NO_TYPE(NAME, TYPE, WHAT)                                                              \
+    EXPORT fmi3Status NAME(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, TYPE v[], \
+                           size_t nv)                                                          \
+    {                                                                                          \
+        (void)vr, (void)v, (void)nv;                                                           \
+        Instance *w = instance_of(c, #NAME);                                                   \
+        if (!w)                                                                                \
+            return fmi3Error;                                                                  \
+        return nvr ? refuse(w, #NAME ": this FMU has no " WHAT " variables (value reference "  \
+                            "%u is of another type)", vr ? vr[0] : 0u) : fmi3OK;               \
+    }
+#define NO_EVENTS "this Co-Simulation FMU has no event mode and no clocks"
+NO_TYPE(fmi3GetFloat32, float, "Float32")
+NO_TYPE(fmi3SetFloat32, const float, "Float32")
+NO_TYPE(fmi3GetInt8, int8_t, "Int8")
+NO_TYPE(fmi3SetInt8, const int8_t, "Int8")
+NO_TYPE(fmi3GetUInt8, uint8_t, "UInt8")
+NO_TYPE(fmi3SetUInt8, const uint8_t, "UInt8")
+NO_TYPE(fmi3GetInt16, int16_t, "Int16")
+NO_TYPE(fmi3SetInt16, const int16_t, "Int16")
+NO_TYPE(fmi3GetUInt16, uint16_t, "UInt16")
+NO_TYPE(fmi3SetUInt16, const uint16_t, "UInt16")
+NO_TYPE(fmi3GetUInt32, uint32_t, "UInt32")
+NO_TYPE(fmi3SetUInt32, const uint32_t, "UInt32")
+UNSUPPORTED(fmi3GetBinary, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                            size_t sizes[], fmi3Byte *v[], size_t nv), "no Binary variables")
+UNSUPPORTED(fmi3SetBinary, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                            const size_t sizes[], const fmi3Byte *const v[], size_t nv),
+            "no Binary variables")
+UNSUPPORTED(fmi3GetClock, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                           fmi3Boolean v[]), NO_EVENTS)
+UNSUPPORTED(fmi3SetClock, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                           const fmi3Boolean v[]), NO_EVENTS)
+UNSUPPORTED(fmi3GetNumberOfVariableDependencies, (fmi3Instance c, fmi3ValueReference vr,
+                                                  size_t *n), "the modelDescription lists them")
+UNSUPPORTED(fmi3GetVariableDependencies, (fmi3Instance c, fmi3ValueReference d, size_t ed[],
+                                          fmi3ValueReference in[], size_t ei[], int kinds[],
+                                          size_t n), "the modelDescription lists them")
+UNSUPPORTED(fmi3GetDirectionalDerivative, (fmi3Instance c, const fmi3ValueReference u[], size_t nu,
+                                           const fmi3ValueReference k[], size_t nk,
+                                           const fmi3Float64 s[], size_t ns, fmi3Float64 v[],
+                                           size_t nv), "providesDirectionalDerivatives is false")
+UNSUPPORTED(fmi3GetAdjointDerivative, (fmi3Instance c, const fmi3ValueReference u[], size_t nu,
+                                       const fmi3ValueReference k[], size_t nk,
+                                       const fmi3Float64 s[], size_t ns, fmi3Float64 v[],
+                                       size_t nv), "providesAdjointDerivatives is false")
+UNSUPPORTED(fmi3GetOutputDerivatives, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                                       const fmi3Int32 order[], fmi3Float64 v[], size_t nv),
+            "maxOutputDerivativeOrder is 0")
+UNSUPPORTED(fmi3EnterEventMode, (fmi3Instance c), NO_EVENTS)
+UNSUPPORTED(fmi3EnterStepMode, (fmi3Instance c), NO_EVENTS)
+UNSUPPORTED(fmi3EvaluateDiscreteStates, (fmi3Instance c), NO_EVENTS)
+UNSUPPORTED(fmi3UpdateDiscreteStates, (fmi3Instance c, fmi3Boolean *a, fmi3Boolean *b,
+                                       fmi3Boolean *d, fmi3Boolean *e, fmi3Boolean *f,
+                                       fmi3Float64 *t), NO_EVENTS)
+UNSUPPORTED(fmi3GetIntervalDecimal, (fmi3Instance c, const fmi3ValueReference vr[], size_t n,
+                                     fmi3Float64 v[], int q[]), NO_EVENTS)
+UNSUPPORTED(fmi3GetIntervalFraction, (fmi3Instance c, const fmi3ValueReference vr[], size_t n,
+                                      fmi3UInt64 v[], fmi3UInt64 r[], int q[]), NO_EVENTS)
+UNSUPPORTED(fmi3GetShiftDecimal, (fmi3Instance c, const fmi3ValueReference vr[], size_t n,
+                                  fmi3Float64 v[]), NO_EVENTS)
+UNSUPPORTED(fmi3GetShiftFraction, (fmi3Instance c, const fmi3ValueReference vr[], size_t n,
+                                   fmi3UInt64 v[], fmi3UInt64 r[]), NO_EVENTS)
+UNSUPPORTED(fmi3SetIntervalDecimal, (fmi3Instance c, const fmi3ValueReference vr[], size_t n,
+                                     const fmi3Float64 v[]), NO_EVENTS)
+UNSUPPORTED(fmi3SetIntervalFraction, (fmi3Instance c, const fmi3ValueReference vr[], size_t n,
+                                      const fmi3UInt64 v[], const fmi3UInt64 r[]), NO_EVENTS)
+UNSUPPORTED(fmi3SetShiftDecimal, (fmi3Instance c, const fmi3ValueReference vr[], size_t n,
+                                  const fmi3Float64 v[]), NO_EVENTS)
+UNSUPPORTED(fmi3SetShiftFraction, (fmi3Instance c, const fmi3ValueReference vr[], size_t n,
+                                   const fmi3UInt64 v[], const fmi3UInt64 r[]), NO_EVENTS)
+UNSUPPORTED(fmi3ActivateModelPartition, (fmi3Instance c, fmi3ValueReference clock,
+                                         fmi3Float64 t), NO_EVENTS)
+#define ME_ONLY "a Model Exchange function; this FMU is for Co-Simulation only"
+UNSUPPORTED(fmi3EnterContinuousTimeMode, (fmi3Instance c), ME_ONLY)
+UNSUPPORTED(fmi3CompletedIntegratorStep, (fmi3Instance c, fmi3Boolean no_set, fmi3Boolean *e,
+                                          fmi3Boolean *t), ME_ONLY)
+UNSUPPORTED(fmi3SetTime, (fmi3Instance c, fmi3Float64 t), ME_ONLY)
+UNSUPPORTED(fmi3SetContinuousStates, (fmi3Instance c, const fmi3Float64 x[], size_t n), ME_ONLY)
+UNSUPPORTED(fmi3GetContinuousStateDerivatives, (fmi3Instance c, fmi3Float64 d[], size_t n), ME_ONLY)
+UNSUPPORTED(fmi3GetEventIndicators, (fmi3Instance c, fmi3Float64 e[], size_t n), ME_ONLY)
+UNSUPPORTED(fmi3GetContinuousStates, (fmi3Instance c, fmi3Float64 x[], size_t n), ME_ONLY)
+UNSUPPORTED(fmi3GetNominalsOfContinuousStates, (fmi3Instance c, fmi3Float64 x[], size_t n), ME_ONLY)
+UNSUPPORTED(fmi3GetNumberOfEventIndicators, (fmi3Instance c, size_t *n), ME_ONLY)
+UNSUPPORTED(fmi3GetNumberOfContinuousStates, (fmi3Instance c, size_t *n), ME_ONLY)
