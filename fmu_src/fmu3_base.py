@@ -27,11 +27,31 @@ import ctypes
 import functools
 import re
 import sys
+from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu3 import Fmi3Slave  # noqa: F401  (the slave file's base: pythonfmu3 looks for it)
 from pythonfmu3.logmsg import LogMsg
 
+
+
+def _load_beside(name):
+    """``<name>.py`` beside this file, imported under a name keyed by its content (as
+    fmu_base.load_by_content), now: a module imported later would be looked for beside the
+    first copy of this file imported in the process, which may be gone (another extraction)."""
+    import hashlib
+    import importlib.util
+    path = Path(__file__).resolve().parent / f"{name}.py"
+    key = f"{name}_{hashlib.sha256(path.read_bytes()).hexdigest()[:16]}"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, path)
+        sys.modules[key] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules[key])
+    return sys.modules[key]
+
+
+#: the FMI 3.0 modelDescription writer (build time)
+model_description3 = _load_beside("model_description3")
 #: pythonfmu 0.7's per-element name of an array element: ``name[i]``
 _ELEMENT = re.compile(r"^(\w+)\[(\d+)\]$")
 #: the FMI 2.0 slave's name of a call -> FMI 3.0's, for the messages of the shared checks
@@ -41,15 +61,17 @@ _FMI3_NAMES = [
     ("fmi2GetInteger", "fmi3GetInt32"), ("fmi2GetFMUstate", "fmi3GetFMUState"),
     ("fmi2SetFMUstate", "fmi3SetFMUState"), ("fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"),
     ("FMI 2.0", "FMI 3.0"), ("'stepComplete'", "'stepMode'"), ("'stepFailed'", "'stepDiscarded'"),
-    ("fmi2", "fmi3"),
 ]
+#: any other FMI 2.0 function or status name (fmi2Reset, fmi2Discard, ...): FMI 3.0's is the
+#: same after its prefix; a saved state's key 'fmi2' is not a name of the standard and stays
+_FMI2_NAME = re.compile(r"\bfmi2(?=[A-Z])")
 
 
 def fmi3_message(text):
     """A message of the FMI 2.0 slave in FMI 3.0's words (its function and state names)."""
     for old, new in _FMI3_NAMES:
         text = text.replace(old, new)
-    return text
+    return _FMI2_NAME.sub("fmi3", text)
 
 
 class Fmi3Variable:
@@ -139,6 +161,11 @@ class Fmi3Face:
         module = sys.modules.get(type(self).__module__)
         if self.resources and str(getattr(module, "__file__", "")).startswith(str(self.resources)):
             del sys.modules[type(self).__module__]
+        # pythonfmu3, as pythonfmu 0.7, inserts the resources folder at the front of sys.path
+        # at every instantiation (it kept growing, one entry per instance): one is kept
+        if sys.path and sys.path.count(sys.path[0]) > 1:
+            first = sys.path[0]
+            sys.path[1:] = [p for p in sys.path[1:] if p != first]
 
     def _library(self):
         return self._fmu_library().own_library(self.resources, self.modelName)
@@ -189,7 +216,8 @@ class Fmi3Face:
 
     @_entry
     def get_uint64(self, vrs):
-        return self._get("fmi3GetUInt64", "UInt64", "get_integer", vrs)
+        # pythonfmu3's library reads each value's .value (a ctypes.c_uint64)
+        return [ctypes.c_uint64(v) for v in self._get("fmi3GetUInt64", "UInt64", "get_integer", vrs)]
 
     @_entry
     def set_float64(self, vrs, values):
@@ -206,7 +234,7 @@ class Fmi3Face:
         current = self._v2("get_integer", flat)
         for vr, value, now in zip(vrs, values, current):
             if value != now:
-                raise ValueError(f"fmi3SetUInt64: {self._v3[vr].name} = {value} is refused: it is "
+                raise ValueError(f"fmi3SetUInt64: {self._v3[vr].name!r} = {value} is refused: it is "
                                  f"fixed at build time ({now}); build another with "
                                  "build_fmu.py --fmi-version 3 --n-layers")
 
@@ -292,8 +320,7 @@ class Fmi3Face:
         root2 = self.FMI2.to_xml(self, model_options)
         starts = {v.vr: self._v2("get_integer", v.vrs2)[0] for v in self._v3
                   if v.causality == "structuralParameter"}
-        return self._fmu_base().load_shared("model_description3").fmi3_model_description(
-            root2, self._v3, starts)
+        return model_description3.fmi3_model_description(root2, self._v3, starts)
 
 
 def fmi3_class(cls, base):

@@ -39,3 +39,23 @@ def carriage_fmu(tmp_path_factory):
     """The drop-tower carriage of the co-simulation example."""
     return fmubuild.build(tmp_path_factory.mktemp("carriage") / "DropCarriage.fmu",
                           model="DropCarriage", reference=False)
+
+
+# -- the same builds for FMI 3.0 (build_fmu.py --fmi-version 3): tests/fmi_versions.py ----------
+@pytest.fixture(scope="session")
+def default_fmu3(tmp_path_factory):
+    return fmubuild.build(tmp_path_factory.mktemp("fmu3") / "BistableAbsorber.fmu", warm=False,
+                          reference=False, fmi_version=3)
+
+
+@pytest.fixture(scope="session")
+def sweep_fmu3(tmp_path_factory):
+    return fmubuild.build(tmp_path_factory.mktemp("fmu3_sweep") / "BistableAbsorber.fmu",
+                          outputs=(), warm=False, reference=False, fmi_version=3)
+
+
+@pytest.fixture(scope="session")
+def small_fmu3(tmp_path_factory):
+    return fmubuild.build(tmp_path_factory.mktemp("fmu3_small") / "BistableAbsorber.fmu",
+                          n_layers=10, outputs=("ke", "strain", "ke_max"), warm=False,
+                          reference=False, fmi_version=3)

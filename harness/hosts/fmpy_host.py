@@ -1,4 +1,5 @@
-"""The harness's one fmpy host for FMI 2.0 Co-Simulation FMUs (a thin layer over FMU2Slave).
+"""The harness's one fmpy host for FMI 2.0 Co-Simulation FMUs (a thin layer over FMU2Slave; an
+FMI 3.0 one through the same calls: harness/hosts/fmi3_as_fmi2.py).
 
     fmu = HostedFMU("dist/BistableAbsorber.fmu", "absorber")   # extract once, instantiate
     fmu.start(0.0, 0.01, tolerance=1e-12, integers={"material": 0}, reals={"M": 0.05, "V": 2.0})
@@ -185,9 +186,14 @@ class HostedFMU:
             pass
         self._callbacks = callbacks
         try:
-            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                                 modelIdentifier=self.model_identifier, instanceName=instance_name)
-            self.fmu.instantiate(callbacks=callbacks, loggingOn=True)
+            if self.md.fmiVersion.startswith("3"):  # FMI 3.0: FMU3Slave, FMU2Slave's calls
+                from .fmi3_as_fmi2 import Fmu3AsFmu2
+                self.fmu = Fmu3AsFmu2(self.md, self.unzipdir, instance_name, self.messages)
+            else:
+                self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
+                                     modelIdentifier=self.model_identifier,
+                                     instanceName=instance_name)
+                self.fmu.instantiate(callbacks=callbacks, loggingOn=True)
         except BaseException:
             _remove_folder(self.unzipdir)
             raise

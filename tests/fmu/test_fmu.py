@@ -1,4 +1,7 @@
-"""The FMU through fmpy: model description, agreement with the core, state, reset, bad input."""
+"""The FMU through fmpy: model description, agreement with the core, state, reset, bad input.
+
+The state, reset and bad-input tests (``small``) run against the FMI 2.0 and the FMI 3.0
+build alike (tests/fmi_versions.py); the FMI 3.0 build's own checks: test_fmu3.py."""
 import resource
 
 import numpy as np
@@ -9,6 +12,7 @@ from fmpy.validation import validate_fmu
 
 from bistable_absorber import UNDAMPED
 from bistable_absorber.scene import run_scene
+from fmi_versions import IDS, VERSIONS, fmu_path, output_names, version_of
 from harness.hosts.fmu_backend import AbsorberFMU, FMUError
 
 M0, V0, T_S = UNDAMPED.M0_kg, UNDAMPED.V0_m_per_s, UNDAMPED.T_s_s
@@ -19,9 +23,11 @@ def fmu(default_fmu):
     return AbsorberFMU(default_fmu, instance_name="default")
 
 
-@pytest.fixture(scope="module")
-def small(small_fmu):
-    return AbsorberFMU(small_fmu, instance_name="small")
+@pytest.fixture(scope="module", params=VERSIONS, ids=IDS)
+def small(request):
+    f = AbsorberFMU(fmu_path(request, "small_fmu", request.param), instance_name="small")
+    yield f
+    f.close()
 
 
 def _init(f, M=M0, V=V0, material=0, rtol=1e-10, stop=T_S, eta=0.0, tolerance_parameter=None):
@@ -36,7 +42,7 @@ def _init(f, M=M0, V=V0, material=0, rtol=1e-10, stop=T_S, eta=0.0, tolerance_pa
 
 
 def _reals(f, names):
-    return np.array(f.fmu.getReal([f.vr[n] for n in names]))
+    return np.array(f.fmu.getReal([f.vr[n] for n in output_names(names, version_of(f))]))
 
 
 def test_validation_finds_no_problem_in_default_and_sweep_builds(default_fmu, sweep_fmu):
@@ -263,6 +269,7 @@ def test_bad_tolerance_in_setup_experiment_is_refused(small):
     small.messages.clear()
     with pytest.raises(FMICallException) as err:
         small.fmu.setupExperiment(tolerance=2.0, startTime=0.0, stopTime=0.01)
+        small.fmu.enterInitializationMode()  # FMI 3.0: the experiment comes with this call
     assert err.value.status == 3
     assert "rtol" in " ".join(m for _, m in small.messages)
     small.fmu.reset()

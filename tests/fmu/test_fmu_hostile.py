@@ -7,7 +7,9 @@ failed before its fix:
   on an output or an unknown value reference), a bad step size or a discarded step reported
   with the wrong status, and an overflowed energy balance reported as a zero energy error.
 
-Hostile saved states and the instantiation leak: test_fmu_hostile_states.py.
+Hostile saved states and the instantiation leak: test_fmu_hostile_states.py.  The absorber's
+tests run against the FMI 2.0 and the FMI 3.0 build (``small`` is parametrised; the messages
+in each version's words: tests/fmi_versions.py).
 """
 import json
 import math
@@ -17,6 +19,7 @@ import pytest
 from fmpy.fmi1 import FMICallException
 
 from bistable_absorber import UNDAMPED
+from fmi_versions import IDS, VERSIONS, fmu_path, version_of, words
 from harness import cosim
 from harness.hosts.fmu_backend import AbsorberFMU
 
@@ -32,11 +35,12 @@ V0 = UNDAMPED.V0_m_per_s
 _HOSTS = []
 
 
-@pytest.fixture(scope="module")
-def small(small_fmu):
-    f = AbsorberFMU(small_fmu, instance_name="hostile")
+@pytest.fixture(scope="module", params=VERSIONS, ids=IDS)
+def small(request):
+    f = AbsorberFMU(fmu_path(request, "small_fmu", request.param), instance_name="hostile")
     _HOSTS.append(f)
     yield f
+    _HOSTS.remove(f)
     f.close()
 
 
@@ -53,7 +57,9 @@ def _start(f, stop=0.01, M=0.05, V=2.0):
 
 
 def _refused(f, call, *args, match, **kwargs):
-    """call(*args) returns fmi2Error and logs a message (as fmi2Error) containing ``match``."""
+    """call(*args) returns fmi2Error and logs a message (as fmi2Error) containing ``match``
+    (FMI 2.0's words: FMI 3.0's for an FMI 3.0 FMU, fmi3Error)."""
+    match = words(match, version_of(f))
     for host in _HOSTS + [f]:
         host.messages.clear()
     with pytest.raises(FMICallException) as err:
@@ -107,7 +113,9 @@ def test_calls_out_of_order_are_refused_and_reset_starts_over(small):
     f.setReal([small.vr["M"], small.vr["V"]], [0.05, 2.0])
     f.enterInitializationMode()
     _refused(small, f.enterInitializationMode, match="'initializationMode'")
-    _refused(small, f.setupExperiment, startTime=0.0, stopTime=0.01, match="fmi2SetupExperiment")
+    if version_of(small) == 2:  # FMI 3.0 has no setupExperiment: it comes with the call above
+        _refused(small, f.setupExperiment, startTime=0.0, stopTime=0.01,
+                 match="fmi2SetupExperiment")
     _refused(small, f.doStep, currentCommunicationPoint=0.0, communicationStepSize=1e-3,
              match="fmi2DoStep")
     f.exitInitializationMode()

@@ -7,7 +7,8 @@ arrays ("double free or corruption", SIGSEGV); a state without its parameters wa
 BistableAbsorber.check_model_state): fmi2Error with a message, the instance unchanged.  And
 every fmi2Instantiate leaked ~175 kB (pythonfmu kept each instantiation's slave class and
 module alive): pythonfmu_fixes.slave_class / finish_second_run.  (The calls' order and
-values: test_fmu_hostile.py.)
+values: test_fmu_hostile.py.)  Both run against the FMI 2.0 and the FMI 3.0 build
+(``hostile_fmus`` is parametrised: tests/fmi_versions.py).
 """
 import json
 import os
@@ -19,6 +20,7 @@ import numpy as np
 import pytest
 
 from bistable_absorber import UNDAMPED
+from fmi_versions import IDS, VERSIONS, fmu_path, words
 from harness.hosts.fmu_backend import AbsorberFMU
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -202,14 +204,15 @@ NAMED = {"state of an FMU with N = 10": "N = 10", "sim.x cut to 5 values": "x ha
          "material 7": "material", "no fmi2 part": "'fmi2'"}
 
 
-@pytest.fixture(scope="module")
-def hostile_fmus(sweep_fmu, small_fmu):
-    """(N = 100 without per-layer outputs, N = 10 with all of them)."""
-    return sweep_fmu, small_fmu
+@pytest.fixture(scope="module", params=VERSIONS, ids=IDS)
+def hostile_fmus(request):
+    """(N = 100 without per-layer outputs, N = 10 with all of them, the FMI version)."""
+    return (fmu_path(request, "sweep_fmu", request.param),
+            fmu_path(request, "small_fmu", request.param), request.param)
 
 
 def test_states_that_do_not_fit_are_refused_with_fmi2error_and_no_memory_corruption(hostile_fmus):
-    big, small = hostile_fmus
+    big, small, version = hostile_fmus
     rc, out, err = _python(STATES, big, small, 3)
     assert rc == 0, f"exit status {rc}\n{out[-2000:]}\n{err[-3000:]}"
     assert "states done" in out, err[-3000:]
@@ -218,7 +221,8 @@ def test_states_that_do_not_fit_are_refused_with_fmi2error_and_no_memory_corrupt
     for r in rows:
         assert r["status"] == 3, r                        # fmi2Error, not OK, not fatal
         assert 3 in r["logged"] and 4 not in r["logged"], r
-        assert "fmi2SetFMUstate" in r["message"] or "fmi2DeSerializeFMUstate" in r["message"], r
+        assert (words("fmi2SetFMUstate", version) in r["message"]
+                or words("fmi2DeSerializeFMUstate", version) in r["message"]), r
         assert r["case"] not in NAMED or NAMED[r["case"]] in r["message"], r
     assert set(MEMORY_CASES) <= {r["case"] for r in rows}
 
@@ -244,8 +248,10 @@ LEAK = r'''
 import gc, json, os, sys, types
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave
 
 path, n = sys.argv[1], int(sys.argv[2])
+Slave = FMU3Slave if sys.argv[3] == "3" else FMU2Slave
 md = read_model_description(path)
 unzipdir = extract(path)
 
@@ -256,15 +262,15 @@ def rss_mb():  # the current resident set (ru_maxrss is the peak: it never goes 
 
 
 def cycle():
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, instanceName="leak",
-                    modelIdentifier=md.coSimulation.modelIdentifier)
+    fmu = Slave(guid=md.guid, unzipDirectory=unzipdir, instanceName="leak",
+                modelIdentifier=md.coSimulation.modelIdentifier)
     fmu.instantiate()
     fmu.freeInstance()
 
 
 def slave_objects():
     return sum(1 for o in gc.get_objects() if isinstance(o, (types.FunctionType, type))
-               and getattr(o, "__module__", None) == "BistableAbsorber")
+               and str(getattr(o, "__module__", "")).startswith("BistableAbsorber"))
 
 
 for _ in range(50):  # warm-up: caches, allocator pools
@@ -279,8 +285,8 @@ print(json.dumps({"rss_mb": rss_mb() - rss0, "objects": slave_objects() - obj0,
 '''
 
 
-def _leak(fmu, cycles):
-    rc, out, err = _python(LEAK, fmu, cycles, timeout=600)
+def _leak(fmu, cycles, version=2):
+    rc, out, err = _python(LEAK, fmu, cycles, version, timeout=600)
     assert rc == 0, f"exit status {rc}\n{err[-3000:]}"
     res = json.loads(out.strip().splitlines()[-1])
     # before the fix: ~170 MB per 1000 cycles, 73 functions and 2 classes more per cycle
@@ -289,9 +295,9 @@ def _leak(fmu, cycles):
 
 
 def test_instantiate_and_free_does_not_leak(hostile_fmus):
-    _leak(hostile_fmus[0], 300)
+    _leak(hostile_fmus[0], 300, hostile_fmus[2])
 
 
 @pytest.mark.slow
 def test_a_thousand_instantiate_and_free_cycles_grow_rss_by_less_than_10_mb(hostile_fmus):
-    _leak(hostile_fmus[0], 1000)
+    _leak(hostile_fmus[0], 1000, hostile_fmus[2])

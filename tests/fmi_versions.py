@@ -1,0 +1,63 @@
+"""What the tests need to run one check against the FMI 2.0 and the FMI 3.0 build alike.
+
+The FMU tests reach the FMU through harness.hosts.fmu_backend.AbsorberFMU, which speaks FMI
+2.0's calls to both versions (an FMI 3.0 FMU through harness/hosts/fmi3_as_fmi2.py); what
+differs is written here once:
+
+* ``VERSIONS`` and ``fmu_path(request, name, version)``: the session fixture of a build
+  (``small_fmu``, ``sweep_fmu``, ``default_fmu``) for that FMI version (conftest.py: the
+  ``*_fmu3`` fixtures);
+* ``words(text, version)``: a message the tests look for, in that version's words (the
+  functions, lifecycle states and variable types of FMI 3.0: fmi3DoStep, 'stepMode',
+  Float64, ...), written here independently of the FMU's own translation;
+* ``output_names(names, version)``: per-layer outputs name[1]..name[N] (FMI 2.0) as the
+  arrays ``name`` (FMI 3.0), the values in the same order.
+"""
+import re
+
+VERSIONS = (2, 3)
+IDS = ("fmi2", "fmi3")
+
+_FMI3_WORDS = (
+    ("fmi2SetupExperiment", "fmi3EnterInitializationMode"), ("fmi2SetReal", "fmi3SetFloat64"),
+    ("fmi2GetReal", "fmi3GetFloat64"), ("fmi2SetInteger", "fmi3SetInt32"),
+    ("fmi2SetFMUstate", "fmi3SetFMUState"), ("fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"),
+    ("fmi2GetFMUstate", "fmi3GetFMUState"), ("fmi2ExitInitializationMode", "fmi3ExitInitializationMode"),
+    ("fmi2EnterInitializationMode", "fmi3EnterInitializationMode"), ("fmi2DoStep", "fmi3DoStep"),
+    ("fmi2Terminate", "fmi3Terminate"), ("'stepComplete'", "'stepMode'"),
+    ("'stepFailed'", "'stepDiscarded'"), ("not Integer", "not Int32"), ("not Real", "not Float64"),
+)
+
+
+def fmu_path(request, name, version):
+    """The session fixture ``name`` (e.g. "small_fmu") built for FMI ``version``."""
+    return request.getfixturevalue(name if version == 2 else f"{name}3")
+
+
+def words(text, version):
+    """``text`` (FMI 2.0's words) as the FMU of ``version`` says it."""
+    if version == 2:
+        return text
+    for old, new in _FMI3_WORDS:
+        text = text.replace(old, new)
+    return text
+
+
+def output_names(names, version):
+    """``names`` for ``version``: FMI 3.0 reads name[1]..name[N] as one array ``name`` (they
+    must come whole and in order)."""
+    if version == 2:
+        return list(names)
+    out = []
+    for name in names:
+        m = re.fullmatch(r"(\w+)\[(\d+)\]", name)
+        if not m:
+            out.append(name)
+        elif m.group(2) == "1":
+            out.append(m.group(1))
+    return out
+
+
+def version_of(host):
+    """The FMI version of an AbsorberFMU (or any fmpy_host.HostedFMU)."""
+    return getattr(host.fmu, "fmi_version", 2)
