@@ -24,6 +24,14 @@ def fmu(default_fmu):
 
 
 @pytest.fixture(scope="module", params=VERSIONS, ids=IDS)
+def fmu_any(request):
+    """The default build (N = 100), FMI 2.0 and FMI 3.0."""
+    f = AbsorberFMU(fmu_path(request, "default_fmu", request.param), instance_name="default")
+    yield f
+    f.close()
+
+
+@pytest.fixture(scope="module", params=VERSIONS, ids=IDS)
 def small(request):
     f = AbsorberFMU(fmu_path(request, "small_fmu", request.param), instance_name="small")
     yield f
@@ -76,10 +84,10 @@ def test_model_description_is_complete(default_fmu, sweep_fmu):
 
 @pytest.mark.parametrize("n_steps", [1, 7, 1000])
 @pytest.mark.parametrize("material", ["bistable", "linear"])
-def test_fmu_equals_core_at_any_communication_step(fmu, material, n_steps):
+def test_fmu_equals_core_at_any_communication_step(fmu_any, material, n_steps):
     rtol = 1e-10
     core = run_scene(M0, V0, material, rtol=rtol, outputs=("ke_mid_max", "energy"))
-    res = fmu.run(M0, V0, material, rtol=rtol, step_size=T_S / n_steps,
+    res = fmu_any.run(M0, V0, material, rtol=rtol, step_size=T_S / n_steps,
                   outputs=("KE_mid_max", "energy_error", "E_dissipated"))
     assert res["KE_mid_max"] == core.ke_mid_max_J  # the same step sequence, bit for bit
     assert res["energy_error"] == core.energy_error
