@@ -19,9 +19,11 @@ module adds is the FMI 3.0 view of it:
   drops tolerance, startTime and stopTime (the status shim keeps them for the slave:
   ``fmi3_status_shim_experiment``); its getters copy as many values as the host asks for,
   whatever the variables hold (the shim passes nValues: ``fmi3_status_shim_values``); it
-  reads a ``debug`` field from every log message (pythonfmu 0.7's have none: ``log``); its
-  C++ layer releases the class, the instance and the log queue after every exception, as
-  pythonfmu 0.7's did (pythonfmu_fixes.balanced_on_error, reused).
+  reads a ``debug`` field from every log message (pythonfmu 0.7's have none: ``log``) and a
+  ctypes.c_uint64 from every UInt64 value (``get_uint64``); its C++ layer releases the class,
+  the instance and the log queue after every exception, as pythonfmu 0.7's did
+  (pythonfmu_fixes.balanced_on_error, reused); it inserts the resources folder into sys.path
+  at every instantiation and imports the slave file once per process by its name (``__init__``).
 """
 import ctypes
 import functools

@@ -69,11 +69,17 @@ names = [v.name for v in md.modelVariables if v.causality == "output"]
 res = simulate_fmu(fmu, start_time=start, stop_time=stop, output_interval=(stop - start) / intervals,
                    relative_tolerance=None if de.tolerance is None else float(de.tolerance),
                    output=names)
+# an FMI 3.0 array is one column per element, named as FMI 2.0's variables (KE[1], ...)
+columns = ["time"]
+for name in names:
+    shape = res.dtype[name].shape
+    columns += [f"{name}[{i}]" for i in range(1, shape[0] + 1)] if shape else [name]
 with open(out, "w", newline="") as f:
     w = csv.writer(f, quoting=csv.QUOTE_NONNUMERIC, lineterminator="\n")
-    w.writerow(["time", *names])
+    w.writerow(columns)
     for row in res:
-        w.writerow([float(x) if isinstance(x, float) else int(x) for x in row])
+        values = [v for x in row for v in (x.ravel() if hasattr(x, "ravel") and x.shape else [x])]
+        w.writerow([float(x) if isinstance(x, float) else int(x) for x in values])
 """
 
 
@@ -129,12 +135,14 @@ def model_variables(model_description: bytes) -> list[dict]:
     root = ET.fromstring(model_description)
     out = []
     if root.get("fmiVersion", "").startswith("3"):  # FMI 3.0: the type is the element
+        named = {v.get("valueReference"): v.get("name") for v in root.find("ModelVariables")}
         for v in root.find("ModelVariables"):
-            dims = [d.get("valueReference") or d.get("start") for d in v.iter("Dimension")]
+            dims = [named.get(d.get("valueReference")) or d.get("start")
+                    for d in v.iter("Dimension")]
             out.append({"name": v.get("name"), "valueReference": v.get("valueReference"),
                         "causality": v.get("causality", "local"),
                         "variability": v.get("variability", "continuous"),
-                        "type": v.tag + "".join(f"[vr {d}]" for d in dims),
+                        "type": v.tag + "".join(f"[{d}]" for d in dims),
                         "unit": v.get("unit", ""), "start": v.get("start", ""),
                         "description": v.get("description", "")})
         return out

@@ -10,7 +10,7 @@ versions (tests/fmu: the hostile-input and state tests run against both builds):
 * Real -> Float64, Integer -> Int32 (UInt64 for a structural parameter such as N), with
   nValues the number of values the references hold (an array counts its elements: the FMU
   checks it);
-* the FMU's messages go to ``messages`` as (status, text), as HostedFMU's logger puts them.
+* the FMU's messages go to ``log(status, text)`` (HostedFMU's: its ``messages``).
 
 Statuses are FMI 2.0's and 3.0's alike (OK .. Fatal = 0 .. 4); fmpy raises FMICallException
 for a call that returns Discard or worse, in both versions.
@@ -27,9 +27,9 @@ class Fmu3AsFmu2:
 
     fmi_version = 3
 
-    def __init__(self, md, unzipdir: str, instance_name: str, messages: list):
+    def __init__(self, md, unzipdir: str, instance_name: str, log):
         self.md = md
-        self.messages = messages
+        self._host_log = log
         self.slave = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir,
                                modelIdentifier=md.coSimulation.modelIdentifier,
                                instanceName=instance_name)
@@ -48,8 +48,7 @@ class Fmu3AsFmu2:
         self.component = self.slave.component
 
     def _log(self, env, status, category, message):
-        from .fmpy_host import fmi2_status
-        self.messages.append((fmi2_status(status), message.decode(errors="replace")))
+        self._host_log(status, message.decode(errors="replace"))
 
     def _count(self, vrs) -> int:
         return sum(self.kinds.get(vr, ("", 1))[1] for vr in vrs)

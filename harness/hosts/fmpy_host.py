@@ -188,7 +188,9 @@ class HostedFMU:
         try:
             if self.md.fmiVersion.startswith("3"):  # FMI 3.0: FMU3Slave, FMU2Slave's calls
                 from .fmi3_as_fmi2 import Fmu3AsFmu2
-                self.fmu = Fmu3AsFmu2(self.md, self.unzipdir, instance_name, self.messages)
+                self.fmu = Fmu3AsFmu2(self.md, self.unzipdir, instance_name,
+                                      lambda status, text: self.messages.append(
+                                          (fmi2_status(status), text)))
             else:
                 self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                                      modelIdentifier=self.model_identifier,
