@@ -165,3 +165,54 @@ def test_a_wrong_instantiation_token_or_event_mode_is_refused(small_fmu3, tmp_pa
     assert not s  # fmi3FreeFMUState set the pointer to NULL
     slave.fmi3FreeFMUState(slave.component, byref(s))  # NULL: ignored
     slave.freeInstance()
+
+
+def test_a_state_serialized_by_the_fmi2_build_restores_in_the_fmi3_build(small_fmu, small_fmu3):
+    # the same model and scene: the same bytes, checked the same way (docs/fmu.md)
+    hosts = [AbsorberFMU(p, instance_name=f"cross{i}") for i, p in enumerate((small_fmu, small_fmu3))]
+    try:
+        for f in hosts:
+            f.start(0.0, 4e-3, reals={"M": 0.05, "V": 2.0})
+            f.fmu.doStep(0.0, 1e-3)
+        f2, f3 = hosts
+        saved = f2.fmu.getFMUstate()
+        f2.fmu.doStep(1e-3, 2e-3)
+        state = f3.fmu.deSerializeFMUstate(f2.fmu.serializeFMUstate(saved))
+        f3.fmu.doStep(1e-3, 1e-3)  # wander off first
+        f3.fmu.setFMUstate(state)
+        f3.fmu.doStep(1e-3, 2e-3)
+        names = ("KE_mid_max", "y_impactor", "energy_error")
+        assert f3.get(*names) == f2.get(*names)
+        f2.fmu.freeFMUstate(saved)
+        f3.fmu.freeFMUstate(state)
+    finally:
+        for f in hosts:
+            f.close()
+
+
+def test_a_host_without_a_logger_gets_the_statuses_and_no_crash(small_fmu3, tmp_path):
+    # FMI 3.0 allows logMessage = NULL; pythonfmu3 called it unchecked
+    import os
+    from fmpy import extract
+    from fmpy.fmi3 import (FMU3Slave, fmi3IntermediateUpdateCallback, fmi3InstanceEnvironment,
+                           fmi3LogMessageCallback)
+    md = read_model_description(str(small_fmu3))
+    unzipdir = extract(str(small_fmu3), unzipdir=str(tmp_path / "x"))
+    slave = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir, instanceName="no-logger",
+                      modelIdentifier=md.coSimulation.modelIdentifier)
+    slave.component = slave.fmi3InstantiateCoSimulation(
+        b"no-logger", md.guid.encode(), (os.path.join(unzipdir, "resources") + os.sep).encode(),
+        False, True, False, False, (fmi3ValueReference * 0)(), 0, fmi3InstanceEnvironment(),
+        fmi3LogMessageCallback(), fmi3IntermediateUpdateCallback())
+    assert slave.component
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    with pytest.raises(FMICallException) as err:
+        slave.setFloat64([vr["V"]], [1e300])
+    assert err.value.status == 3
+    slave.setFloat64([vr["M"], vr["V"]], [0.05, 2.0])
+    slave.enterInitializationMode(startTime=0.0, stopTime=1e-3)
+    slave.exitInitializationMode()
+    slave.doStep(0.0, 1e-3)
+    assert slave.getFloat64([vr["energy_error"]])[0] < 1e-8
+    slave.terminate()
+    slave.freeInstance()
