@@ -32,7 +32,8 @@ import sys
 from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement
 
-from pythonfmu3 import Fmi3Slave  # noqa: F401  (the slave file's base: pythonfmu3 looks for it)
+from pythonfmu3 import Fmi3Slave, Fmi3Status, Fmi3StepResult  # noqa: F401  (Fmi3Slave: the
+# slave file's base, which pythonfmu3 looks for)
 from pythonfmu3.logmsg import LogMsg
 
 
@@ -52,6 +53,8 @@ def _load_beside(name):
     return sys.modules[key]
 
 
+#: what do_step returns to pythonfmu3's library
+_STEP_OK, _STEP_DISCARD = Fmi3StepResult(Fmi3Status.ok), Fmi3StepResult(Fmi3Status.discard)
 #: the FMI 3.0 modelDescription writer (build time)
 model_description3 = _load_beside("model_description3")
 #: pythonfmu 0.7's per-element name of an array element: ``name[i]``
@@ -289,7 +292,9 @@ class Fmi3Face:
 
     @_entry
     def do_step(self, current_time, step_size):
-        return self._v2("do_step", current_time, step_size)
+        # pythonfmu3 reads .status and .terminateSimulation where they exist (a bool has
+        # neither: two failed attribute lookups per step)
+        return _STEP_OK if self._v2("do_step", current_time, step_size) else _STEP_DISCARD
 
     @_entry
     def terminate(self):
