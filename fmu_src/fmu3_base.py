@@ -30,7 +30,6 @@ import functools
 import re
 import sys
 from pathlib import Path
-from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu3 import Fmi3Slave, Fmi3Status, Fmi3StepResult  # noqa: F401  (Fmi3Slave: the
 # slave file's base, which pythonfmu3 looks for)
@@ -134,9 +133,9 @@ def _shim_function(lib, name, restype, argtypes):
 
 
 def _entry(method):
-    """A method pythonfmu3's library calls: the FMI 2.0 slave's refusals in FMI 3.0's words,
-    the references pythonfmu3 releases after an exception balanced and a refused value
-    marked as such (pythonfmu_fixes.balanced_on_error, on the instance's ``_fixes``)."""
+    """A method pythonfmu3's library calls: the FMI 2.0 slave's refusals in FMI 3.0's words.
+    fmi3_class then puts pythonfmu_fixes.balanced_on_error around it (the references
+    pythonfmu3 releases after an exception taken back, a refused value marked as one)."""
     @functools.wraps(method)
     def translated(self, *args):
         try:

@@ -216,3 +216,31 @@ def test_a_host_without_a_logger_gets_the_statuses_and_no_crash(small_fmu3, tmp_
     assert slave.getFloat64([vr["energy_error"]])[0] < 1e-8
     slave.terminate()
     slave.freeInstance()
+
+
+@pytest.mark.parametrize("folder, works", [("a b#ä%[x]", True), ("lit%20eral", False)])
+def test_an_fmu_unpacked_where_the_path_needs_care_runs_or_is_refused(small_fmu3, tmp_path,
+                                                                     folder, works):
+    # FMI 3.0's resourcePath is a native path; pythonfmu3 reads "%20" in it as a space
+    from fmpy import extract
+    from fmpy.fmi3 import FMU3Slave
+    md = read_model_description(str(small_fmu3))
+    unzipdir = extract(str(small_fmu3), unzipdir=str(tmp_path / folder))
+    slave = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir, instanceName="path",
+                      modelIdentifier=md.coSimulation.modelIdentifier)
+    logged = []
+    log = lambda env, status, cat, msg: logged.append((status, msg.decode()))  # noqa: E731
+    if not works:
+        with pytest.raises(Exception, match="Failed to instantiate"):
+            slave.instantiate(logMessage=log)
+        assert any(s == 3 and "'%20'" in m for s, m in logged), logged
+        slave.freeLibrary()
+        return
+    slave.instantiate(logMessage=log)
+    slave.enterInitializationMode(startTime=0.0, stopTime=1e-3)
+    slave.exitInitializationMode()
+    slave.doStep(0.0, 1e-3)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    assert slave.getFloat64([vr["energy_error"]])[0] < 1e-8
+    slave.terminate()
+    slave.freeInstance()
