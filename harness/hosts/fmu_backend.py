@@ -118,8 +118,11 @@ def stale_warning(path, model: str = "BistableAbsorber") -> str | None:
     except Exception:  # not an FMU, or unreadable: check_fmu_file's error says so, not this
         return None
     where = "this checkout's fmu_src/" if fmubuild.checkout_root() else "this installed harness's"
+    from fmpy import read_model_description
+    version = " --fmi-version 3" if read_model_description(str(path)).fmiVersion == "3.0" else ""
     return (f"warning: {path} was built from other sources than {where}: "
-            f"rebuild it with `{fmubuild.build_command()} --out {path}` (with its options)")
+            f"rebuild it with `{fmubuild.build_command()}{version} --out {path}` (with its "
+            "options)")
 
 
 def warn_if_stale(path, model: str = "BistableAbsorber") -> None:

@@ -244,3 +244,67 @@ def test_an_fmu_unpacked_where_the_path_needs_care_runs_or_is_refused(small_fmu3
     assert slave.getFloat64([vr["energy_error"]])[0] < 1e-8
     slave.terminate()
     slave.freeInstance()
+
+
+THREADS3 = r'''
+import json, os, sys, threading
+from ctypes import byref, c_double, c_uint32
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi3 import (FMU3Slave, fmi3Boolean, fmi3Float64, fmi3IntermediateUpdateCallback,
+                       fmi3InstanceEnvironment, fmi3LogMessageCallback, fmi3ValueReference)
+path = sys.argv[1]
+md = read_model_description(path)
+unzipdir = extract(path)
+fmu = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir, instanceName="probe",
+                modelIdentifier=md.coSimulation.modelIdentifier)
+log = fmi3LogMessageCallback(lambda env, status, cat, msg: None)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+def instantiate(name):
+    return fmu.fmi3InstantiateCoSimulation(
+        name, md.guid.encode(), (os.path.join(unzipdir, "resources") + os.sep).encode(), False,
+        False, False, False, (fmi3ValueReference * 0)(), 0, fmi3InstanceEnvironment(), log,
+        fmi3IntermediateUpdateCallback()) or None
+out = {"fatal": 0, "refused": 0, "steps": 0}
+a, b = instantiate(b"refuser"), instantiate(b"stepper")
+for c in (a, b):
+    fmu.fmi3EnterInitializationMode(c, False, 0.0, 0.0, False, 0.0)
+    fmu.fmi3ExitInitializationMode(c)
+def refuse():
+    for _ in range(1000):  # eta = -1 after initialisation: fmi3Error, never fmi3Fatal
+        try:
+            fmu.fmi3SetFloat64(a, (c_uint32 * 1)(vr["eta"]), 1, (c_double * 1)(-1.0), 1)
+        except FMICallException as exc:
+            out["fatal" if exc.status == 4 else "refused"] += 1
+def step():
+    e, t_, r, l = fmi3Boolean(), fmi3Boolean(), fmi3Boolean(), fmi3Float64()
+    for k in range(1000):
+        fmu.fmi3DoStep(b, k * 1e-5, 1e-5, False, byref(e), byref(t_), byref(r), byref(l))
+        out["steps"] += 1
+threads = [threading.Thread(target=refuse), threading.Thread(target=step)]
+[t.start() for t in threads]
+[t.join() for t in threads]
+made = [None] * 80
+def make(k):
+    made[k] = instantiate(b"concurrent%d" % k)
+threads = [threading.Thread(target=make, args=(k,)) for k in range(80)]
+[t.start() for t in threads]
+[t.join() for t in threads]
+out["instantiated"] = sum(c is not None for c in made)
+for c in made + [a, b]:
+    if c is not None:
+        fmu.fmi3FreeInstance(c)
+print(json.dumps(out))
+'''
+
+
+def test_refusals_under_two_threads_stay_errors_and_80_concurrent_instantiations_succeed(
+        small_fmu3):
+    import json
+    import subprocess
+    import sys
+    proc = subprocess.run([sys.executable, "-c", THREADS3, str(small_fmu3)], capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out == {"fatal": 0, "refused": 1000, "steps": 1000, "instantiated": 80}
