@@ -52,7 +52,9 @@ EXPORT fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_t n,
         return fmi3Fatal;
     w->host_logging = on != 0;
     refused = warned = 0;
-    return settle(on ? f(c, 1, n, cat) : f(c, 1, 0, NULL)); /* pythonfmu3 keeps logging on */
+    /* pythonfmu3 keeps logging on, for every category: its logger drops a message whose
+     * category is not in the list, an fmi3Error's included (FMI 3.0 wants those logged) */
+    return settle(f(c, 1, 0, NULL));
 }
 
 EXPORT fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean tol_defined,
