@@ -44,8 +44,9 @@ def compile_fmi3_host() -> Path:
 
 def run_fmi3_host(fmu, start_values: dict, outputs, stop_time: float, step_size: float,
                   tolerance: float | None = None, reset: bool = False, state: bool = False,
-                  timeout: float = 300) -> dict:
-    """Run ``fmu`` in the C host (see the module); CHostError with its stderr if it fails."""
+                  timeout: float = 300, environment: dict | None = None) -> dict:
+    """Run ``fmu`` in the C host (see the module); CHostError with its stderr if it fails.
+    ``environment``: variables besides PATH (e.g. BISTABLE_ABSORBER_PYTHON)."""
     md = read_model_description(str(fmu))
     by_name = {v.name: v for v in md.modelVariables}
     n = {v.valueReference: int(v.start) for v in md.modelVariables
@@ -53,7 +54,7 @@ def run_fmi3_host(fmu, start_values: dict, outputs, stop_time: float, step_size:
     sizes = {name: int(np.prod([n[d.valueReference] if d.start is None else int(d.start)
                                 for d in by_name[name].dimensions])) for name in outputs}
     with tempfile.TemporaryDirectory(prefix="fmi3_host_") as tmp:
-        unzipdir = extract(str(fmu), unzipdir=tmp)
+        unzipdir = str(extract(str(fmu), unzipdir=tmp))
         cmd = [str(compile_fmi3_host()), "--dir", unzipdir, "--id",
                md.coSimulation.modelIdentifier, "--token", md.guid, "--stop", repr(stop_time),
                "--step", repr(step_size),
@@ -64,7 +65,7 @@ def run_fmi3_host(fmu, start_values: dict, outputs, stop_time: float, step_size:
             cmd += ["--tol", repr(tolerance)]
         cmd += ["--reset"] * reset + ["--state"] * state
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                              env=dict(MINIMAL_ENVIRONMENT))
+                              env={**MINIMAL_ENVIRONMENT, **(environment or {})})
     if proc.returncode != 0:
         raise CHostError(f"the FMI 3.0 C host failed (exit status {proc.returncode}): "
                          f"{' '.join(cmd)}\n{proc.stderr[-4000:]}")

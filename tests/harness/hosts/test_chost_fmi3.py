@@ -47,3 +47,19 @@ def test_default_fmi3_build_in_a_c_host_reproduces_the_fmi2_ke_mid_max(default_f
                          tolerance=float(de.tolerance))
     assert runs["main"]["KE_mid_max"][-1] == fmpy2[-1]  # 1,000 steps, bit for bit
     assert fmpy2[-1] == pytest.approx(3.863e-3, rel=1e-3)
+
+
+def test_the_python_it_starts_can_be_chosen_and_a_missing_one_fails_cleanly(small_fmu3, tmp_path):
+    import sys
+    from harness.hosts.chost import CHostError
+    p = UNDAMPED.with_(n_layers=10)
+    args = (small_fmu3, {"M": p.M0_kg, "V": p.V0_m_per_s}, ["KE_mid_max"], p.T_s_s / 10,
+            p.T_s_s / 20)
+    ok = run_fmi3_host(*args, environment={"BISTABLE_ABSORBER_PYTHON": sys.executable})
+    assert ok["main"]["KE_mid_max"][-1] == run_fmi3_host(*args)["main"]["KE_mid_max"][-1]
+    missing = str(tmp_path / "nowhere" / "python")
+    with pytest.raises(CHostError) as err:
+        run_fmi3_host(*args, environment={"BISTABLE_ABSORBER_PYTHON": missing})
+    text = str(err.value)
+    assert "exit status 1" in text and "[status 3]" in text  # NULL and fmi3Error, no crash
+    assert missing in text and "BISTABLE_ABSORBER_PYTHON" in text
