@@ -48,3 +48,23 @@ def small_drive_fmu(tmp_path_factory):
     return fmubuild.build(tmp_path_factory.mktemp("fmu_small_drive") / "BistableAbsorber.fmu",
                           n_layers=10, outputs=("ke", "strain", "ke_max"), drive_input=True,
                           warm=False, reference=False)
+
+
+# -- the same builds for FMI 3.0 (build_fmu.py --fmi-version 3): tests/fmi_versions.py ----------
+@pytest.fixture(scope="session")
+def default_fmu3(tmp_path_factory):
+    return fmubuild.build(tmp_path_factory.mktemp("fmu3") / "BistableAbsorber.fmu", warm=False,
+                          reference=False, fmi_version=3)
+
+
+@pytest.fixture(scope="session")
+def sweep_fmu3(tmp_path_factory):
+    return fmubuild.build(tmp_path_factory.mktemp("fmu3_sweep") / "BistableAbsorber.fmu",
+                          outputs=(), warm=False, reference=False, fmi_version=3)
+
+
+@pytest.fixture(scope="session")
+def small_fmu3(tmp_path_factory):
+    return fmubuild.build(tmp_path_factory.mktemp("fmu3_small") / "BistableAbsorber.fmu",
+                          n_layers=10, outputs=("ke", "strain", "ke_max"), warm=False,
+                          reference=False, fmi_version=3)
