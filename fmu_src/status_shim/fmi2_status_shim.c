@@ -425,8 +425,11 @@ EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
     if (!f)
         return fmi2Fatal;
     w->host_logging = on != 0;
-    /* pythonfmu keeps logging on (its messages are filtered in shim_logger) */
-    return settle_forwarded(w, on ? f(c, fmi2True, n, cat) : f(c, fmi2True, 0, NULL));
+    /* pythonfmu keeps logging on, for every category (its messages are filtered in
+     * shim_logger): given the host's list, it dropped every message whose category is not
+     * in it, an fmi2Error's included (fmi2SetDebugLogging(fmi2True, 1, {"logAll"}), then a
+     * refused fmi2SetReal: nothing logged); debug messages follow `on` as a whole */
+    return settle_forwarded(w, f(c, fmi2True, 0, NULL));
 }
 
 FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol,

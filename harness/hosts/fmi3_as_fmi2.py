@@ -80,6 +80,9 @@ class Fmu3AsFmu2:
         return self.slave.fmi3DoStep(component, t, h, fmi3Boolean(bool(no_set_prior)),
                                      byref(event), byref(terminate), byref(early), byref(last))
 
+    def setDebugLogging(self, loggingOn, categories):
+        self.slave.setDebugLogging(loggingOn, categories)
+
     def terminate(self):
         return self.slave.terminate()
 

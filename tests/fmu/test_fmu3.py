@@ -308,13 +308,3 @@ def test_refusals_under_two_threads_stay_errors_and_80_concurrent_instantiations
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out == {"fatal": 0, "refused": 1000, "steps": 1000, "instantiated": 80}
-
-
-def test_an_error_is_logged_whatever_categories_the_host_asked_for(small3):
-    f, s = small3, small3.fmu.slave
-    f.fmu.reset()
-    s.setDebugLogging(True, ["logAll"])  # pythonfmu3 alone then dropped logStatusError
-    _refused(f, s.setFloat64, [f.vr["V"]], [-1.0], match="impact velocity")
-    s.setDebugLogging(False, [])
-    _refused(f, s.setFloat64, [f.vr["V"]], [-1.0], match="impact velocity")
-    f.fmu.reset()

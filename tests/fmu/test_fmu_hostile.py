@@ -77,6 +77,17 @@ def _out(f):
     return f.fmu.getReal([f.vr[n] for n in OUT])
 
 
+def test_an_error_is_logged_whatever_categories_the_host_asked_for(small):
+    # pythonfmu 0.7 and pythonfmu3 0.3.4 alone dropped every message whose category was not
+    # in the host's list, an error's included (found on the FMI 3.0 build first)
+    small.fmu.reset()
+    small.fmu.setDebugLogging(True, ["logAll"])
+    _refused(small, small.fmu.setReal, [small.vr["V"]], [-1.0], match="impact velocity")
+    small.fmu.setDebugLogging(False, [])
+    _refused(small, small.fmu.setReal, [small.vr["V"]], [-1.0], match="impact velocity")
+    small.fmu.reset()
+
+
 def test_do_step_must_start_at_the_current_time_with_a_positive_step(small):
     f, h = small.fmu, 1e-3
     _start(small)
