@@ -323,8 +323,9 @@ def absorber_notes(n_layers, outputs, force_input, drive_input=False) -> str:
 <p>This build has no coupling port: the impact is free (no external force). Build with
 <code>python build_fmu.py --force-input</code> for the input <code>F_ext</code>, an external
 force on the impactor (striker), to couple the absorber to other FMUs.</p>
-<p><code>M</code> and <code>V</code> are read once, at fmi2ExitInitializationMode (the instant
-of impact); a later change is refused with a warning. Results do not depend on the
+<p><code>M</code> and <code>V</code> are read once, when initialisation ends
+(fmi2ExitInitializationMode, fmi3ExitInitializationMode: the instant of impact); a later change
+is refused with a warning. Results do not depend on the
 communication step size.</p>
 """
     return """<h2>Use in a system simulation: the coupling recipe</h2>
@@ -361,7 +362,7 @@ absorber, between the impactor (striker) and a driving body whose motion the par
 at the start of each communication step: <code>y_drive</code> [m], <code>v_drive</code> [m/s],
 <code>a_drive</code> [m/s2] (positive away from the wall). Inside the step the absorber
 extrapolates it, y + v tau + a tau^2/2, so the coupling is second order in the step. Inputs
-are applied at the first fmi2DoStep after they change (a master may sub-step the absorber with
+are applied at the first step (fmi2DoStep, fmi3DoStep) after they change (a master may sub-step the absorber with
 them unchanged). <code>F_ext</code> [N] stays for a constant force on the impactor (its weight,
 -M g).</p>
 <p>Outputs for the partner: <code>F_drive</code> [N], the force of the spring and damper on the
