@@ -10,7 +10,8 @@ same table for another build, the two alternated in one process run after run, s
 ratio compares like with like on the same machine. ``--libcosim`` adds the same runs in
 libcosim's fixed-step master (the absorber alone in an execution stepped by libcosim's own
 loop, ``simulate_until``, a time-series observer reading the two outputs after every step;
-a fresh process per FMU, libcosim's steps in whole nanoseconds). A kinematic-port build
+a fresh process per FMU, libcosim's steps in whole nanoseconds), and libcosim's own cost of
+a step (``libcosim_floor``: the kinematic carriage alone, whose step is ~10 flops in C). A kinematic-port build
 (``--drive-input``) is driven as a master couples it: the driving body's three inputs set
 before every step, KE_mid_max and F_drive read after it; its steps end at every
 communication point, so its "over the physics" includes the integrator steps that adds.
@@ -22,6 +23,7 @@ import subprocess
 import sys
 import time
 from ctypes import c_double, c_uint
+from pathlib import Path
 
 from bistable_absorber import UNDAMPED
 
@@ -128,21 +130,43 @@ def measure_libcosim(paths: dict) -> dict:
         host = HostedFMU(path, "comm-n")
         t_end = _duration(host)
         host.close()
-        proc = subprocess.run([sys.executable, "-m", "harness.bench.comm_step", str(path),
-                               repr(t_end)],
-                              capture_output=True, text=True, timeout=1800)
-        lines = proc.stdout.strip().splitlines()
-        if proc.returncode != 0 or not lines:
-            raise RuntimeError(f"the libcosim timing of {path} failed (exit status "
-                               f"{proc.returncode}): {(proc.stdout + proc.stderr)[-2000:]}")
-        runs = {int(n): tuple(v) for n, v in json.loads(lines[-1]).items()}
-        rows[f"{label}, libcosim"] = _rows(runs)
+        rows[f"{label}, libcosim"] = _rows(_libcosim_process(path, t_end))
     return rows
 
 
-def _libcosim_runs(path, t_end: float) -> dict:
-    """{steps: (best wall s, KE_mid_max)} of the impact over t_end in libcosim (inside the
-    fresh process)."""
+def floor_fmu(out_dir) -> Path:
+    """The FMU libcosim_floor times, built in ``out_dir`` (before this process hosts an FMU:
+    building one after fmpy hosted one here gave an FMU without binaries, a pythonfmu 0.7
+    build in a process that had loaded its library)."""
+    from ..fmu.build import build
+    return build(Path(out_dir) / "DropCarriage_kinematic.fmu", model="DropCarriage",
+                 port="kinematic")
+
+
+def libcosim_floor(carriage) -> float:
+    """libcosim's own cost of a communication step [us] at 10,000 steps: the kinematic
+    carriage (``floor_fmu``) alone (its step, in C through the shim's fast path, is ~10
+    flops), observed as the absorber is (a time-series observer on two outputs), in a fresh
+    process."""
+    runs = _libcosim_process(carriage, UNDAMPED.T_s_s, "y_carriage,v_carriage")
+    return (runs[10000][0] - runs[1][0]) / 10000 * 1e6
+
+
+def _libcosim_process(path, t_end: float, outputs: str | None = None) -> dict:
+    """_libcosim_runs in a fresh process: {steps: (wall, first output)}."""
+    cmd = [sys.executable, "-m", "harness.bench.comm_step", str(path), repr(t_end)]
+    proc = subprocess.run(cmd + ([outputs] if outputs else []), capture_output=True, text=True,
+                          timeout=1800)
+    lines = proc.stdout.strip().splitlines()
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"the libcosim timing of {path} failed (exit status "
+                           f"{proc.returncode}): {(proc.stdout + proc.stderr)[-2000:]}")
+    return {int(n): tuple(v) for n, v in json.loads(lines[-1]).items()}
+
+
+def _libcosim_runs(path, t_end: float, outputs=OUTPUTS) -> dict:
+    """{steps: (best wall s, the first output)} of the impact over t_end in libcosim (inside
+    the fresh process)."""
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -158,16 +182,17 @@ def _libcosim_runs(path, t_end: float) -> dict:
             ex.add_observer(obs)
             i = ex.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name="absorber"))
             refs = {v.name.decode(): v.reference for v in ex.slave_variables(i)}
-            for k in OUTPUTS:  # exactly these two read after every step
+            for k in outputs:  # exactly these two read after every step
                 obs.start_time_series(i, refs[k], CosimVariableType.REAL)
             t0 = time.perf_counter()  # the first step initialises: in every row alike
             ex.simulate_until(n * h_ns)  # libcosim's own loop: no Python between the steps
             wall = time.perf_counter() - t0
-            _, _, samples = obs.time_series_real_samples(i, refs["KE_mid_max"], n, 1)
+            _, _, samples = obs.time_series_real_samples(i, refs[outputs[0]], n, 1)
             _keep_best(best, n, wall, float(samples[-1]))
             del ex
     return best
 
 
 if __name__ == "__main__":
-    print(json.dumps(_libcosim_runs(sys.argv[1], float(sys.argv[2]))))
+    names = tuple(sys.argv[3].split(",")) if len(sys.argv) > 3 else OUTPUTS
+    print(json.dumps(_libcosim_runs(sys.argv[1], float(sys.argv[2]), names)))

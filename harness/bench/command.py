@@ -31,14 +31,19 @@ def _cmd_bench(args) -> int:
         return 0
     if args.comm_step:
         from .comm_step import format_rows, measure
+        from .comm_step import floor_fmu, libcosim_floor, measure_libcosim
         paths = {"this": args.fmu or _sweep_fmu(args.out)}
         if args.against:
             paths["against"] = args.against
+        floor = floor_fmu(args.out) if args.libcosim else None  # built before fmpy hosts one
         rows = measure(paths)
+        table_extra = ""
         if args.libcosim:
-            from .comm_step import measure_libcosim
             rows.update(measure_libcosim(paths))
-        table = format_rows(rows)
+            table_extra = (f"\n\nlibcosim's own cost of a step (the kinematic carriage alone, "
+                           f"a step of ~10 flops in C): {libcosim_floor(floor):.1f} us at "
+                           "10,000 steps")
+        table = format_rows(rows) + table_extra
         Path(args.out).mkdir(parents=True, exist_ok=True)
         (Path(args.out) / "comm_step.md").write_text(table + "\n")
         print(table)
@@ -76,7 +81,8 @@ def register(sub) -> None:
                    help="only time the communication step through fmpy: one impact in 1 .. "
                         "10,000 steps (harness/bench/comm_step.py)")
     p.add_argument("--libcosim", action="store_true",
-                   help="with --comm-step: also in libcosim's fixed-step master (libcosimpy)")
+                   help="with --comm-step: also in libcosim's fixed-step master (libcosimpy), and "
+                        "libcosim's own cost of a step (a carriage FMU whose step is ~10 flops)")
     p.add_argument("--against", default=None, metavar="FMU",
                    help="with --comm-step: also time this FMU (e.g. an older build), alternated "
                         "with --fmu in one process")
