@@ -43,6 +43,11 @@ MASS_RATIO_RANGE = (1e-4, 1e3)
 VELOCITY_RATIO_RANGE = (1e-4, 1e2)
 
 
+#: The materials a point may run: both (the KE ratio) or the bistable one alone (what its
+#: ke_mid_fraction needs; ode45 runs both either way).
+BOTH_MATERIALS = ("bistable", "linear")
+BISTABLE_ONLY = ("bistable",)
+
 #: The chain parameters a point may set (``point --set NAME=VALUE``), by their FMU names.
 CHAIN_PARAMETERS = {"N": "n_layers", "b1": "b1_N_per_m", "b2": "b2_N_per_m2",
                     "b3": "b3_N_per_m3", "k_lin": "k_lin_N_per_m", "m": "m_kg",
@@ -78,8 +83,14 @@ def chain_with(base, settings: dict):
 
 def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: str = DEFAULT_BACKEND,
           rtol: float | None = None, fmu_path=None, reading: str | None = None,
-          atol: float | None = None, settings: dict | None = None) -> dict:
-    """KE ratio at M = mass_ratio M0, V = velocity_ratio V0 (M0, V0 of the reading).
+          atol: float | None = None, settings: dict | None = None,
+          materials: tuple = BOTH_MATERIALS) -> dict:
+    """KE ratio at M = mass_ratio M0, V = velocity_ratio V0 (M0, V0 of the reading), and
+    ke_mid_fraction = max_t KE_{N/2}(bistable) / (M V^2 / 2), the share of the impactor's
+    kinetic energy that reaches the middle layer (what the design search minimises).
+
+    materials: BOTH_MATERIALS (default), or BISTABLE_ONLY: the linear control is not run
+    (its keys and the KE ratio are NaN; the bistable run is the same, bit for bit).
 
     atol: ode45's absolute tolerance (default 1e-6, MATLAB's); the other backends scale their
     absolute tolerances with rtol. settings: chain parameters by their FMU names
@@ -91,6 +102,11 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
     reference backend, for an rtol below what solve_ivp honours (reference.MIN_RTOL)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend = {backend!r} is invalid: use one of {BACKENDS}")
+    materials = tuple(materials)
+    if materials not in (BOTH_MATERIALS, BISTABLE_ONLY):
+        raise ValueError(f"materials = {materials!r} is invalid: use {BOTH_MATERIALS} or "
+                         f"{BISTABLE_ONLY}")
+    both = materials == BOTH_MATERIALS
     for name, value, (lo, hi), what in (("mass_ratio", mass_ratio, MASS_RATIO_RANGE, "M/M0"),
                                         ("velocity_ratio", velocity_ratio, VELOCITY_RATIO_RANGE, "V/V0")):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
@@ -113,11 +129,12 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
     start = time.perf_counter()
     if backend == "core":
         rtol = DEFAULT_RTOL if rtol is None else rtol
-        res = impact_pair(M, V, rtol=rtol, params=params)
+        res = impact_pair(M, V, rtol=rtol, params=params) if both else _bistable_core(M, V, rtol,
+                                                                                      params)
     elif backend == "reference":
         from .reference.scipy_reference import reference_ke_ratio
         rtol = REFERENCE_RTOL if rtol is None else rtol
-        res = reference_ke_ratio(M, V, rtol=rtol, **chain)
+        res = reference_ke_ratio(M, V, rtol=rtol, materials=materials, **chain)
     elif backend == "ode45":
         from .reference.ode45 import ode45_ke_ratio
         rtol = ODE45_RTOL if rtol is None else rtol
@@ -141,14 +158,26 @@ def point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0, backend: s
         res = fmu_pair(M, V, eta=eta, rtol=rtol, fmu_path=fmu_path,
                        layer_mass_kg=params.m_kg if custom else None,
                        stop_time=params.T_s_s if custom else None,
-                       params={k: v for k, v in settings.items() if k != "N"})
+                       params={k: v for k, v in settings.items() if k != "N"},
+                       materials=materials)
     wall = time.perf_counter() - start
+    ke_bistable, ke_linear = res["ke_mid_max_bistable"], res["ke_mid_max_linear"]
+    if not both:
+        ke_linear = float("nan")  # (ode45 ran it anyway: the same keys either way)
     return {
         "mass_ratio": mass_ratio, "velocity_ratio": velocity_ratio, "M": M, "V": V, "eta": eta,
-        "ke_mid_max_bistable": res["ke_mid_max_bistable"],
-        "ke_mid_max_linear": res["ke_mid_max_linear"],
-        "ke_ratio": res["ke_mid_max_linear"] / res["ke_mid_max_bistable"]
-        if res["ke_mid_max_bistable"] > 0 else float("nan"),
+        "ke_mid_max_bistable": ke_bistable, "ke_mid_max_linear": ke_linear,
+        "ke_ratio": ke_linear / ke_bistable if ke_bistable > 0 else float("nan"),
+        "ke_mid_fraction": ke_bistable / (0.5 * M * V * V),
+        "materials": materials,
         "rtol": rtol, "backend": backend, "wall_s": wall, "energy_error": res["energy_error"],
         "reading": reading or DEFAULT_READING, "settings": settings,
     }
+
+
+def _bistable_core(M: float, V: float, rtol: float, params) -> dict:
+    """The bistable run of impact_pair alone (the same call, so the same bits)."""
+    from bistable_absorber.scene import run_scene
+    run = run_scene(M, V, "bistable", rtol=rtol, params=params)
+    return {"ke_mid_max_bistable": run.ke_mid_max_J, "ke_mid_max_linear": float("nan"),
+            "energy_error": run.energy_error}

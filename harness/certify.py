@@ -4,6 +4,9 @@ and the paper table apply.
 
 A *run* is any ``run(m_scale, v_scale, rtol) -> dict`` with a ``"ke_ratio"`` key: both materials
 at M = m_scale M_cell, V = v_scale V_cell, at tolerance rtol (see ``harness.backends.point``).
+Every rule below certifies the value under one key of that dict, ``"ke_ratio"`` unless told
+otherwise (``key=``): the design search certifies ``"ke_mid_fraction"``, max_t KE_{N/2} of the
+bistable chain over the impactor's KE, by the same rules.
 
 The rules (docs/numerics.md, "Certifying a value"):
 
@@ -84,6 +87,7 @@ class Ladder:
     target: float
     rtols: list = dataclasses.field(default_factory=list)
     results: list = dataclasses.field(default_factory=list)
+    key: str = "ke_ratio"   # the value certified: results[k][key]
 
     def add(self, rtol: float, result: dict) -> None:
         self.rtols.append(float(rtol))
@@ -91,7 +95,7 @@ class Ladder:
 
     @property
     def values(self) -> list[float]:
-        return [float(r["ke_ratio"]) for r in self.results]
+        return [float(r[self.key]) for r in self.results]
 
     @property
     def value(self) -> float:
@@ -114,9 +118,9 @@ class Ladder:
 
 
 def climb(run_at: Callable[[float], dict], rtols, target: float = DEFAULT_TARGET,
-          ladder: Ladder | None = None) -> Ladder:
+          ladder: Ladder | None = None, key: str = "ke_ratio") -> Ladder:
     """Run rtols in order until two successive values agree to target (or the rtols end)."""
-    ladder = ladder or Ladder(target)
+    ladder = ladder or Ladder(target, key=key)
     for rtol in rtols:
         ladder.add(rtol, run_at(rtol))
         if ladder.converged:
@@ -147,13 +151,13 @@ class Certificate:
 
 
 def _ensemble(run: Run, rtol: float, centre: float, half_width: int, step: float,
-              settle_below: float | None = None) -> list[float]:
+              settle_below: float | None = None, key: str = "ke_ratio") -> list[float]:
     """The KE ratios [centre, k = -K..K without 0] at rtol; with ``settle_below``, the nearest
     member (k = 1) first, and only it where its spread with the centre is below settle_below."""
     value = {}
 
     def member(k):
-        value[k] = float(run(1.0, 1.0 + k * step, rtol)["ke_ratio"])
+        value[k] = float(run(1.0, 1.0 + k * step, rtol)[key])
 
     if settle_below is not None and half_width > 1:
         member(1)
@@ -177,19 +181,20 @@ def _fmt_spreads(spreads) -> str:
 
 def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
             ensemble: int = DEFAULT_ENSEMBLE, ensemble_step: float = DEFAULT_ENSEMBLE_STEP,
-            settle: float | None = SETTLE) -> Certificate:
+            settle: float | None = SETTLE, key: str = "ke_ratio") -> Certificate:
     """Climb the ladder, then judge the ensemble spread as the module docstring says
-    (``settle``: SETTLE, or None for the whole ensemble everywhere)."""
+    (``settle``: SETTLE, or None for the whole ensemble everywhere; ``key``: the value
+    certified)."""
     rtols = [float(r) for r in rtols]
     settle_below = None if settle is None else settle * target
-    ladder = climb(lambda r: run(1.0, 1.0, r), rtols, target)
+    ladder = climb(lambda r: run(1.0, 1.0, r), rtols, target, key=key)
     where = len(ladder.rtols)           # rungs of `rtols` used so far
     spreads: list = []
     members: list = []
     if ensemble > 0:
         while True:
             members = _ensemble(run, ladder.rtol, ladder.value, ensemble, ensemble_step,
-                                settle_below)
+                                settle_below, key)
             spreads.append((ladder.rtol, spread(members)))
             s = spreads[-1][1]
             if math.isfinite(s) and s <= target:
@@ -199,7 +204,7 @@ def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
             if where >= len(rtols):                     # at the floor: no tighter rung, so
                 if len(spreads) == 1 and len(ladder.rtols) >= 2:   # compare one rung looser
                     looser = _ensemble(run, ladder.rtols[-2], ladder.values[-2], ensemble,
-                                       ensemble_step, settle_below)
+                                       ensemble_step, settle_below, key)
                     spreads.insert(0, (ladder.rtols[-2], spread(looser)))
                 break
             ladder.add(rtols[where], run(1.0, 1.0, rtols[where]))  # one decade tighter
@@ -256,21 +261,32 @@ def sample_seed(*coordinates: float) -> int:
     return zlib.crc32(",".join(repr(float(c)) for c in coordinates).encode())
 
 
-def local_distribution(run: Run, uncertainty: float, samples: int = DEFAULT_SAMPLES,
-                       rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET, seed: int = 0,
-                       progress=None) -> dict:
-    """KE ratio over M (1 + U a), V (1 + U b), a and b uniform in [-1, 1], each sample on its
-    own ladder. Returns uncertainty, n, median, p10, p90, min, max, n_converged, values."""
+def uniform_scales(uncertainty: float, samples: int, seed: int) -> np.ndarray:
+    """(samples, 2) scales (1 + U a, 1 + U b) of M and V, a and b uniform in [-1, 1], drawn
+    from numpy's default_rng(seed): the impacts of a local distribution."""
     if not (math.isfinite(uncertainty) and 0 < uncertainty < 1):
         raise ValueError(f"uncertainty = {uncertainty!r} is invalid: give a relative "
                          "uncertainty in (0, 1), e.g. 0.01 for +-1 %")
     if int(samples) != samples or samples < 2:
         raise ValueError(f"samples = {samples!r} is invalid: give an integer >= 2")
     rng = np.random.default_rng(seed)
-    scales = 1.0 + uncertainty * rng.uniform(-1.0, 1.0, size=(int(samples), 2))
+    return 1.0 + uncertainty * rng.uniform(-1.0, 1.0, size=(int(samples), 2))
+
+
+def local_distribution(run: Run, uncertainty: float, samples: int = DEFAULT_SAMPLES,
+                       rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET, seed: int = 0,
+                       progress=None, key: str = "ke_ratio", scales=None) -> dict:
+    """The value under ``key`` (default the KE ratio) over M (1 + U a), V (1 + U b), a and b
+    uniform in [-1, 1] (uniform_scales), or over the given ``scales`` ((n, 2) factors of M
+    and V: another distribution's sample; ``uncertainty`` then only labels it), each sample on
+    its own ladder. Returns uncertainty, n, median, p10, p90, min, max, n_converged,
+    max_convergence, values (in the samples' order)."""
+    if scales is None:
+        scales = uniform_scales(uncertainty, samples, seed)
     values, n_conv, worst = [], 0, 0.0
     for m_scale, v_scale in scales:
-        lad = climb(lambda r, a=m_scale, b=v_scale: run(float(a), float(b), r), rtols, target)
+        lad = climb(lambda r, a=m_scale, b=v_scale: run(float(a), float(b), r), rtols, target,
+                    key=key)
         values.append(lad.value)
         n_conv += lad.converged
         if math.isfinite(lad.convergence):

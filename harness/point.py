@@ -2,6 +2,12 @@
 
     python -m harness point --mass-ratio 1 --velocity-ratio 1 [--eta 0.164] [--json]
     python -m harness point --uncertainty 0.01 --samples 32 --json
+    python -m harness point --metric ke_mid_fraction --uncertainty 0.2 --set b2=1.25e7
+
+--metric says which value is certified and distributed: ke_ratio (default, the paper's: both
+materials) or ke_mid_fraction = max_t KE_{N/2} / (M V^2 / 2) of the bistable chain alone, the
+share of the impactor's kinetic energy that reaches the middle layer (what ``design``
+minimises; the linear control is not run).
 
 By default the value checks itself (harness/certify.py): the tolerance climbs from --rtol a
 decade at a time until two successive values agree to --target (or the backend's tightest
@@ -9,7 +15,8 @@ tolerance is reached), and two physically identical impacts (V scaled by 1 +- 1e
 the cell is sensitive; a sensitive or unconverged result prints a one-line warning. The JSON
 adds to the pair's keys: convergence, converged, rtol_used, verdict, robustness, evidence,
 warning, and with --uncertainty: local = {uncertainty, n, median, p10, p90, min, max,
-n_converged}. --no-check runs the pair once at --rtol.
+n_converged, values (every sample's value, in the order drawn)}. --no-check runs the pair once at
+--rtol.
 
 --backend ode45 is MATLAB's ode45 (harness/reference/ode45.py), and its value is ode45's at
 the tolerance given: by default MATLAB's own, rtol 1e-3 and atol 1e-6, what the paper's authors
@@ -37,6 +44,9 @@ from .fmu.build import default_fmu_path, display_path
 
 #: The ensemble point uses to detect a sensitive cell: V * (1 + k 1e-9), k = -1, 1.
 POINT_ENSEMBLE = 1
+#: The values point can certify (--metric): the paper's KE ratio, or the bistable chain's
+#: ke_mid_fraction (backends.point).
+METRICS = ("ke_ratio", "ke_mid_fraction")
 
 
 def ladder_from(rtol: float, floor: float, rungs: int | None = None) -> tuple:
@@ -52,10 +62,14 @@ def certified_point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0,
                     reading: str | None = None, check: bool = True,
                     target: float = DEFAULT_TARGET, uncertainty: float | None = None,
                     samples: int = DEFAULT_SAMPLES, repeat: int = 0,
-                    settings: dict | None = None) -> dict:
-    """backends.point plus its certificate (and local distribution): the keys above."""
+                    settings: dict | None = None, metric: str = "ke_ratio") -> dict:
+    """backends.point plus its certificate (and local distribution) of ``metric`` (METRICS):
+    the keys above."""
     from . import backends
     backend = backend or backends.DEFAULT_BACKEND
+    if metric not in METRICS:
+        raise ValueError(f"metric = {metric!r} is invalid: use one of {', '.join(METRICS)}")
+    materials = backends.BISTABLE_ONLY if metric == "ke_mid_fraction" else backends.BOTH_MATERIALS
     if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 0:
         raise ValueError(f"repeat = {repeat!r} is invalid: give a whole number of warm runs "
                          ">= 0 (0: none)")
@@ -63,7 +77,8 @@ def certified_point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0,
         raise ValueError(f"target = {target!r} is invalid: give a relative difference > 0, "
                          "e.g. 1e-3")
     start = time.perf_counter()
-    kw = dict(eta=eta, backend=backend, fmu_path=fmu_path, reading=reading, settings=settings)
+    kw = dict(eta=eta, backend=backend, fmu_path=fmu_path, reading=reading, settings=settings,
+              materials=materials)
 
     def run(m_scale: float, v_scale: float, r: float) -> dict:
         return backends.point(mass_ratio * m_scale, velocity_ratio * v_scale, rtol=r, **kw)
@@ -84,7 +99,7 @@ def certified_point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0,
             if key not in cache:
                 cache[key] = run(m_scale, v_scale, r)
             return cache[key]
-        cert = certify(cached, rtols, target, POINT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP)
+        cert = certify(cached, rtols, target, POINT_ENSEMBLE, DEFAULT_ENSEMBLE_STEP, key=metric)
         lad = cert.ladder
         # ode45 reports its value at the given tolerance (MATLAB's by default) and the tighter
         # rung as its check; every other backend reports the rung its ladder ended on
@@ -94,15 +109,16 @@ def certified_point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0,
                    robustness=cert.robustness, evidence=cert.evidence,
                    warning=_warning(cert, backend))
         if backend == "ode45" and len(lad.rtols) > 1:
-            res.update(check_rtol=lad.rtols[-1], check_ke_ratio=lad.values[-1])
+            res.update(check_rtol=lad.rtols[-1], check_ke_ratio=lad.results[-1]["ke_ratio"])
         rtol = lad.rtols[k]
     if uncertainty is not None:
         rtols = (ladder_from(rtol * 10, backends.RTOL_FLOORS[backend])
                  if backend != "ode45" else (rtol,))
         loc = local_distribution(run, uncertainty, samples, rtols, target,
-                                 seed=sample_seed(mass_ratio, velocity_ratio, eta))
+                                 seed=sample_seed(mass_ratio, velocity_ratio, eta), key=metric)
         res["local"] = {k: loc[k] for k in ("uncertainty", "n", "median", "p10", "p90", "min",
-                                            "max", "n_converged")}
+                                            "max", "n_converged", "values")}
+    res["metric"] = metric
     res["wall_s"] = time.perf_counter() - start
     if repeat:
         warm = [run(1.0, 1.0, res["rtol_used"])["wall_s"] for _ in range(repeat)]
@@ -157,7 +173,8 @@ def _cmd_point(args) -> int:
                           backend=args.backend, rtol=args.rtol, fmu_path=args.fmu,
                           reading=args.reading, check=not args.no_check, target=args.target,
                           uncertainty=args.uncertainty, samples=args.samples,
-                          repeat=args.repeat, settings=parse_settings(args.set))
+                          repeat=args.repeat, settings=parse_settings(args.set),
+                          metric=args.metric)
     if args.json:
         print(json.dumps(_finite_or_none(res)))
         return 0
@@ -165,8 +182,11 @@ def _cmd_point(args) -> int:
         f"M/M0 = {res['mass_ratio']:g}, V/V0 = {res['velocity_ratio']:g}  "
         f"(M = {res['M']:.6g} kg, V = {res['V']:.6g} m/s, eta = {res['eta']:g} N s/m)",
         f"  max KE at layer N/2: bistable {res['ke_mid_max_bistable']:.6e} J, "
-        f"linear {res['ke_mid_max_linear']:.6e} J",
-        f"  KE ratio (linear / bistable) = {res['ke_ratio']:.6g}",
+        f"linear {_fmt(res['ke_mid_max_linear'], '.6e')} J",
+        f"  KE ratio (linear / bistable) = {_fmt(res['ke_ratio'], '.6g')}"
+        if res["metric"] == "ke_ratio" else
+        f"  ke_mid_fraction (max KE at layer N/2 / impactor KE, bistable) = "
+        f"{res['ke_mid_fraction']:.6g}",
         f"  backend {res['backend']}, rtol {res['rtol_used']:g}, convergence "
         f"{_fmt(res['convergence'], '.2g')} ({res['verdict']}), ensemble spread "
         f"{_fmt(res['robustness'], '.2g')}, energy-balance error {res['energy_error']:.2e}, "
@@ -176,7 +196,8 @@ def _cmd_point(args) -> int:
                      + " (the rest the paper's)")
     if "local" in res:
         loc = res["local"]
-        lines.append(f"  over M, V * (1 +- {loc['uncertainty']:g}), {loc['n']} samples: median "
+        lines.append(f"  {res['metric']} over M, V * (1 +- {loc['uncertainty']:g}), {loc['n']} "
+                     "samples: median "
                      f"{loc['median']:.4g}, p10 {loc['p10']:.4g}, p90 {loc['p90']:.4g}, min "
                      f"{loc['min']:.4g}, max {loc['max']:.4g}")
     if "check_rtol" in res:
@@ -231,5 +252,9 @@ def register(subparsers) -> None:
                    help="a chain parameter other than the paper's, by its FMU name: N, b1, b2, "
                         "b3, k_lin, m, K_c, a (repeat; e.g. --set b2=1.3e7 --set N=50). M0 and "
                         "V0 stay the paper's: the same impact in kg and m/s")
+    p.add_argument("--metric", choices=METRICS, default="ke_ratio",
+                   help="the value certified and distributed: ke_ratio (default; both "
+                        "materials) or ke_mid_fraction = max KE at layer N/2 / impactor KE of "
+                        "the bistable chain alone (what `design` minimises)")
     p.add_argument("--json", action="store_true", help="print one JSON line")
     p.set_defaults(func=_cmd_point)

@@ -139,12 +139,15 @@ def shared_fmu(fmu_path=None) -> AbsorberFMU:
 
 def fmu_pair(mass_kg: float, velocity_m_per_s: float, eta: float = 0.0, rtol: float = 1e-12,
              fmu_path=None, layer_mass_kg: float | None = None,
-             stop_time: float | None = None, params: dict | None = None) -> dict:
-    """Both materials through the FMU; the same keys as bistable_absorber.scene.impact_pair."""
+             stop_time: float | None = None, params: dict | None = None,
+             materials=("bistable", "linear")) -> dict:
+    """Both materials through the FMU (or those named: ("bistable",) alone leaves the linear
+    control's value NaN); the same keys as bistable_absorber.scene.impact_pair."""
     fmu = shared_fmu(fmu_path)
     runs = {mat: fmu.run(mass_kg, velocity_m_per_s, mat, eta=eta, rtol=rtol,
                          layer_mass_kg=layer_mass_kg, stop_time=stop_time, params=params)
-            for mat in ("bistable", "linear")}
-    b, lin = runs["bistable"]["KE_mid_max"], runs["linear"]["KE_mid_max"]
+            for mat in materials}
+    b = runs["bistable"]["KE_mid_max"]
+    lin = runs["linear"]["KE_mid_max"] if "linear" in runs else float("nan")
     return {"ke_mid_max_bistable": b, "ke_mid_max_linear": lin,
             "energy_error": max(r["energy_error"] for r in runs.values())}

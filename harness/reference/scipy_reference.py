@@ -326,16 +326,23 @@ class _Run:
         return t_all, y_all
 
 
-def reference_ke_ratio(mass, velocity, **kw) -> dict:
-    """KE ratio = max KE_{N/2}(linear) / max KE_{N/2}(bistable) for one impact condition.
+def reference_ke_ratio(mass, velocity, materials=("bistable", "linear"), **kw) -> dict:
+    """KE ratio = max KE_{N/2}(linear) / max KE_{N/2}(bistable) for one impact condition
+    (materials=("bistable",): the bistable run alone, the linear keys NaN).
 
     Keyword arguments go to simulate_reference (not material, layers or t_eval)."""
     for key in ("material", "layers", "t_eval"):
         if key in kw:
             raise ValueError(f"{key} cannot be given to reference_ke_ratio; it runs both "
                              "materials and tracks layer n_layers // 2 only")
-    lin = simulate_reference(mass, velocity, material="linear", **kw)
+    lin = simulate_reference(mass, velocity, material="linear", **kw) if "linear" in materials \
+        else None
     bis = simulate_reference(mass, velocity, material="bistable", **kw)
+    if lin is None:
+        ke_bis = float(bis.ke_max[0])
+        return {"ke_mid_max_bistable": ke_bis, "ke_mid_max_linear": math.nan,
+                "ke_ratio": math.nan, "energy_error": bis.energy_error, "wall_s": bis.wall_s,
+                "nfev": bis.nfev, "rtol": bis.rtol, "method": bis.method}
     ke_lin, ke_bis = float(lin.ke_max[0]), float(bis.ke_max[0])
     return {
         "ke_mid_max_bistable": ke_bis,

@@ -48,7 +48,8 @@ def test_json_has_the_documented_keys_and_no_nan(capsys):
     for key in ("convergence", "converged", "rtol_used", "verdict", "robustness", "warning"):
         assert key in out
     assert set(out["local"]) == {"uncertainty", "n", "median", "p10", "p90", "min", "max",
-                                 "n_converged"}
+                                 "n_converged", "values"}
+    assert len(out["local"]["values"]) == 3 and out["metric"] == "ke_ratio"
     assert out["local"]["n"] == 3 and out["local"]["min"] <= out["local"]["median"] <= out["local"]["max"]
 
 
