@@ -5,6 +5,8 @@ Owns:
 
 * ``cell``: one cell, certified (``CellConfig``, ``evaluate_cell``), and the row schema;
 * ``grid``: what a sweep accepts (``check_config``) and its cells (``grid_cells``);
+* ``axes``: axes beyond the (M, V) plane, any chain parameter (``sweep --axis``: parse_axis,
+  axis_cells, check_points) and the ``point`` command that reruns a row (point_argv);
 * ``runner`` with ``workers``: running or resuming a sweep on the local pool; ``dask_runner``:
   the same cells on a Dask cluster;
 * ``store``: sweep.csv and sweep.json, versions, the sweep FMU; ``summary``: a sweep's counts
@@ -18,6 +20,7 @@ paper's grid).
 Every module's names are importable from here (``from harness import sweep``), which imports
 them all.
 """
+from .axes import *  # noqa: F401,F403
 from .cell import *  # noqa: F401,F403
 from .cell import _relative  # noqa: F401
 from .command import register  # noqa: F401

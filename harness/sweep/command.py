@@ -20,6 +20,16 @@ verdict      converged; sensitive (converged, with a tolerance-independent sprea
 local        with --uncertainty U: each cell's KE ratio over M, V sampled within +-U (16
              samples, each converged): median, p10, p90, min, max (columns local_*).
 
+Axes beyond the (M, V) plane: --axis NAME=LIST (repeatable) over any chain parameter (eta, N,
+b1, b2, b3, k_lin, m, K_c, a) or the impact's ratios (mass_ratio, velocity_ratio); LIST is
+v1,v2,... or lin:START:STOP:K or log:START:STOP:K (harness/sweep/axes.py). --mass-ratio and
+--velocity-ratio fix M/M0, V/V0 instead of a grid. Every combination is one row of sweep.csv,
+with every chain parameter's value (columns N .. a); each point is checked before anything
+runs, and a row reruns alone with `point --set NAME=VALUE ... --rtol RTOL --no-check`.
+
+    python -m harness sweep --axis eta=0,0.164 --axis N=50,100 --axis b2=lin:1.15e7:1.25e7:3 \
+        --mass-ratio 1 --velocity-ratio 1 --backend core --out out/sweep_axes
+
 Where it runs: worker processes on this machine (default, --jobs), or a Dask cluster
 (--scheduler tcp://HOST:8786, or local:N for a LocalCluster; docs/distributed.md). Grids: the
 paper's 15 x 15 (--grid paper), finer with --grid-step 0.0625 or 0.03125 (the paper's points
@@ -34,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -54,6 +65,7 @@ from .cell import (
     SWEEP_FMU,
     CellConfig,
 )
+from .axes import AXIS_NAMES, parse_axis
 from .compare import compare_sweeps, format_compare
 from .grid import MIN_RTOL, check_config, grid_cells, step_exponents
 from .runner import LocalPool, SweepInterrupted, run_sweep
@@ -76,6 +88,42 @@ def _floats(text: str) -> tuple:
     return values
 
 
+def _plane_and_axes(args, grid) -> tuple:
+    """(log10 M/M0 values, log10 V/V0 values, chain axes, their values) from --axis,
+    --mass-ratio, --velocity-ratio and the grid options; ValueError for two that clash."""
+    axes = dict(parse_axis(spec) for spec in (args.axis or ()))
+    if len(axes) < len(args.axis or ()):
+        names = [parse_axis(spec)[0] for spec in args.axis]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        raise ValueError(f"--axis {twice[0]} is given twice: give each axis once, with all "
+                         "its values")
+    if "eta" in axes and (args.eta is not None or args.etas is not None):
+        raise ValueError("--axis eta and --eta/--etas are both given: give one (--axis eta "
+                         "puts every eta's rows in one sweep.csv)")
+    if axes and args.etas is not None:
+        raise ValueError("--etas and --axis are both given: use --axis eta=LIST beside the "
+                         "other axes (one sweep.csv for all)")
+    plane = []
+    for name, fixed, explicit, what in (
+            ("mass_ratio", args.mass_ratio, args.log10_mass_ratios, "--log10-mass-ratios"),
+            ("velocity_ratio", args.velocity_ratio, args.log10_velocity_ratios,
+             "--log10-velocity-ratios")):
+        given = [opt for opt, v in ((f"--axis {name}", name in axes),
+                                    (f"--{name.replace('_', '-')}", fixed is not None),
+                                    (what, explicit is not None)) if v]
+        if len(given) > 1:
+            raise ValueError(f"{' and '.join(given)} are both given: give one")
+        ratios = axes.pop(name, None) or ((fixed,) if fixed is not None else None)
+        if ratios is None:
+            plane.append(explicit or grid)
+            continue
+        for r in ratios:
+            if not (math.isfinite(r) and r > 0):
+                raise ValueError(f"{given[0]}: {r!r} is invalid: a ratio must be a number > 0")
+        plane.append(tuple(math.log10(r) for r in ratios))
+    return plane[0], plane[1], tuple(axes), tuple(axes.values())
+
+
 def _eta_folder(eta: float) -> str:
     """The folder of one eta of --etas: eta_0, eta_0.164, eta_1e-05."""
     return f"eta_{eta:g}"
@@ -85,8 +133,7 @@ def _cmd_sweep(args) -> int:
     if args.grid not in GRIDS:
         raise ValueError(f"grid = {args.grid!r} is invalid: use one of {sorted(GRIDS)}")
     grid = GRIDS[args.grid] if args.grid_step is None else step_exponents(args.grid_step)
-    m_exp = args.log10_mass_ratios or grid
-    v_exp = args.log10_velocity_ratios or grid
+    m_exp, v_exp, axes, axis_values = _plane_and_axes(args, grid)
     # the default ladder stops where the backend stops honouring rtol (reference: 2.2e-14)
     default_rtols = ((ODE45_RTOL,) if args.backend == "ode45"
                      else tuple(r for r in DEFAULT_RTOLS if r >= MIN_RTOL[args.backend]))
@@ -99,7 +146,8 @@ def _cmd_sweep(args) -> int:
                           target=args.target, ensemble=args.ensemble,
                           ensemble_step=args.ensemble_step, settle=args.settle or None,
                           uncertainty=args.uncertainty or 0.0,
-                          samples=args.samples, reading=args.reading, fmu_path=args.fmu)
+                          samples=args.samples, reading=args.reading, fmu_path=args.fmu,
+                          axes=axes)
                for eta in etas]
     if args.fmu:  # a named FMU must exist, whatever the backend (only the default is built)
         ensure_sweep_fmu(args.fmu)
@@ -116,18 +164,19 @@ def _cmd_sweep(args) -> int:
         out = Path(args.out or f"out/sweep_{args.damping}")
         with executor:
             return _one_sweep(out, configs[0], m_exp, v_exp, args, executor,
-                              f"{args.damping} {args.backend}")
+                              f"{args.damping} {args.backend}", axis_values=axis_values)
     return _eta_sweeps(Path(args.out or "out/sweep_etas"), configs, m_exp, v_exp, args, executor)
 
 
 def _one_sweep(out: Path, config: CellConfig, m_exp, v_exp, args, executor, label: str,
-               announce: bool = True) -> int:
+               announce: bool = True, axis_values: tuple = ()) -> int:
     """One sweep folder: 0 done, 1 done with failed cells, 130 interrupted (its summary.txt
     written either way). (run_sweep checks the configuration, the grid and --out before
     computing.)"""
     try:
         record = run_sweep(out, config, m_exp, v_exp, fresh=args.fresh,
-                           progress=not args.no_progress, label=label, executor=executor)
+                           progress=not args.no_progress, label=label, executor=executor,
+                           axis_values=axis_values)
     except SweepInterrupted as stop:
         write_text(out / "summary.txt", format_summary(stop.record) + "\n")
         t = stop.record["timing"]
@@ -233,6 +282,15 @@ def register(subparsers) -> None:
                    help="a damping axis: one sweep per eta [N s/m], e.g. --etas 0,0.082,0.164, "
                         "each in OUT/eta_<eta>/, and their rows together in OUT/sweep_etas.csv "
                         "(default OUT: out/sweep_etas)")
+    p.add_argument("--axis", action="append", default=None, metavar="NAME=LIST",
+                   help=f"an axis beyond the (M, V) plane (repeat for more): NAME one of "
+                        f"{', '.join(AXIS_NAMES)}; LIST v1,v2,... or lin:START:STOP:K or "
+                        "log:START:STOP:K (e.g. --axis b2=log:1.1e7:1.3e7:5 --axis N=50,100); "
+                        "every combination is one row")
+    p.add_argument("--mass-ratio", type=float, default=None, metavar="R",
+                   help="fix M/M0 = R instead of a grid axis (e.g. 1: the nominal impact)")
+    p.add_argument("--velocity-ratio", type=float, default=None, metavar="R",
+                   help="fix V/V0 = R instead of a grid axis")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run the cells on a Dask cluster: the address of its scheduler "

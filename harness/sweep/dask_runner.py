@@ -93,12 +93,15 @@ def _worker_fmu(name: str) -> Path:
     return path
 
 
-def dask_cell(log10_m: float, log10_v: float, config: CellConfig, fmu_name: str | None) -> dict:
-    """One cell on a worker: evaluate_cell with the worker's copy of the FMU."""
+def dask_cell(log10_m: float, log10_v: float, config: CellConfig, fmu_name: str | None,
+              values: tuple = ()) -> dict:
+    """One cell on a worker: evaluate_cell with the worker's copy of the FMU (``values``: the
+    cell's chain axes' values; a point of an N axis other than the shipped FMU's runs the
+    worker's own sweep build of that N, built there on first use)."""
     if fmu_name:
         config = dataclasses.replace(config, fmu_path=str(_worker_fmu(fmu_name)))
     with _CELL_LOCK:
-        return evaluate_cell(log10_m, log10_v, config)
+        return evaluate_cell(log10_m, log10_v, config, *values)
 
 
 def _plugins():
@@ -256,8 +259,9 @@ class DaskExecutor:
 
         def submit() -> None:
             c = pending.pop()
-            fut = self.client.submit(dask_cell, c[0], c[1], config, fmu_name, pure=False,
-                                     key=f"sweep-cell-{run_id}-{c[0]!r}-{c[1]!r}")
+            fut = self.client.submit(dask_cell, c[0], c[1], config, fmu_name, tuple(c[2:]),
+                                     pure=False, key=f"sweep-cell-{run_id}-"
+                                     + "-".join(repr(x) for x in c))
             futures[fut] = c
             done.add(fut)
 

@@ -14,7 +14,8 @@ import time
 from pathlib import Path
 
 from ..io_checks import ensure_writable_dir
-from .cell import PAPER_EXPONENTS, CellConfig, evaluate_cell
+from .axes import axis_cells, check_points
+from .cell import PAPER_EXPONENTS, SWEEP_FMU_LAYERS, CellConfig, evaluate_cell
 from .grid import (MAX_ABS_LOG10, MAX_REFINE, MIN_RTOL, PAPER_RANGE, PAPER_STEP,  # noqa: F401
                    check_config, grid_cells, step_exponents)
 from .store import (
@@ -49,8 +50,12 @@ class SweepInterrupted(KeyboardInterrupt):
 def run_sweep(out_dir: str | Path, config: CellConfig, m_exponents=PAPER_EXPONENTS,
               v_exponents=PAPER_EXPONENTS, jobs: int | None = None, fresh: bool = False,
               progress: bool = True, label: str | None = None, executor=None,
-              scheduler: str | None = None) -> dict:
+              scheduler: str | None = None, axis_values: tuple = ()) -> dict:
     """Run (or resume) a sweep into out_dir; returns the JSON record (also DIR/sweep.json).
+
+    axis_values: one tuple of values per chain axis of config.axes (``sweep --axis``): the
+    cells are every (M, V) cell with every combination of them (axes.axis_cells), each point
+    checked before anything runs (axes.check_points).
 
     Resume keeps the finished cells; the rows of DIR/sweep.csv outside this grid stay in it (a
     sweep never deletes a result it did not replace), and rows or a sweep.json computed with
@@ -64,7 +69,13 @@ def run_sweep(out_dir: str | Path, config: CellConfig, m_exponents=PAPER_EXPONEN
     by default LocalPool(jobs): worker processes of this machine. Whichever runs them, this
     process alone writes DIR."""
     check_config(config)
-    cells = grid_cells(m_exponents, v_exponents)
+    if len(axis_values) != len(config.axes):
+        raise ValueError(f"axis_values has {len(axis_values)} axes, config.axes "
+                         f"{len(config.axes)} ({', '.join(config.axes) or 'none'}): give one "
+                         "tuple of values per axis")
+    cells = axis_cells(grid_cells(m_exponents, v_exponents), axis_values)
+    if config.axes:
+        check_points(cells, config.axes, config.eta, config.reading)
     given = [n for n, v in (("jobs", jobs), ("executor", executor), ("scheduler", scheduler))
              if v is not None]
     if len(given) > 1:
@@ -77,10 +88,25 @@ def run_sweep(out_dir: str | Path, config: CellConfig, m_exponents=PAPER_EXPONEN
     elif executor is None:
         executor = LocalPool(jobs)  # checks jobs
     if config.backend == "fmu":
+        n_values = axis_values[config.axes.index("N")] if "N" in config.axes else ()
+        if config.fmu_path and n_values:
+            raise ValueError(f"--fmu {config.fmu_path} and an N axis are both given: an FMU has "
+                             "one N; leave out --fmu, and each N runs the harness's sweep build "
+                             "of that N (built on first use)")
         config = dataclasses.replace(config, fmu_path=str(ensure_sweep_fmu(config.fmu_path)))
+        _build_fmus_of(n_values)
     out = ensure_writable_dir(out_dir)
     with executor if owned else contextlib.nullcontext(), sweep_lock(out):
         return _run_locked(out, config, cells, executor, fresh, progress, label)
+
+
+def _build_fmus_of(n_values) -> None:
+    """The sweep build of every N of an N axis but the sweep FMU's own, built here before the
+    cells start (so that workers find them instead of each building its own)."""
+    from ..hosts.fmu_backend import fmu_of_n
+    for n in dict.fromkeys(n_values):
+        if n != SWEEP_FMU_LAYERS:
+            fmu_of_n(n)
 
 
 class LocalPool:
@@ -135,7 +161,8 @@ def _row_mismatch(row: dict, config: CellConfig) -> str:
         want, got = getattr(config, c, None), row.get(c)
         if want is not None and got not in (None, "") and got != want:  # "": an older file
             return f"{c} {got} (this sweep: {want})"
-    if "eta" in row and not math.isclose(row["eta"], config.eta, rel_tol=1e-12, abs_tol=0.0):
+    if "eta" in row and "eta" not in config.axes and not math.isclose(
+            row["eta"], config.eta, rel_tol=1e-12, abs_tol=0.0):
         return f"eta {row['eta']:g} N s/m (this sweep: {config.eta:g})"
     return ""
 
@@ -161,7 +188,7 @@ def _resume(csv_path: Path, json_path: Path, config: CellConfig, wanted: set):
                          "overwrite it or another --out")
     kept, done, stale, damaged = [], {}, {}, 0
     for raw in read_raw_csv(csv_path):
-        key = row_key(raw)
+        key = row_key(raw, config.axes)
         if key is None or row_problems(raw):
             damaged += 1
             if key in wanted:
@@ -192,9 +219,10 @@ def _resume(csv_path: Path, json_path: Path, config: CellConfig, wanted: set):
     return kept, done, stale, previous_wall
 
 
-def _in_order(rows: list[dict]) -> list[dict]:
+def _in_order(rows: list[dict], axes: tuple = ()) -> list[dict]:
     """Rows sorted by cell; rows whose cell does not parse last, as they came."""
-    return sorted(rows, key=lambda r: (row_key(r) is None, row_key(r) or (0.0, 0.0)))
+    blank = (0.0,) * (2 + len(axes))
+    return sorted(rows, key=lambda r: (row_key(r, axes) is None, row_key(r, axes) or blank))
 
 
 def _run_locked(out: Path, config: CellConfig, cells: list, executor, fresh: bool,
@@ -213,7 +241,7 @@ def _run_locked(out: Path, config: CellConfig, cells: list, executor, fresh: boo
 
     # rewritten before appending: a row cut short by a crash, or an older header, would
     # otherwise run into the rows appended next
-    write_csv(csv_path, _in_order(kept + grid_rows()))
+    write_csv(csv_path, _in_order(kept + grid_rows(), config.axes))
     todo = [c for c, k in zip(cells, keys) if k not in done]
     record = _new_record(config, cells, len(kept), where, label)
     write_json(json_path, record)
@@ -226,7 +254,8 @@ def _run_locked(out: Path, config: CellConfig, cells: list, executor, fresh: boo
                    desc=label or f"sweep {config.backend}", file=sys.stderr, dynamic_ncols=True)
 
     def take(row):
-        results[_cell_key(row["log10_mass_ratio"], row["log10_velocity_ratio"])] = row
+        results[_cell_key(row["log10_mass_ratio"], row["log10_velocity_ratio"],
+                          *(row[a] for a in config.axes))] = row
         _append_csv(csv_path, row)
         if bar is not None:
             bar.update(1)
@@ -246,11 +275,12 @@ def _run_locked(out: Path, config: CellConfig, cells: list, executor, fresh: boo
     finally:
         if bar is not None:
             bar.close()
-        write_csv(csv_path, _in_order(kept + grid_rows()))
+        write_csv(csv_path, _in_order(kept + grid_rows(), config.axes))
         new_rows = [r for k, r in results.items() if k not in done]
         record["timing"] = _timing(new_rows, len(done), len(cells) - len(results),
                                    time.perf_counter() - start, previous_wall, where)
-        record["summary"] = summarize(_in_order(list(results.values())), config.target)
+        record["summary"] = summarize(_in_order(list(results.values()), config.axes),
+                                      config.target, config.axes)
         write_json(json_path, record)
     if record["status"] == "interrupted":
         raise SweepInterrupted(record)
@@ -266,6 +296,8 @@ def _new_record(config: CellConfig, cells: list, n_kept: int, where: dict,
         "config": config.key(),
         "grid": {"log10_mass_ratio": list(dict.fromkeys(c[0] for c in cells)),
                  "log10_velocity_ratio": list(dict.fromkeys(c[1] for c in cells)),
+                 **{a: list(dict.fromkeys(c[2 + i] for c in cells))
+                    for i, a in enumerate(config.axes)},
                  "n_cells": len(cells)},
         "csv_rows_outside_grid": n_kept,
         "parameters": {**dataclasses.asdict(UNDAMPED.with_(eta_Ns_per_m=config.eta)),
@@ -301,7 +333,7 @@ def _timing(new_rows: list[dict], n_resumed: int, n_left: int, wall: float,
 def _run_here(todo: list, config: CellConfig, take) -> None:
     for c in todo:
         try:
-            row = evaluate_cell(c[0], c[1], config)
+            row = evaluate_cell(c[0], c[1], config, *c[2:])
         except Exception as exc:  # evaluate_cell records what it expects; anything else too
             row = evaluate_failed(c, config, exc)
         take(row)

@@ -162,14 +162,19 @@ def _append_csv(path: Path, row: dict) -> None:
         fh.flush()
 
 
-def _cell_key(log10_m: float, log10_v: float) -> tuple:
-    return (round(float(log10_m), 9), round(float(log10_v), 9))
+def _cell_key(log10_m: float, log10_v: float, *values) -> tuple:
+    """A cell's identity: its (M, V) exponents to 9 decimals (exponents computed two ways may
+    differ in their last bits), then its chain axes' values exactly (a CSV keeps them as
+    repr, which reads back to the same float)."""
+    return (round(float(log10_m), 9), round(float(log10_v), 9)) + tuple(float(v) for v in values)
 
 
-def row_key(row: dict) -> tuple | None:
-    """The cell of a row (parsed or raw), None where its grid columns do not parse."""
+def row_key(row: dict, axes: tuple = ()) -> tuple | None:
+    """The cell of a row (parsed or raw; ``axes``: the sweep's chain axes, whose columns hold
+    the rest of the cell), None where its grid columns do not parse."""
     try:
-        key = _cell_key(row["log10_mass_ratio"], row["log10_velocity_ratio"])
+        key = _cell_key(row["log10_mass_ratio"], row["log10_velocity_ratio"],
+                        *(row[a] for a in axes))
     except (KeyError, TypeError, ValueError):
         return None
     return key if all(math.isfinite(x) for x in key) else None

@@ -14,8 +14,8 @@ def _count(values) -> dict:
     return out
 
 
-def summarize(rows: list[dict], target: float = DEFAULT_TARGET) -> dict:
-    """Counts and extremes of a sweep's rows."""
+def summarize(rows: list[dict], target: float = DEFAULT_TARGET, axes: tuple = ()) -> dict:
+    """Counts and extremes of a sweep's rows (an extreme names its chain axes' values too)."""
     ok = [r for r in rows if r.get("status") == "ok"]
     flagged = [r for r in rows if r.get("flag")]
     sensitive = [r for r in ok if r.get("sensitive")]
@@ -28,14 +28,16 @@ def summarize(rows: list[dict], target: float = DEFAULT_TARGET) -> dict:
         return {"log10_mass_ratio": r["log10_mass_ratio"],
                 "log10_velocity_ratio": r["log10_velocity_ratio"], "ke_ratio": r[key],
                 "ensemble_mean": r.get("ensemble_mean"), "robustness": r.get("robustness"),
-                "convergence": r.get("convergence"), "flag": r.get("flag", "")}
+                "convergence": r.get("convergence"), "flag": r.get("flag", ""),
+                **({"axes": {a: r.get(a) for a in axes}} if axes else {})}
 
     finite = [r for r in ok if math.isfinite(r["ke_ratio"])]
     out = {
         "n_cells": len(rows), "n_ok": len(ok), "n_failed": len(rows) - len(ok),
         "target": target,
         "n_flagged": len(flagged), "flag_reasons": reasons,
-        "flagged_cells": [[r["log10_mass_ratio"], r["log10_velocity_ratio"], r["flag"]]
+        "flagged_cells": [[r["log10_mass_ratio"], r["log10_velocity_ratio"],
+                           "".join(f"{a} = {r.get(a)!r}, " for a in axes) + r["flag"]]
                           for r in flagged],
         "n_sensitive": len(sensitive),
         "n_converged": sum(1 for r in ok if r.get("converged")),
@@ -117,14 +119,16 @@ def format_summary(record: dict) -> str:
     for key, name in (("best", "best"), ("worst", "worst")):
         if key in s:
             b = s[key]
+            chain = "".join(f", {a} = {v:g}" for a, v in (b.get("axes") or {}).items())
             lines.append(f"  {name}: KE ratio {b['ke_ratio']:.4g} at M/M0 = 10^{b['log10_mass_ratio']:g}, "
-                         f"V/V0 = 10^{b['log10_velocity_ratio']:g} (ensemble mean "
+                         f"V/V0 = 10^{b['log10_velocity_ratio']:g}{chain} (ensemble mean "
                          f"{b['ensemble_mean']:.4g}, spread {b['robustness']:.2g}, convergence "
                          f"{b['convergence']:.2g})")
     if "best_ensemble_mean" in s:
         b = s["best_ensemble_mean"]
+        chain = "".join(f", {a} = {v:g}" for a, v in (b.get("axes") or {}).items())
         lines.append(f"  best ensemble mean: {b['ke_ratio']:.4g} at (10^{b['log10_mass_ratio']:g}, "
-                     f"10^{b['log10_velocity_ratio']:g})")
+                     f"10^{b['log10_velocity_ratio']:g}{chain})")
     me = s.get("max_energy_error")
     lines.append(f"  bistable better than linear (ratio > 1) in {s['n_bistable_better']} cells; "
                  f"largest energy-balance error " + (f"{me:.2g}" if me is not None else "–"))

@@ -51,7 +51,9 @@ def _watch_parent(parent_pid: int) -> None:
 
 
 def _worker(args) -> dict:
-    return evaluate_cell(*args)
+    """evaluate_cell of (cell, config): the cell's exponents, the config, its axes' values."""
+    cell, config = args
+    return evaluate_cell(cell[0], cell[1], config, *cell[2:])
 
 
 def _kill_pool(pool: ProcessPoolExecutor) -> None:
@@ -75,7 +77,7 @@ def _run_pool(todo: list, config: CellConfig, jobs: int, take) -> None:
                                    mp_context=get_context("spawn"), initializer=_worker_init,
                                    initargs=(os.getpid(),))
         try:
-            futures = {pool.submit(_worker, (c[0], c[1], config)): c for c in pending}
+            futures = {pool.submit(_worker, (c, config)): c for c in pending}
             broken = []
             for fut in as_completed(futures):
                 try:
@@ -110,6 +112,7 @@ def evaluate_failed(cell, config: CellConfig, exc: Exception) -> dict:
                status="failed", error=f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500],
                converged=False, sensitive=False, ensemble_n=0, n_pairs=0, rtol_ladder="",
                ke_ratio_ladder="")
+    row.update(zip(config.axes, cell[2:]))
     row["flag"] = "failed: " + row["error"]
     return row
 
