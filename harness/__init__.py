@@ -9,7 +9,8 @@ nothing imports in a circle (tests/harness/test_layout_imports.py checks both):
     fmu/          the FMU build: paths, models, builder, default FMUs
     reference/    the independent solvers: the SciPy reference, its chain, MATLAB's ode45
     hosts/        hosting an FMU: the fmpy host, the absorber FMU on it, the C host
-    sweep/        the paper's sweeps, every cell certified
+    sweep/        the paper's sweeps, every cell certified, and sweeps over any chain parameter
+    design/       the robust design search over material parameters (differential evolution)
     cosim/        the absorber FMU coupled to a drop-tower carriage FMU
     bench/        measuring speed: work-precision, profiles, start-up, precision floor
     results/      the paper's results: table, figures, sensitivity

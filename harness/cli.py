@@ -12,7 +12,7 @@ import importlib
 import sys
 
 #: Modules of harness/ that contribute sub-commands, in the order of the help.
-COMMAND_MODULES = ("point", "sweep", "results.figures", "results.table", "bench.command",
+COMMAND_MODULES = ("point", "sweep", "design.command", "results.figures", "results.table", "bench.command",
                    "results.sensitivity", "bench.startup", "cosim", "bench.precision_floor")
 
 #: What ``python -m harness --help`` tells a user first.

@@ -11,7 +11,7 @@ Owns:
 
 May import: harness.sweep, harness.certify, harness.paper, harness.io_checks (the sweeps it
 reads, the rules that certify a value, the paper's numbers); nothing imports it but the
-command line.
+command line and the design search (which draws its maps with ``figure_maps``).
 
 The paper's own numbers are not here but in harness/paper.py, a leaf below every package: the
 sweep reads the paper's grid from it, and this package reads the sweeps, so the two in one

@@ -124,7 +124,7 @@ def _cycle(graph: dict):
 
 def test_the_rules_are_read_from_the_docstrings():
     assert {"paper", "io_checks", "certify", "backends", "point", "cli", "__main__"} <= set(SHARED_TOP)
-    assert {"fmu", "hosts", "reference", "sweep", "cosim", "bench", "results"} <= set(PACKAGES)
+    assert {"fmu", "hosts", "reference", "sweep", "design", "cosim", "bench", "results"} <= set(PACKAGES)
     assert PACKAGES["fmu"] == set() and PACKAGES["reference"] == set()
     assert PACKAGES["hosts"] == {"harness.fmu"}
 
