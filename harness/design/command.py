@@ -178,9 +178,12 @@ def _verification_lines(ver: dict) -> list[str]:
              "through the SciPy reference):"]
     for name, d in ver["designs"].items():
         lines.append(f"    {name:5s} {ver['measure']} {d['measure']:.6g} +- {d['bootstrap_se']:.2g} "
-                     f"(bootstrap), tolerance moves it {d['tolerance_change']:.2g}; reference "
+                     f"(bootstrap), tolerance moves it {d['tolerance_change']:.2g}; reference: "
                      f"{d['reference_measure']:.6g} vs core {d['core_measure_same_impacts']:.6g} "
-                     f"on the same impacts: {d['reference_relative_difference']:.1e}")
+                     f"on the first {ver['reference_samples']} impacts "
+                     f"({d['reference_relative_difference']:.1e}), {d['reference_tail_measure']:.6g} "
+                     f"with its values on the {len(d['tail_impacts'])} tail impacts "
+                     f"({d['reference_tail_relative_difference']:.1e})")
     v = ver.get("verdict")
     if v:
         lines.append(f"    best - paper = {-v['difference']:.4g} ({-100 * v['relative_improvement']:.1f} %), "
