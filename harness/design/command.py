@@ -183,7 +183,8 @@ def _verification_lines(ver: dict) -> list[str]:
                      f"on the first {ver['reference_samples']} impacts "
                      f"({d['reference_relative_difference']:.1e}), {d['reference_tail_measure']:.6g} "
                      f"with its values on the {len(d['tail_impacts'])} tail impacts "
-                     f"({d['reference_tail_relative_difference']:.1e})")
+                     f"({d['reference_tail_relative_difference']:.1e}); peak contact force "
+                     f"{d['contact']['contact_force_max_N']:.4g} N at the centre")
     v = ver.get("verdict")
     if v:
         lines.append(f"    best - paper = {-v['difference']:.4g} ({-100 * v['relative_improvement']:.1f} %), "

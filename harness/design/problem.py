@@ -121,6 +121,10 @@ class DesignProblem:
         settings = self.settings_of(x)
         return float(settings.pop("eta", 0.0)), settings
 
+    def chain_for_eta(self, eta: float):
+        """The paper's chain (this problem's reading) with damping eta: M0, V0 come from it."""
+        return chain_for(eta, self.reading)
+
     def chain_of(self, x):
         """The ChainParameters of candidate x (ValueError where it is not a valid chain)."""
         eta, settings = self.eta_and_chain_settings(x)

@@ -38,6 +38,8 @@ from .problem import DesignProblem
 
 #: The tight run's target: the search's divided by this.
 TIGHTEN = 100.0
+#: Reported beside the search's own measure, on the same impacts (how fragile each is).
+OTHER_MEASURES = ("mean", "p90", "cvar90", "max")
 #: The verdict's width: the difference must exceed this many paired bootstrap errors (plus t).
 SIGMAS = 2.0
 
@@ -77,6 +79,30 @@ def _task(args) -> dict:
                         scales=problem.scales[:samples] if scales is None else scales,
                         target=target)
     return {"values": loc["values"], "n_converged": loc["n_converged"]}
+
+
+def peak_contact_force(problem: DesignProblem, x) -> dict:
+    """The Hertz contact force's continuous-time maximum [N] at the distribution's centre (or
+    its first impact), the bistable chain of x at rtol 1e-12 (the core's ContactPeak, what the
+    FMU's contact_force_max reports): what the impactor feels, for the report."""
+    from bistable_absorber.contact_peak import ContactPeak
+    from bistable_absorber.simulation import ChainSimulation
+    d = problem.distribution
+    mr, vr = ((d["mass_ratio"], d["velocity_ratio"]) if d.get("kind") == "box"
+              else tuple(problem.scales[0]))
+    eta, _ = problem.eta_and_chain_settings(x)
+    base, chain = problem.chain_for_eta(eta), problem.chain_of(x)
+    sim = ChainSimulation(chain, "bistable", mr * base.M0_kg, vr * base.V0_m_per_s, rtol=1e-12,
+                          track="none")
+    peak = ContactPeak()
+    sim.advance_to(sim.t_stop, on_step=peak)
+    return {"mass_ratio": mr, "velocity_ratio": vr, "contact_force_max_N": peak.value,
+            "t_s": peak.time}
+
+
+def _contact_task(args) -> dict:
+    problem, x = args
+    return peak_contact_force(problem, x)
 
 
 def verification_impacts(problem: DesignProblem, x, samples: int) -> list:
@@ -131,12 +157,14 @@ def verify_designs(problem: DesignProblem, designs: dict, samples: int, referenc
     tail_values = mapper.map(_task, [(problem, designs[name], "reference", 1, problem.target,
                                       [impacts[name][i]]) for name, i in tail_runs])
     tail_of = {key: res["values"][0] for key, res in zip(tail_runs, tail_values)}
+    contact = dict(zip(designs, mapper.map(_contact_task, [(problem, x) for x in designs.values()])))
     out = {"samples": samples, "reference_samples": reference_samples,
            "target": problem.target, "tight_target": tight, "measure": problem.measure,
            "designs": {}}
     for name, x in designs.items():
         out["designs"][name] = _design_entry(problem, x, name, by, tails[name], tail_of, samples,
                                              reference_samples, impacts[name])
+        out["designs"][name]["contact"] = contact[name]
     names = list(designs)
     if len(names) == 2:
         out["verdict"] = _verdict(problem, *(out["designs"][n] for n in names))
@@ -172,6 +200,8 @@ def _design_entry(problem, x, name, by, tail, tail_of, samples, reference_sample
         "reference_tail_measure": m_sub,
         "reference_tail_relative_difference": abs(m_sub / m_core - 1.0),
     }
+    entry["other_measures"] = {m: {"value": robust_measure(core, m),
+                                   "bootstrap_se": bootstrap(core, m)} for m in OTHER_MEASURES}
     entry["reference_agrees_1e-3"] = bool(entry["reference_relative_difference"] <= 1e-3
                                           and entry["reference_tail_relative_difference"] <= 1e-3)
     if problem.distribution.get("kind") == "box":
