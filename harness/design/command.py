@@ -29,15 +29,21 @@ objective.png, maps/, summary.txt (harness/design/report.py).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from ..io_checks import ensure_writable_dir
 from .measures import MEASURE_HELP
 from .problem import DESIGNABLE, DesignProblem, box_scales, read_impacts
 
-MAP_GRIDS = ("quarter", "paper", "none")
+#: The maps' grids: the impact box (BOX_CELLS x BOX_CELLS, linear in M and V over the search's
+#: distribution, c (1 - U) .. c (1 + U)), the paper's 8 x 8 and 15 x 15, or none.
+MAP_GRIDS = ("box", "quarter", "paper", "none")
+BOX_CELLS = 9
 
 
 def _range(option: str, text: str) -> tuple:
@@ -91,20 +97,36 @@ def _mapper(args):
     return DaskMap(args.scheduler) if args.scheduler else LocalMap(args.jobs)
 
 
-def _maps(out: Path, problem: DesignProblem, best_x, grid: str, jobs) -> dict:
-    """The KE-ratio maps of the best material and the paper's: two sweeps (harness.sweep, the
-    core, the default ladder and ensemble) over the named grid."""
-    from ..sweep import GRIDS, CellConfig, LocalPool, run_sweep
-    eta, settings = problem.eta_and_chain_settings(best_x)
-    folders = {"best": out / "maps" / "best", "paper": out / "maps" / "paper"}
+def _map_axes(problem: DesignProblem, grid: str) -> tuple:
+    """(log10 M/M0 values, log10 V/V0 values) of the maps' grid."""
+    from ..sweep import GRIDS
+    if grid != "box":
+        return GRIDS[grid], GRIDS[grid]
+    d = problem.distribution
+    if d.get("kind") != "box":
+        raise ValueError("--map-grid box needs a box distribution (--spread): give --map-grid "
+                         "quarter, paper or none with --impacts")
+    return tuple(tuple(math.log10(c * (1.0 + d["spread"] * t))
+                       for t in np.linspace(-1.0, 1.0, BOX_CELLS))
+                 for c in (d["mass_ratio"], d["velocity_ratio"]))
+
+
+def _maps(out: Path, problem: DesignProblem, designs: dict, grid: str, jobs,
+          progress: bool) -> dict:
+    """The KE-ratio maps of {name: x} (the best material and the paper's): one sweep each
+    (harness.sweep, the core, the default ladder and ensemble) over the named grid, with the
+    candidate's settings as one-valued axes (so that every row reruns with point --set)."""
+    from ..sweep import CellConfig, LocalPool, run_sweep
+    m_exp, v_exp = _map_axes(problem, grid)
+    folders = {name: out / "maps" / name for name in designs}
     with LocalPool(jobs) as pool:
-        run_sweep(folders["best"], CellConfig(backend="core", eta=eta, axes=tuple(settings),
-                                              reading=problem.reading or "exact-roots"),
-                  GRIDS[grid], GRIDS[grid], executor=pool, label="map of the best",
-                  axis_values=tuple((v,) for v in settings.values()))
-        run_sweep(folders["paper"], CellConfig(backend="core", eta=eta,
-                                               reading=problem.reading or "exact-roots"),
-                  GRIDS[grid], GRIDS[grid], executor=pool, label="map of the paper's")
+        for name, x in designs.items():
+            eta, settings = problem.eta_and_chain_settings(x)
+            config = CellConfig(backend="core", eta=eta, axes=tuple(settings),
+                                reading=problem.reading or "exact-roots")
+            run_sweep(folders[name], config, m_exp, v_exp, executor=pool,
+                      label=f"map of the {name}", progress=progress,
+                      axis_values=tuple((v,) for v in settings.values()))
     return folders
 
 
@@ -126,6 +148,8 @@ def _cmd_design(args) -> int:
     problem = build_problem(args)
     if args.map_grid not in MAP_GRIDS:
         raise ValueError(f"--map-grid {args.map_grid!r} is invalid: use one of {MAP_GRIDS}")
+    if args.map_grid != "none":
+        _map_axes(problem, args.map_grid)  # (refused before the search, not after it)
     out = ensure_writable_dir(Path(args.out))
     lines = []
 
@@ -159,7 +183,8 @@ def _cmd_design(args) -> int:
             for line in _verification_lines(ver):
                 say(line)
     if args.map_grid != "none":
-        folders = _maps(out, problem, best["x"], args.map_grid, args.jobs)
+        folders = _maps(out, problem, {"best": best["x"], "paper": paper["x"]}, args.map_grid,
+                        args.jobs, not args.no_progress)
         report.draw_maps(out, folders, {
             "best": "KE ratio of the best design (its linear control: the paper's)",
             "paper": "KE ratio of the paper's material"})
@@ -258,8 +283,10 @@ def register(subparsers) -> None:
     p.add_argument("--reference-samples", type=int, default=16,
                    help="of those, how many the SciPy reference reruns (default 16)")
     p.add_argument("--no-verify", action="store_true", help="skip the verification")
-    p.add_argument("--map-grid", default="quarter",
-                   help="the maps' grid: quarter (8 x 8), paper (15 x 15) or none")
+    p.add_argument("--map-grid", default="box",
+                   help=f"the maps' grid: box ({BOX_CELLS} x {BOX_CELLS} over the impacts' "
+                        "box, the default), quarter (the paper's range, 8 x 8), paper (15 x 15) "
+                        "or none")
     p.add_argument("--out", default="out/design", help="output folder (default out/design)")
     p.add_argument("--no-progress", action="store_true", help="no progress lines")
     p.set_defaults(func=_cmd_design)

@@ -10,7 +10,7 @@ import pytest
 from harness import cli
 
 ROOT = Path(__file__).resolve().parents[2]
-COMMANDS = ("point", "sweep", "sweep-compare", "figures", "table", "bench", "sensitivity",
+COMMANDS = ("point", "sweep", "sweep-compare", "design", "figures", "table", "bench", "sensitivity",
             "startup", "cosim", "precision-floor")
 
 
