@@ -7,11 +7,10 @@
               values, e.g. cvar90 = the mean of the worst 10 % of impacts
 
 A percentile is what a specification names; its estimate is fragile where the distribution has
-a gap at that level (the paper's material at its nominal impact +-20 %: most impacts pass
-~0.4 % of their energy to layer N/2, a tenth pass 10-19 %, and p90 falls between the two
-groups, its bootstrap error as large as itself: docs/design.md). cvar<q> weighs the whole
-tail above the level, so it moves smoothly with the material and its error shrinks like
-1/sqrt(k).
+a gap at that level (the paper's material at its nominal impact +-20 %: its worst tenth of
+impacts averages several times its 90th percentile, and p90 falls in the gap below them, its
+bootstrap error a third of itself: docs/design.md). cvar<q> weighs the whole tail above the
+level, so it moves smoothly with the material and its error shrinks like 1/sqrt(k).
 
 Sampling error: the bootstrap (resample the n values with replacement, B times, seeded):
 ``bootstrap`` gives the measure's standard error, ``paired_bootstrap`` the error of the

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .cell import DEFAULT_TARGET, _relative
-from .store import _cell_key, read_csv, read_json
+from .store import read_csv, read_json, row_key
 
 
 # ---------------------------------------------------------------------------------------------
@@ -18,13 +18,21 @@ def compare_sweeps(a_dir, b_dir, tol: float = DEFAULT_TARGET, quality_dir=None) 
 
     A cell agrees if the difference is <= tol, or, where the cell is sensitive, <= its
     robustness (ensemble spread): from ``quality_dir`` (a full sweep) if given, else the larger
-    of the two sweeps' own robustness values."""
-    a = {_cell_key(r["log10_mass_ratio"], r["log10_velocity_ratio"]): r
-         for r in read_csv(Path(a_dir) / "sweep.csv")}
-    b = {_cell_key(r["log10_mass_ratio"], r["log10_velocity_ratio"]): r
-         for r in read_csv(Path(b_dir) / "sweep.csv")}
-    q = ({_cell_key(r["log10_mass_ratio"], r["log10_velocity_ratio"]): r
-          for r in read_csv(Path(quality_dir) / "sweep.csv")} if quality_dir else {})
+    of the two sweeps' own robustness values. Sweeps with chain axes (sweep --axis) compare
+    point by point: both must have the same axes (their sweep.json says which)."""
+    ja, jb = (read_json(Path(d) / "sweep.json", advice="rerun that sweep with --fresh")
+              if (Path(d) / "sweep.json").exists() else {} for d in (a_dir, b_dir))
+    axes = tuple((ja.get("config") or {}).get("axes", ()))
+    if axes != tuple((jb.get("config") or {}).get("axes", ())):
+        raise ValueError(f"{a_dir} and {b_dir} sweep other axes ({', '.join(axes) or 'none'} "
+                         f"and {', '.join((jb.get('config') or {}).get('axes', ())) or 'none'}): "
+                         "compare sweeps of the same axes")
+
+    def by_cell(folder) -> dict:
+        rows = read_csv(Path(folder) / "sweep.csv")
+        return {k: r for r in rows if (k := row_key(r, axes)) is not None}
+    a, b = by_cell(a_dir), by_cell(b_dir)
+    q = by_cell(quality_dir) if quality_dir else {}
     common = sorted(set(a) & set(b))
     cells = []
     for k in common:
@@ -41,6 +49,7 @@ def compare_sweeps(a_dir, b_dir, tol: float = DEFAULT_TARGET, quality_dir=None) 
         within_tol = math.isfinite(d) and d <= tol
         within_spread = math.isfinite(d) and math.isfinite(spread) and d <= spread
         cells.append({"log10_mass_ratio": k[0], "log10_velocity_ratio": k[1],
+                      **dict(zip(axes, k[2:])),
                       "ke_ratio_a": ra["ke_ratio"], "ke_ratio_b": rb["ke_ratio"],
                       "rel_diff": d, "spread": spread, "within_tol": within_tol,
                       "within_spread": within_spread, "agree": within_tol or within_spread,
@@ -53,8 +62,6 @@ def compare_sweeps(a_dir, b_dir, tol: float = DEFAULT_TARGET, quality_dir=None) 
                       "quality_flag": qrow.get("flag", "") if q else ""})
     diffs = np.array([c["rel_diff"] for c in cells], dtype=float)
     fin = diffs[np.isfinite(diffs)]
-    ja, jb = (read_json(Path(d) / "sweep.json", advice="rerun that sweep with --fresh")
-              if (Path(d) / "sweep.json").exists() else {} for d in (a_dir, b_dir))
     return {
         "a": str(a_dir), "b": str(b_dir), "tol": tol, "quality": str(quality_dir) if quality_dir else None,
         "n_common": len(common), "only_a": len(set(a) - set(b)), "only_b": len(set(b) - set(a)),

@@ -63,6 +63,20 @@ def test_a_three_axis_sweep_writes_every_parameter_and_reruns_with_point_to_the_
         assert res["settings"] == {"N": r["N"], "b2": r["b2"]}
 
 
+def test_sweep_compare_matches_points_not_just_cells(tmp_path):
+    config = CellConfig(backend="core", rtols=(1e-9, 1e-10), ensemble=0, axes=("b2",))
+    for name in ("a", "b"):
+        run_sweep(tmp_path / name, config, (0.0,), (0.0,), jobs=1, progress=False,
+                  axis_values=((1.19e7, 1.22e7),))
+    cmp = sweep.compare_sweeps(tmp_path / "a", tmp_path / "b")
+    assert cmp["n_common"] == 2 and not cmp["disagree"]  # two points of one (M, V) cell
+    assert {c["b2"] for c in cmp["cells"]} == {1.19e7, 1.22e7}
+    run_sweep(tmp_path / "c", CellConfig(backend="core", rtols=(1e-9, 1e-10), ensemble=0),
+              (0.0,), (0.0,), jobs=1, progress=False)
+    with pytest.raises(ValueError, match="sweep other axes"):
+        sweep.compare_sweeps(tmp_path / "a", tmp_path / "c")
+
+
 def test_the_fmu_backend_runs_each_n_on_its_own_build_and_point_reruns_it(tmp_path, sweep_fmu,
                                                                             monkeypatch, capsys):
     from harness.fmu import build as fmubuild
