@@ -107,7 +107,7 @@ def certified_point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0,
         res = dict(lad.results[k], convergence=lad.convergence, converged=lad.converged,
                    rtol_used=lad.rtols[k], rtol=lad.rtols[k], verdict=cert.verdict,
                    robustness=cert.robustness, evidence=cert.evidence,
-                   warning=_warning(cert, backend))
+                   warning=_warning(cert, backend, metric))
         if backend == "ode45" and len(lad.rtols) > 1:
             res.update(check_rtol=lad.rtols[-1], check_ke_ratio=lad.results[-1]["ke_ratio"])
         rtol = lad.rtols[k]
@@ -127,11 +127,12 @@ def certified_point(mass_ratio: float, velocity_ratio: float, eta: float = 0.0,
     return res
 
 
-def _warning(cert, backend: str) -> str:
+def _warning(cert, backend: str, metric: str = "ke_ratio") -> str:
     if cert.verdict == "converged":
         return ""
     if cert.verdict in ("sensitive", "chaotic"):
-        return (f"warning: sensitive cell: V * (1 +- {DEFAULT_ENSEMBLE_STEP:g}) moves the KE ratio "
+        return (f"warning: sensitive cell: V * (1 +- {DEFAULT_ENSEMBLE_STEP:g}) moves "
+                f"{'the KE ratio' if metric == 'ke_ratio' else metric} "
                 f"by {cert.robustness:.2g}; a single value here is one sample: use "
                 f"--uncertainty 0.01 for its distribution ({cert.verdict})")
     if backend == "ode45":

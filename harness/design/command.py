@@ -202,17 +202,20 @@ def _verification_lines(ver: dict) -> list[str]:
     lines = [f"  verification on {ver['samples']} new impacts ({ver['reference_samples']} "
              "through the SciPy reference):"]
     for name, d in ver["designs"].items():
-        lines.append(f"    {name:5s} {ver['measure']} {d['measure']:.6g} +- {d['bootstrap_se']:.2g} "
-                     f"(bootstrap), tolerance moves it {d['tolerance_change']:.2g}; reference: "
+        lines.append(f"    {name:5s} {ver['measure']} {d['measure']:.6g} +- "
+                     f"{d['bootstrap_se']:.2g} (bootstrap), tolerance moves it "
+                     f"{d['tolerance_change']:.2g}; reference: "
                      f"{d['reference_measure']:.6g} vs core {d['core_measure_same_impacts']:.6g} "
                      f"on the first {ver['reference_samples']} impacts "
-                     f"({d['reference_relative_difference']:.1e}), {d['reference_tail_measure']:.6g} "
-                     f"with its values on the {len(d['tail_impacts'])} tail impacts "
+                     f"({d['reference_relative_difference']:.1e}), "
+                     f"{d['reference_tail_measure']:.6g} with its values on the "
+                     f"{len(d['tail_impacts'])} tail impacts "
                      f"({d['reference_tail_relative_difference']:.1e}); peak contact force "
                      f"{d['contact']['contact_force_max_N']:.4g} N at the centre")
     v = ver.get("verdict")
     if v:
-        lines.append(f"    best - paper = {-v['difference']:.4g} ({-100 * v['relative_improvement']:.1f} %), "
+        lines.append(f"    best - paper = {-v['difference']:.4g} "
+                     f"({-100 * v['relative_improvement']:.1f} %), "
                      f"uncertainty {v['uncertainty']:.2g} ({v['rule']}): "
                      + ("the best beats the paper's material" if v["beats"] else
                         "NOT beyond the uncertainty")

@@ -46,8 +46,10 @@ def write_json(path: Path, data) -> None:
 def write_history(out: Path, history: list, parameters: tuple) -> None:
     """history.csv (one row per candidate: its parameters' values, then HISTORY_COLUMNS) and
     history.json (the records, sample values included)."""
+    def objective(h) -> str:
+        return repr(float(h["objective"])) if h.get("objective") is not None else ""
     rows = [[h.get("evaluation", ""), h.get("generation", ""), h["status"],
-             int(bool(h.get("feasible"))), repr(float(h["objective"])) if h.get("objective") is not None else "",
+             int(bool(h.get("feasible"))), objective(h),
              h.get("n_converged", ""), h.get("max_convergence", ""), h.get("n_runs", ""),
              h.get("wall_s", ""), json.dumps(h["settings"], sort_keys=True),
              json.dumps(h.get("violations", {})), h.get("error", "")]

@@ -132,7 +132,8 @@ def run_search(problem: DesignProblem, seed: int = 1, popsize: int = 8, generati
     objective (status "ok" or "failed"), the infeasible ones (status "infeasible") with their
     violations, never run."""
     for name, value in (("seed", seed), ("popsize", popsize), ("generations", generations)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "seed" else 1):
+        least = 0 if name == "seed" else 1
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise ValueError(f"{name} = {value!r} is invalid: give a whole number "
                              f"{'>= 0' if name == 'seed' else '>= 1'}")
     mapper = mapper or LocalMap(1)

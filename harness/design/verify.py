@@ -157,7 +157,8 @@ def verify_designs(problem: DesignProblem, designs: dict, samples: int, referenc
     tail_values = mapper.map(_task, [(problem, designs[name], "reference", 1, problem.target,
                                       [impacts[name][i]]) for name, i in tail_runs])
     tail_of = {key: res["values"][0] for key, res in zip(tail_runs, tail_values)}
-    contact = dict(zip(designs, mapper.map(_contact_task, [(problem, x) for x in designs.values()])))
+    contact = dict(zip(designs, mapper.map(_contact_task,
+                                           [(problem, x) for x in designs.values()])))
     out = {"samples": samples, "reference_samples": reference_samples,
            "target": problem.target, "tight_target": tight, "measure": problem.measure,
            "designs": {}}
