@@ -134,3 +134,15 @@ def test_the_command_writes_its_files_and_its_verification_reruns_with_point(tmp
     cmd = shlex.split(ver["designs"]["best"]["commands"]["core"])[3:] + ["--json"]
     assert harness_main(cmd) == 0
     assert json.loads(capsys.readouterr().out)["local"]["values"] == ver["designs"]["best"]["values"]
+
+
+def test_a_dask_cluster_runs_the_same_search():
+    pytest.importorskip("distributed")
+    from harness.design.search import DaskMap
+    p = tiny()
+    with LocalMap(1) as here:
+        a = run_search(p, seed=3, popsize=3, generations=1, mapper=here)
+    with DaskMap("local:2") as cluster:
+        b = run_search(p, seed=3, popsize=3, generations=1, mapper=cluster)
+    assert [(h["x"], h.get("objective")) for h in a["history"]] == \
+        [(h["x"], h.get("objective")) for h in b["history"]]

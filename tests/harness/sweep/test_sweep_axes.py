@@ -192,3 +192,23 @@ def test_ctrl_c_of_a_three_axis_sweep_keeps_its_rows_and_a_rerun_finishes_them(t
                if (k := (r["eta"], r["N"], r["b2"])) in before)  # kept as they were
     for r in (rows[0], rows[-1]):  # and every row, resumed or new, reruns alone to the bit
         assert rerun(capsys, r, ("eta", "N", "b2"))["ke_ratio"] == r["ke_ratio"]
+
+
+def test_a_three_axis_sweep_on_a_dask_cluster_equals_the_local_pool_point_for_point(tmp_path):
+    pytest.importorskip("distributed")
+    from harness.sweep.dask_runner import DaskExecutor
+    config = CellConfig(backend="core", rtols=(1e-9, 1e-10), ensemble=1, axes=("eta", "N", "b2"))
+    values = ((0.0, 0.164), (10,), (1.19e7, 1.22e7))
+    run_sweep(tmp_path / "here", config, (0.0,), (0.0,), jobs=1, progress=False,
+              axis_values=values)
+    with DaskExecutor("local:2", log=lambda text: None) as cluster:
+        run_sweep(tmp_path / "dask", config, (0.0,), (0.0,), executor=cluster, progress=False,
+                  axis_values=values)
+
+    def rows(folder):
+        return {(r["eta"], r["N"], r["b2"]): {k: v for k, v in r.items() if k != "wall_s"}
+                for r in read_csv(folder / "sweep.csv")}
+    here, there = rows(tmp_path / "here"), rows(tmp_path / "dask")
+    assert len(here) == 4 and here.keys() == there.keys()
+    for key in here:  # NaN != NaN: compare the rows as text
+        assert repr(here[key]) == repr(there[key]), key
