@@ -146,6 +146,8 @@ def _cmd_design(args) -> int:
     from .verify import verify_designs
     t0 = time.perf_counter()
     problem = build_problem(args)
+    if args.map_grid is None:  # the impacts' own box where there is one
+        args.map_grid = "box" if problem.distribution.get("kind") == "box" else "quarter"
     if args.map_grid not in MAP_GRIDS:
         raise ValueError(f"--map-grid {args.map_grid!r} is invalid: use one of {MAP_GRIDS}")
     if args.map_grid != "none":
@@ -286,10 +288,10 @@ def register(subparsers) -> None:
     p.add_argument("--reference-samples", type=int, default=16,
                    help="of those, how many the SciPy reference reruns (default 16)")
     p.add_argument("--no-verify", action="store_true", help="skip the verification")
-    p.add_argument("--map-grid", default="box",
+    p.add_argument("--map-grid", default=None,
                    help=f"the maps' grid: box ({BOX_CELLS} x {BOX_CELLS} over the impacts' "
-                        "box, the default), quarter (the paper's range, 8 x 8), paper (15 x 15) "
-                        "or none")
+                        "box, the default), quarter (the paper's range, 8 x 8: the default with "
+                        "--impacts), paper (15 x 15) or none")
     p.add_argument("--out", default="out/design", help="output folder (default out/design)")
     p.add_argument("--no-progress", action="store_true", help="no progress lines")
     p.set_defaults(func=_cmd_design)

@@ -146,3 +146,25 @@ def test_a_dask_cluster_runs_the_same_search():
         b = run_search(p, seed=3, popsize=3, generations=1, mapper=cluster)
     assert [(h["x"], h.get("objective")) for h in a["history"]] == \
         [(h["x"], h.get("objective")) for h in b["history"]]
+
+
+def test_an_explicit_impact_sample_is_searched_and_verified_on_itself(tmp_path, capsys):
+    impacts = tmp_path / "impacts.csv"
+    impacts.write_text("mass_ratio,velocity_ratio\n1.0,1.0\n0.9,1.1\n1.1,0.9\n1.2,1.2\n")
+    out = tmp_path / "d"
+    assert harness_main(["design", "--param", "b2=1.15e7:1.3e7", "--set", "N=10", "--impacts",
+                         str(impacts), "--measure", "max", "--popsize", "3", "--generations",
+                         "1", "--jobs", "1", "--map-grid", "none", "--rtols", "1e-8,1e-9,1e-10",
+                         "--no-progress", "--out", str(out)]) == 0
+    best = json.loads((out / "best.json").read_text())
+    ver = json.loads((out / "verification.json").read_text())
+    assert best["problem"]["impacts"] == [[1.0, 1.0], [0.9, 1.1], [1.1, 0.9], [1.2, 1.2]]
+    assert ver["samples"] == ver["reference_samples"] == 4  # the sample itself, nothing more
+    for d in ver["designs"].values():
+        assert "commands" not in d and d["reference_agrees_1e-3"]
+        assert d["measure"] == max(d["values"])
+    bad = tmp_path / "bad.csv"
+    bad.write_text("mass_ratio,velocity_ratio\n1.0,-1\n")
+    assert harness_main(["design", "--param", "b2=1.15e7:1.3e7", "--impacts", str(bad),
+                         "--out", str(tmp_path / "e")]) == 2
+    assert "(1.0, -1.0) is invalid" in capsys.readouterr().err
