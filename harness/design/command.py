@@ -256,7 +256,8 @@ def register(subparsers) -> None:
                    help="impacts the search evaluates every candidate on (default 32)")
     p.add_argument("--impacts", default=None, metavar="FILE.csv",
                    help="an explicit impact sample instead (columns mass_ratio, velocity_ratio)")
-    p.add_argument("--measure", default="cvar90", help=f"{MEASURE_HELP} (default cvar90)")
+    p.add_argument("--measure", default="cvar90",  # (argparse formats help with %)
+                   help=f"{MEASURE_HELP} (default cvar90)".replace("%", "%%"))
     p.add_argument("--max-snap-force", type=float, default=None, metavar="F",
                    help="constraint: |F_L(u0)| <= F [N], the force a layer transmits before it "
                         "snaps (the paper's: 12.64 N)")

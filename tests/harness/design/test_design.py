@@ -168,3 +168,10 @@ def test_an_explicit_impact_sample_is_searched_and_verified_on_itself(tmp_path, 
     assert harness_main(["design", "--param", "b2=1.15e7:1.3e7", "--impacts", str(bad),
                          "--out", str(tmp_path / "e")]) == 2
     assert "(1.0, -1.0) is invalid" in capsys.readouterr().err
+
+
+def test_the_help_prints(capsys):
+    with pytest.raises(SystemExit) as stop:
+        harness_main(["design", "--help"])
+    text = " ".join(capsys.readouterr().out.split())  # (argparse wraps the lines)
+    assert stop.value.code == 0 and "cvar<q> (mean of the worst 100-q %)" in text
