@@ -190,6 +190,8 @@ class SlaveBase(Fmi2Slave):
 
     #: FMI 2.0 lifecycle state (pythonfmu_fixes.fmi2_checked keeps it per instance)
     _fmi2_state, _fmi2_start, _fmi2_time = fixes.INSTANTIATED, 0.0, 0.0
+    #: the shim's fmi2_status_shim_fast_arm where hosted with one (fmu_library.install)
+    _fast_arm = None
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -292,6 +294,26 @@ class SlaveBase(Fmi2Slave):
     def after_fmi_call(self):
         """Last thing in every FMI call the slave answers, whatever its outcome: a model with
         a fast path hands it the instance here where the instance may step."""
+
+    # -- the status shim's fast path (fmu_src/status_shim/fast_path.c) ------------------------
+    def may_arm_fast_path(self):
+        """Whether the shim's fast path may take the instance now: hosted through a shim that
+        has one (fmu_library.fast_arm), and in a state where it may step.  (The shim disarmed
+        it when it forwarded the call that is ending.)"""
+        return self._fast_arm is not None and self._fmi2_state == fixes.STEP_COMPLETE
+
+    def fast_path_codes(self, outputs, inputs):
+        """By value reference, what the shim's fast path answers (the ``codes`` it is armed
+        with): k >= 0 for an output its callback computes as k (``outputs``: name -> k),
+        -2 - slot for an input it stores at live[slot] (``inputs``: name -> slot), -1 for
+        neither (the call goes to the slave)."""
+        codes = np.full(max(self.vars) + 1, -1, dtype=np.int64)
+        for vr, var in self.vars.items():
+            if var.causality == OUT and var.name in outputs:
+                codes[vr] = outputs[var.name]
+            elif var.causality == IN and var.name in inputs:
+                codes[vr] = -2 - inputs[var.name]
+        return codes
 
     # -- model description: what pythonfmu leaves out --------------------------------------------
     def to_xml(self, model_options=dict()):

@@ -66,8 +66,8 @@ assert L_OUT + len(OUTPUTS) <= N_LIVE
 _G = np.array(GROUP_OF_OUTPUT, dtype=np.int64)
 
 # -- dims: sizes and options -----------------------------------------------------------------
-(D_NS, D_N, D_LO, D_HI, D_N_OUT_TIMES, D_PORT, D_DRIVE, D_MAX_STEPS, D_STEPS_PER_CALL,
- D_MID_BODY) = range(10)
+(D_NS, D_N, D_LO, D_HI, D_N_OUT_TIMES, D_PORT, D_DRIVE, D_MAX_STEPS,
+ D_STEPS_PER_CALL) = range(9)
 N_DIMS = 16  # room to spare, as for live
 
 
@@ -272,7 +272,7 @@ class CommStep:
         d = self.dims
         d[D_NS], d[D_N], d[D_LO], d[D_HI] = ns, n, lo.start, lo.stop
         d[D_PORT], d[D_DRIVE] = bool(port or drive), bool(drive)
-        d[D_MAX_STEPS], d[D_STEPS_PER_CALL], d[D_MID_BODY] = sim.max_steps, steps_per_call, n // 2 - 1
+        d[D_MAX_STEPS], d[D_STEPS_PER_CALL] = sim.max_steps, steps_per_call
         self.scratch = np.zeros((2, ns))  # an interpolated state and its derivative
         self.at(0.0)
 

@@ -495,16 +495,9 @@ class BistableAbsorber(_base.SlaveBase):
 
     # -- the status shim's fast path (fmu_src/status_shim/fast_path.c) ----------------------
     def _fast_path_codes(self):
-        """By value reference, what the shim's fast path answers: k >= 0 the scalar output
-        comm_step.OUTPUTS[k] (fmi2GetReal), -2 - slot the input at live[slot] (fmi2SetReal),
-        -1 neither (the call goes to this slave)."""
-        codes = np.full(max(self.vars) + 1, -1, dtype=np.int64)
-        for vr, var in self.vars.items():
-            if var.causality == OUT and var.name in _comm_mod.OUTPUTS:
-                codes[vr] = _comm_mod.OUTPUTS.index(var.name)
-            elif var.causality == _base.IN and var.name in _comm_mod.INPUT_SLOTS:
-                codes[vr] = -2 - _comm_mod.INPUT_SLOTS[var.name]
-        return codes
+        """What the shim's fast path answers: comm_step's scalar outputs and port inputs."""
+        return self.fast_path_codes({name: k for k, name in enumerate(_comm_mod.OUTPUTS)},
+                                    _comm_mod.INPUT_SLOTS)
 
     def before_fmi_call(self):
         comm = self._comm
@@ -520,9 +513,8 @@ class BistableAbsorber(_base.SlaveBase):
         self._fast_failure = failed
 
     def after_fmi_call(self):
-        arm = self._fast_arm
-        if arm is None or self._comm is None or self._fmi2_state != _base.fixes.STEP_COMPLETE:
-            return  # the shim disarmed the fast path when it forwarded this call
+        if self._comm is None or not self.may_arm_fast_path():
+            return
         if self._fast is None:
             fast = importlib.import_module(_core.__name__ + ".fast_path")
             self._fast = fast.Handles(self._comm)
@@ -534,7 +526,7 @@ class BistableAbsorber(_base.SlaveBase):
         comm = self._comm
         comm.live[_comm_mod.L_FMI_TIME] = self._fmi2_time
         comm.set_inputs({k: getattr(self, k) for k in self._inputs()})
-        arm(*self._fast_args)
+        self._fast_arm(*self._fast_args)
 
 
 BistableAbsorber = _base.end_of_slave_file(BistableAbsorber, globals(), locals(), _core, _outputs)

@@ -268,18 +268,12 @@ class DropCarriage(_base.SlaveBase):
             live[c.L_INPUTS_SET] = 0.0
 
     def after_fmi_call(self):
-        if (self._fast_arm is None or self.port != "kinematic"
-                or self._fmi2_state != _base.fixes.STEP_COMPLETE):
-            return  # the shim disarmed the fast path when it forwarded this call
+        if self.port != "kinematic" or not self.may_arm_fast_path():
+            return
         c = self._step
         if self._live is None:
             self._live = np.zeros(c.N_LIVE)
-            codes = np.full(max(self.vars) + 1, -1, dtype=np.int64)
-            for vr, var in self.vars.items():
-                if var.causality == _base.OUT and var.name in c.OUTPUTS:
-                    codes[vr] = c.OUTPUTS[var.name]
-                elif var.causality == _base.IN and var.name in c.INPUTS:
-                    codes[vr] = -2 - c.INPUTS[var.name]
+            codes = self.fast_path_codes(c.OUTPUTS, c.INPUTS)
             self._fast_codes, self._no_arrays = codes, np.zeros(1, dtype=np.int64)
             self._fast_args = (c.DO_STEP_ADDRESS, c.OUTPUT_ADDRESS, self._no_arrays.ctypes.data,
                                self._no_arrays.ctypes.data, self._live.ctypes.data,
