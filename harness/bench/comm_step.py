@@ -107,10 +107,18 @@ def format_rows(rows: dict) -> str:
     lines = [f"communication step cost, one nominal impact over T_s "
              f"(machine: {m['cpu']}, {m['cores']} cores, Python {m['python']})",
              "", "| FMU | steps | wall | per step over the physics | KE_mid_max |", "|---|---|---|---|---|"]
+    by_steps = {}  # steps -> {label: KE_mid_max}: the builds compared at each step count
+    for label, runs in rows.items():
+        for n, _, _, ke in runs:
+            by_steps.setdefault(n, {})[label] = ke
     for label, runs in rows.items():
         ke1 = runs[0][3]
         for n, wall, per_step, ke in runs:
-            same = "same bits" if ke == ke1 else f"DIFFERS from 1 step ({ke1!r})"
+            # a port build's steps end at every communication point: its value changes with
+            # the step count, and is compared with the other builds' at the same count
+            same = "same bits" if ke == ke1 else f"differs from 1 step ({ke1!r})"
+            others = [o for o, v in by_steps[n].items() if o != label and v != ke]
+            same += f"; differs from {', '.join(others)}" if others else ""
             lines.append(f"| {label} | {n:,} | {wall * 1e3:.1f} ms | "
                          f"{per_step:.1f} us | {ke!r} ({same}) |")
     fmpy_rows = [k for k in rows if not k.endswith("libcosim")]

@@ -184,3 +184,20 @@ def test_the_cyrk_peer_runs_the_same_impact_and_converges_toward_the_core():
         b, l = (fn(p.M0_kg, p.V0_m_per_s, 0.0, p, m, 1e-12)[0] for m in ("bistable", "linear"))
         ratio[name] = l / b
     assert abs(ratio["cyrk"] / ratio["core"] - 1) < 1e-3
+
+
+def test_comm_step_drives_a_kinematic_port_build_and_compares_builds_at_each_count(
+        small_drive_fmu, monkeypatch):
+    # a port build's steps end at every communication point, so its value changes with the
+    # step count; the drive's inputs are set every step, and the table compares the builds
+    # row by row (two hosts of the same build agree at every count)
+    from harness.bench import comm_step
+    monkeypatch.setattr(comm_step, "REPEATS", 1)
+    monkeypatch.setattr(comm_step, "STEP_COUNTS", (1, 10, 100))
+    rows = comm_step.measure({"a": small_drive_fmu, "b": small_drive_fmu})
+    assert [r[3] for r in rows["a"]] == [r[3] for r in rows["b"]]
+    assert len({r[3] for r in rows["a"]}) > 1  # the drive's sub-steps change the value
+    table = comm_step.format_rows(rows)
+    assert "differs from b" not in table and "differs from 1 step" in table
+    rows["b"][1] = (*rows["b"][1][:3], rows["b"][1][3] * 2)
+    assert "differs from b" in comm_step.format_rows(rows)
