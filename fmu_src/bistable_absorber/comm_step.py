@@ -53,6 +53,10 @@ OUTPUTS = ("KE_mid", "KE_mid_max", "t_KE_mid_max", "KE_impactor", "y_impactor", 
            "contact_force", "contact_overlap", "E_kinetic", "E_spring", "E_contact",
            "E_dissipated", "W_external", "energy_error", "F_drive", "dF_drive",
            "contact_force_max", "t_contact_force_max")
+(O_KE_MID, O_KE_MID_MAX, O_T_KE_MID_MAX, O_KE_IMPACTOR, O_Y_IMPACTOR, O_V_IMPACTOR,
+ O_CONTACT_FORCE, O_CONTACT_OVERLAP, O_E_KINETIC, O_E_SPRING, O_E_CONTACT, O_E_DISSIPATED,
+ O_W_EXTERNAL, O_ENERGY_ERROR, O_F_DRIVE, O_DF_DRIVE, O_CONTACT_FORCE_MAX,
+ O_T_CONTACT_FORCE_MAX) = range(len(OUTPUTS))
 G_STATE, G_MID, G_CONTACT, G_ENERGIES, G_EERR, G_DRIVE, G_PEAK = range(7)
 GROUP_OF_OUTPUT = (G_STATE, G_MID, G_MID, G_STATE, G_STATE, G_STATE, G_CONTACT, G_CONTACT,
                    G_ENERGIES, G_ENERGIES, G_ENERGIES, G_ENERGIES, G_ENERGIES, G_EERR,
@@ -191,7 +195,8 @@ def _state_at(ig, p, n, t, xq):
 @jit
 def _compute_group(g, ig_fields, p, n, pk_fields, scratch, live, dims):
     """The outputs of group g at the communication point live[L_T_NOW] into live[L_OUT...]
-    (the same expressions as the per-layer outputs: absorber_outputs.value_at)."""
+    (the expressions the per-layer outputs use: layout.kinetic_energies, the Hertz law as
+    K_c d^1.5, equations.energy_terms, so that KE_mid is KE[N/2] to the bit)."""
     ig = Integrator(*ig_fields)
     t = live[L_T_NOW]
     out = live[L_OUT:]
@@ -199,36 +204,39 @@ def _compute_group(g, ig_fields, p, n, pk_fields, scratch, live, dims):
     nv = velocity_offset(n)
     if g == G_MID:
         ke, t_ke = _mid_max(ig, p, n, pk_fields, t)
-        out[1], out[2] = ke, t_ke + live[L_T_START]
+        out[O_KE_MID_MAX], out[O_T_KE_MID_MAX] = ke, t_ke + live[L_T_START]
     elif g == G_EERR:
-        out[13] = ig.sv[SV_EERR_MAX]  # the largest departure over the completed steps
+        out[O_ENERGY_ERROR] = ig.sv[SV_EERR_MAX]  # the largest departure over the steps
     elif g == G_PEAK:
-        out[16], out[17] = live[L_PEAK], live[L_T_PEAK] + live[L_T_START]
+        out[O_CONTACT_FORCE_MAX] = live[L_PEAK]
+        out[O_T_CONTACT_FORCE_MAX] = live[L_T_PEAK] + live[L_T_START]
     elif g == G_DRIVE:
         if t >= ig.sv[SV_T]:  # the step's end: the state and its derivative are there
-            out[14] = drive_force(ig.x, p, n)
-            out[15] = drive_force_rate(ig.x, ig.f, p, n)
+            out[O_F_DRIVE] = drive_force(ig.x, p, n)
+            out[O_DF_DRIVE] = drive_force_rate(ig.x, ig.f, p, n)
         else:
             _state_at(ig, p, n, t, xq)
             rhs(xq, p, n, dq)
-            out[14] = drive_force(xq, p, n)
-            out[15] = drive_force_rate(xq, dq, p, n)
+            out[O_F_DRIVE] = drive_force(xq, p, n)
+            out[O_DF_DRIVE] = drive_force_rate(xq, dq, p, n)
     else:
         _state_at(ig, p, n, t, xq)
         masses = pk_fields[4]
         if g == G_STATE:
             b = n // 2 - 1
             v_mid, v_imp = xq[nv + b], xq[nv + n]
-            out[0] = 0.5 * masses[b] * (v_mid * v_mid)
-            out[3] = 0.5 * masses[n] * (v_imp * v_imp)
-            out[4], out[5] = xq[n], xq[nv + n]
+            # as layout.kinetic_energies: (0.5 m) (v^2)
+            out[O_KE_MID] = 0.5 * masses[b] * (v_mid * v_mid)
+            out[O_KE_IMPACTOR] = 0.5 * masses[n] * (v_imp * v_imp)
+            out[O_Y_IMPACTOR], out[O_V_IMPACTOR] = xq[n], xq[nv + n]
         elif g == G_CONTACT:
             d = xq[n - 1] - xq[n]
-            out[7] = d
-            out[6] = p[P_KC] * d ** 1.5 if d > 0 else 0.0
+            out[O_CONTACT_OVERLAP] = d
+            out[O_CONTACT_FORCE] = p[P_KC] * d ** 1.5 if d > 0 else 0.0  # pow, as before
         else:
             ek, es, ec, ed, ew = energy_terms(xq, p, n)
-            out[8], out[9], out[10], out[11], out[12] = ek, es, ec, ed, ew
+            out[O_E_KINETIC], out[O_E_SPRING], out[O_E_CONTACT] = ek, es, ec
+            out[O_E_DISSIPATED], out[O_W_EXTERNAL] = ed, ew
     live[L_KNOWN + g] = 1.0
 
 
