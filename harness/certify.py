@@ -14,13 +14,20 @@ ladder       rtol climbs a ladder (default 1e-11 .. 1e-16, the core's precision 
              two successive values agree: |r_k - r_{k-1}| / |r_k| <= target. That difference
              is the value's *convergence* estimate; ``rtol`` is the tolerance it needed.
 ensemble     V scaled by 1 + k step (k = -K..K, step 1e-9): physically identical impacts. Their
-             relative spread (max - min) / |mean| is measured at the final tolerance; the
-             nearest member (k = 1) first: where it and the value agree to SETTLE * target,
-             those two are the ensemble (a spread 100x below the target is no evidence of
-             sensitivity; the other members are run only near or above it). A spread
-             above the target is only believed when it is a property of the impact: measured
-             again one decade tighter, it must stay within a factor 2. A spread that shrinks
-             (or grows) by more is each member's own integration error: the ladder climbs on.
+             relative spread (max - min) / |mean|. A spread above the target is only believed
+             when it is a property of the impacts: the same impacts, measured again one decade
+             tighter, must show it within a factor 2. A spread that shrinks (or grows) by more
+             is each member's own integration error: the ladder climbs on.
+             The ensemble is run only as far as the verdict needs (``settle``): the nearest
+             member (k = 1) first. Where it and the value agree to SETTLE * target, those two
+             are the ensemble (a spread 100x below the target is no evidence of sensitivity).
+             Where they differ by more than the target, that pair alone is measured again one
+             decade tighter, and the whole ensemble is run once, where the pair showed its
+             spread again. Otherwise the whole ensemble, and one decade tighter only the
+             members that set its spread (the lowest, the highest, k = 1). Where the impacts
+             measured again do not show their spread, the rest of the ensemble is run at both
+             tolerances and the whole ensembles are compared, as with ``settle=None`` (the
+             whole ensemble at every tolerance).
 verdict      "converged"   the value converged and its ensemble spread is <= target;
              "sensitive"   the value converged, and its spread is > target and
                            tolerance-independent: a single value is one sample (use the local
@@ -138,35 +145,48 @@ class Certificate:
     ladder: Ladder
     verdict: str
     evidence: str
-    members: list = dataclasses.field(default_factory=list)   # the final ensemble's KE ratios
-    spreads: list = dataclasses.field(default_factory=list)   # (rtol, spread) per ensemble
+    members: list = dataclasses.field(default_factory=list)   # the ensemble reported: its values
+    spreads: list = dataclasses.field(default_factory=list)   # (rtol, spread) compared, in order
 
     @property
     def robustness(self) -> float:
-        return self.spreads[-1][1] if self.spreads else float("nan")
+        """The spread of the ensemble reported (members)."""
+        return spread(self.members) if self.members else float("nan")
 
     @property
     def sensitive(self) -> bool:
         return self.verdict in ("sensitive", "chaotic")
 
 
-def _ensemble(run: Run, rtol: float, centre: float, half_width: int, step: float,
-              settle_below: float | None = None, key: str = "ke_ratio") -> list[float]:
-    """The KE ratios [centre, k = -K..K without 0] at rtol; with ``settle_below``, the nearest
-    member (k = 1) first, and only it where its spread with the centre is below settle_below."""
-    value = {}
+class _Ensemble:
+    """The ensemble at one tolerance: the centre (k = 0, the ladder's value there) and the
+    members V (1 + k step) run so far, each run once."""
 
-    def member(k):
-        value[k] = float(run(1.0, 1.0 + k * step, rtol)[key])
+    def __init__(self, run: Run, rtol: float, centre: float, half_width: int, step: float,
+                 key: str):
+        self.run, self.rtol, self.step, self.key = run, rtol, step, key
+        self.ks = [k for k in range(-half_width, half_width + 1) if k]
+        self.value = {0: centre}
 
-    if settle_below is not None and half_width > 1:
-        member(1)
-        if spread([centre, value[1]]) < settle_below:
-            return [centre, value[1]]
-    for k in range(-half_width, half_width + 1):
-        if k and k not in value:
-            member(k)
-    return [centre] + [value[k] for k in range(-half_width, half_width + 1) if k]
+    def measure(self, ks) -> float:
+        """Run the members ks not run yet; the spread of the centre and ks."""
+        for k in ks:
+            if k not in self.value:
+                self.value[k] = float(self.run(1.0, 1.0 + k * self.step, self.rtol)[self.key])
+        return spread([self.value[0]] + [self.value[k] for k in ks])
+
+    def whole(self) -> list[float]:
+        """Every member (the ones not run yet now), as [centre, k = -K..K without 0]."""
+        self.measure(self.ks)
+        return [self.value[0]] + [self.value[k] for k in self.ks]
+
+    def extremes(self) -> list[int]:
+        """The members that set the spread of those run: the lowest and the highest, and the
+        nearest (k = 1) where it was run."""
+        run_ = {k: v for k, v in self.value.items() if k}
+        lo = min(self.value, key=self.value.get)
+        hi = max(self.value, key=self.value.get)
+        return sorted({k for k in (1, lo, hi) if k and k in run_})
 
 
 def _stable(previous: float, current: float) -> bool:
@@ -183,39 +203,92 @@ def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
             ensemble: int = DEFAULT_ENSEMBLE, ensemble_step: float = DEFAULT_ENSEMBLE_STEP,
             settle: float | None = SETTLE, key: str = "ke_ratio") -> Certificate:
     """Climb the ladder, then judge the ensemble spread as the module docstring says
-    (``settle``: SETTLE, or None for the whole ensemble everywhere; ``key``: the value
-    certified)."""
+    (``settle``: SETTLE, or None for the whole ensemble everywhere and no re-measure of the
+    spread's impacts; ``key``: the value certified)."""
     rtols = [float(r) for r in rtols]
     settle_below = None if settle is None else settle * target
     ladder = climb(lambda r: run(1.0, 1.0, r), rtols, target, key=key)
     where = len(ladder.rtols)           # rungs of `rtols` used so far
-    spreads: list = []
-    members: list = []
+    spreads: list = []                  # the spreads compared, (rtol, spread)
+    members: list = []                  # the whole ensemble (or the settled pair) reported
+    physical, again = False, []         # again: the members re-measured for the last spread
     if ensemble > 0:
+        settling = settle_below is not None and ensemble > 1
+
+        def at(i):
+            return _Ensemble(run, ladder.rtols[i], ladder.values[i], ensemble, ensemble_step,
+                             key)
+
+        def look(ens):
+            """The nearest member first where settling; the pair where it settles."""
+            p = ens.measure([1]) if settling else math.nan
+            return p, (math.isfinite(p) and p < settle_below)
+
+        ens = at(-1)
+        deferred = None   # a rung whose whole ensemble was not run: its pair already > target
+        probe: list = []  # the impacts that set the last spread, to measure one decade tighter
         while True:
-            members = _ensemble(run, ladder.rtol, ladder.value, ensemble, ensemble_step,
-                                settle_below, key)
-            spreads.append((ladder.rtol, spread(members)))
-            s = spreads[-1][1]
-            if math.isfinite(s) and s <= target:
-                break                                   # nothing to explain
-            if len(spreads) >= 2 and _stable(spreads[-2][1], s):
-                break                                   # tolerance-independent: physical
-            if where >= len(rtols):                     # at the floor: no tighter rung, so
-                if len(spreads) == 1 and len(ladder.rtols) >= 2:   # compare one rung looser
-                    looser = _ensemble(run, ladder.rtols[-2], ladder.values[-2], ensemble,
-                                       ensemble_step, settle_below, key)
-                    spreads.insert(0, (ladder.rtols[-2], spread(looser)))
-                break
+            if probe:
+                # the same impacts again, one decade tighter: where they show the same spread,
+                # it is a property of the impacts, and the rest of this rung's ensemble is
+                # needed only for the spread reported
+                q = ens.measure(probe)
+                if q > target and _stable(spreads[-1][1], q):
+                    spreads.append((ens.rtol, q))
+                    members = members or ens.whole()
+                    physical, again = True, probe
+                    break
+                if deferred is not None:      # not shown again: the whole ensemble there after all
+                    members = deferred.whole()
+                    spreads[-1] = (deferred.rtol, spread(members))
+                    deferred = None
+                probe = []
+            p, settled = look(ens)
+            if settled:
+                members = [ens.value[0], ens.value[1]]
+                spreads.append((ens.rtol, p))
+                break                                   # a spread far below the target
+            if math.isfinite(p) and p > target and not spreads and where < len(rtols):
+                deferred, probe = ens, [1]              # the pair alone is above the target
+                spreads.append((ens.rtol, p))
+            else:
+                members = ens.whole()
+                spreads.append((ens.rtol, spread(members)))
+                s = spreads[-1][1]
+                if math.isfinite(s) and s <= target:
+                    break                               # nothing to explain
+                if len(spreads) >= 2 and _stable(spreads[-2][1], s):
+                    physical = True
+                    break                               # tolerance-independent: physical
+                if where >= len(rtols):                 # at the floor: no tighter rung, so
+                    if len(spreads) == 1 and len(ladder.rtols) >= 2:   # compare one rung looser
+                        looser = at(-2)
+                        p, settled = look(looser)
+                        spreads.insert(0, (looser.rtol, p if settled else spread(looser.whole())))
+                        physical = _stable(spreads[0][1], s)
+                    break
+                probe = ens.extremes() if settling else []
             ladder.add(rtols[where], run(1.0, 1.0, rtols[where]))  # one decade tighter
             where += 1
             if not ladder.converged:                    # the value moved too: keep climbing
                 ladder = climb(lambda r: run(1.0, 1.0, r), rtols[where:], target, ladder)
                 where = len(ladder.rtols)
-    return _judge(ladder, spreads, members, target)
+                if deferred is not None:                # (a re-measure is one decade apart)
+                    members = deferred.whole()
+                    spreads[-1] = (deferred.rtol, spread(members))
+                    deferred = None
+                probe = []
+            ens = at(-1)
+    return _judge(ladder, spreads, members, target, physical, again)
 
 
-def _judge(ladder: Ladder, spreads: list, members: list, target: float) -> Certificate:
+def _again(ks) -> str:
+    """Which impacts the spreads compared are of, where not the whole ensemble's."""
+    return f"impacts k = {', '.join(map(str, sorted({0, *ks})))}: " if ks else ""
+
+
+def _judge(ladder: Ladder, spreads: list, members: list, target: float, physical: bool,
+           again: list) -> Certificate:
     conv = ladder.convergence
     rungs = ", ".join(f"{r:g}" for r in ladder.rtols)
     if not math.isfinite(conv):
@@ -225,16 +298,16 @@ def _judge(ladder: Ladder, spreads: list, members: list, target: float) -> Certi
             why = f"the KE ratio is not finite ({ladder.values[-1]!r})"
         return Certificate(ladder, "unresolved", f"convergence not estimated: {why}",
                            members, spreads)
-    s = spreads[-1][1] if spreads else float("nan")
-    physical = len(spreads) >= 2 and _stable(spreads[-2][1], s) and s > target
+    s = spread(members) if members else float("nan")
     if ladder.converged:
         if not spreads or s <= target:
             return Certificate(ladder, "converged", "", members, spreads)
         if physical:
             return Certificate(ladder, "sensitive",
                                f"sensitive: ensemble spread {s:.2g} > {target:g}, "
-                               f"tolerance-independent ({_fmt_spreads(spreads[-2:])}); the value "
-                               f"converged to {conv:.2g} at rtol {ladder.rtol:g}",
+                               f"tolerance-independent ({_again(again)}"
+                               f"{_fmt_spreads(spreads[-2:])}); the value converged to "
+                               f"{conv:.2g} at rtol {ladder.rtol:g}",
                                members, spreads)
         return Certificate(ladder, "unresolved",
                            f"unresolved: the value converged to {conv:.2g} at rtol {ladder.rtol:g} "

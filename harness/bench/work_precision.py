@@ -10,8 +10,9 @@ below it in double precision).
 Solvers: the core's compiled DOP853; the FMU through fmpy at one communication step per run
 and at 100 and 1000 steps; scipy.integrate.solve_ivp (RK45, DOP853, Radau, LSODA) on the
 independent reference right-hand side (numpy); solve_ivp(DOP853) on the core's compiled
-(numba) right-hand side; CyRK's nbsolve_ivp (DOP853, numba) on the same, where CyRK is
-installed (the `peers` extra; left out with a note where not). The table gives, at equal error (1e-3, 1e-5 and 1e-6 in the KE ratio),
+(numba) right-hand side; the public peers on the same (harness/bench/peers.py: CyRK's
+nbsolve_ivp DOP853 and numbalsoda's dop853), each where it is installed (the `peers` extra;
+left out with a note where not). The table gives, at equal error (1e-3, 1e-5 and 1e-6 in the KE ratio),
 each solver's wall time per pair relative to the core's, interpolated along its curve, and
 each solver's seconds per accepted step and per right-hand side (where the solver says how
 many it took).
@@ -25,6 +26,7 @@ step part by part (harness/bench/step_profile.py) and measures the flop rate
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import platform
@@ -36,6 +38,8 @@ import numpy as np
 from bistable_absorber.scene import run_scene
 
 from .baseline import BaselineCore
+from .peers import (CYRK_RTOLS, NUMBALSODA_RTOLS, T_EVAL_POINTS, cyrk_dop853,
+                    numbalsoda_dop853)
 from .conditions import CONDITIONS, condition
 
 CORE_RTOLS = [1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12, 1e-13]
@@ -99,47 +103,15 @@ def _compiled_rhs_dop853(M, V, eta, p, material, rtol):
     return 0.5 * p.m_kg * vmax ** 2, wall, sol.t.size - 1, int(sol.nfev)
 
 
-CYRK_RTOLS = [1e-6, 1e-8, 1e-10, 1e-12, 1e-13]
-
-
-def _cyrk_dop853(M, V, eta, p, material, rtol):
-    """CyRK's nbsolve_ivp (DOP853, compiled with numba: the fastest public peer found) on the
-    core's numba right-hand side; max KE at N/2 at its accepted steps (what it returns
-    without t_eval). Raises ImportError where CyRK is not installed (the `peers` extra)."""
-    from numba import njit
-
-    from bistable_absorber.equations import parameter_vector, rhs, state_size
-    from CyRK import nbsolve_ivp
-    n = p.n_layers
-    pv = parameter_vector(p, M, material)
-    ns = state_size(n)
-    x0 = np.zeros(ns)
-    x0[2 * n + 1] = -V
-    j = n + 1 + n // 2 - 1
-    f = _CYRK_RHS.get("f")
-    if f is None:
-        @njit(cache=True)
-        def f(t, y, pv, n):
-            out = np.empty_like(y)
-            rhs(y, pv, n, out)
-            return out
-        _CYRK_RHS["f"] = f
-    atol = np.empty(ns)
-    atol[: n + 1] = rtol * abs(p.u2_m)
-    atol[n + 1:] = rtol * max(V, 1e-3 * p.V0_m_per_s)
-    nbsolve_ivp(f, (0.0, 1e-9), x0, args=(pv, n), rtol=rtol, atols=atol, rk_method=2,
-                warnings=False)  # compiled outside the timing, for these argument types
-    start = time.perf_counter()
-    res = nbsolve_ivp(f, (0.0, p.T_s_s), x0, args=(pv, n), rtol=rtol, atols=atol, rk_method=2,
-                      warnings=False)
-    wall = time.perf_counter() - start
-    t, y = res.t, res.y  # CyRK 0.20: a named tuple (success, message, ..., y, t)
-    if not res.success:
-        raise RuntimeError(f"CyRK failed at rtol {rtol:g}: {res.message}")
-    return 0.5 * p.m_kg * float(np.max(np.abs(y[j]))) ** 2, wall, t.size - 1, None
-
-
-_CYRK_RHS: dict = {}
+#: The public peers (harness/bench/peers.py): (module, the extra that installs it, row label,
+#: run, rtols); a row is left out with a note where its module is not installed.
+PEERS = (
+    ("CyRK", "peers", "CyRK nbsolve_ivp DOP853, numba rhs, max at accepted steps", cyrk_dop853,
+     CYRK_RTOLS),
+    ("numbalsoda", "peers-source",
+     f"numbalsoda dop853, numba cfunc rhs, max at {T_EVAL_POINTS:,} t_eval points",
+     numbalsoda_dop853, NUMBALSODA_RTOLS),
+)
 
 
 def _fmu_runner(path):
@@ -171,12 +143,12 @@ def _solvers(M, V, eta, p, fmu_run, scipy_rtols, baseline) -> dict:
     for steps in FMU_STEPS:
         solvers[f"FMU via fmpy, {steps} comm. step{'s' if steps > 1 else ''}"] = [
             (r, lambda mat, r=r, s=steps: fmu_run(M, V, eta, p, mat, r, s)) for r in FMU_RTOLS]
-    try:
-        import CyRK  # noqa: F401  (the `peers` extra)
-        solvers["CyRK nbsolve_ivp DOP853, numba rhs, max at accepted steps"] = [
-            (r, lambda mat, r=r: _cyrk_dop853(M, V, eta, p, mat, r)) for r in CYRK_RTOLS]
-    except ImportError:
-        print("note: CyRK is not installed (pip install '.[peers]'): its row is left out")
+    for module, extra, label, fn, rtols in PEERS:
+        if importlib.util.find_spec(module) is None:
+            print(f"note: {module} is not installed (pip install '.[{extra}]'; "
+                  f"harness/bench/peers.py says what it needs): its row is left out")
+            continue
+        solvers[label] = [(r, lambda mat, r=r, fn=fn: fn(M, V, eta, p, mat, r)) for r in rtols]
     solvers["solve_ivp DOP853, numba rhs"] = [
         (r, lambda mat, r=r: _compiled_rhs_dop853(M, V, eta, p, mat, r)) for r in COMPILED_RTOLS]
     for method, rtols in scipy_rtols.items():

@@ -133,3 +133,67 @@ def test_a_spread_near_the_target_runs_the_whole_ensemble_in_the_old_order():
     full = certify(run, (1e-11, 1e-12), 1e-3, ensemble=3, ensemble_step=1e-9, settle=None)
     assert settled.members == full.members and len(settled.members) == 7
     assert (settled.verdict, settled.robustness) == (full.verdict, full.robustness)
+
+
+def _counting(value):
+    """run(m, v, rtol) -> {"ke_ratio": value(v, rtol)}, recording every (v, rtol) asked."""
+    asked = []
+
+    def run(m, v, rtol):
+        asked.append((v, rtol))
+        return {"ke_ratio": value(v, rtol)}
+    return run, asked
+
+
+def test_a_pair_above_the_target_is_looked_at_again_before_the_whole_ensemble():
+    # a rough landscape: the nearest member alone is 5 % off at every tolerance. The pair is
+    # measured again one decade tighter; it shows the same spread, so the whole ensemble runs
+    # once, at the final tolerance, and its spread is the one reported
+    def value(v, rtol):
+        return 30.0 * (1.0 + 0.05 * math.sin(3e9 * (v - 1.0))) * (1 + rtol)
+    run, asked = _counting(value)
+    cert = certify(run, DEFAULT_LADDER, 1e-3, ensemble=3, ensemble_step=1e-9)
+    assert cert.verdict == "sensitive", cert.evidence
+    assert cert.ladder.rtols == [1e-11, 1e-12, 1e-13]
+    at = {r: sorted(v for v, rr in asked if rr == r) for r in cert.ladder.rtols}
+    assert at[1e-12] == [1.0, 1.0 + 1e-9]                      # the pair only
+    assert len(at[1e-13]) == 7                                 # the whole ensemble, once
+    assert len(asked) == 10                                    # (15 with the whole at both)
+    assert cert.robustness == pytest.approx(spread([value(v, 1e-13) for v in at[1e-13]]), rel=1e-12)
+    assert "(impacts k = 0, 1: " in cert.evidence
+
+
+def test_the_impacts_that_set_the_spread_are_looked_at_again_and_only_they():
+    # the nearest member agrees with the centre to 1e-4 (no evidence either way), k = -3 and
+    # k = 3 are 1 % off: the whole ensemble at 1e-12, then at 1e-13 the centre, k = 1 and the
+    # two extremes; they show the same spread, so k = -2, -1, 2 are not run again
+    offsets = {-3: -0.01, -2: 1e-4, -1: 2e-4, 1: 1e-4, 2: 3e-4, 3: 0.01}
+
+    def value(v, rtol):
+        k = round((v - 1.0) / 1e-9)
+        return 7.0 * (1.0 + offsets.get(k, 0.0)) * (1 + 10 * rtol)
+    run, asked = _counting(value)
+    cert = certify(run, DEFAULT_LADDER, 1e-3, ensemble=3, ensemble_step=1e-9)
+    assert cert.verdict == "sensitive", cert.evidence
+    again = sorted(round((v - 1.0) / 1e-9) for v, r in asked if r == 1e-13)
+    assert again == [-3, 0, 1, 3]
+    assert len(cert.members) == 7 and cert.robustness == pytest.approx(0.02, rel=1e-3)
+    full = certify(run, DEFAULT_LADDER, 1e-3, ensemble=3, ensemble_step=1e-9, settle=None)
+    assert (full.verdict, full.ladder.values) == (cert.verdict, cert.ladder.values)
+
+
+def test_a_pair_whose_spread_is_integration_error_gets_the_whole_ensemble_at_both_rungs():
+    # the members are off by ~1e10 rtol (integration error): the pair at 1e-12 is above the
+    # target, at 1e-13 it is 10x smaller, so the deferred whole ensemble at 1e-12 is run after
+    # all and the rule goes on as with the whole ensemble everywhere: the same verdict, the
+    # same ladder, the same spreads
+    def value(v, rtol):
+        return 20.0 * (1.0 + (0.0 if v == 1.0 else 1e10 * rtol * (1.5 + _noise(v, rtol))))
+    run, _ = _counting(value)
+    cert = certify(run, DEFAULT_LADDER, 1e-3, ensemble=3, ensemble_step=1e-9)
+    full = certify(run, DEFAULT_LADDER, 1e-3, ensemble=3, ensemble_step=1e-9, settle=None)
+    assert cert.verdict == full.verdict == "converged", cert.evidence
+    assert cert.ladder.rtols == full.ladder.rtols and cert.ladder.values == full.ladder.values
+    assert cert.spreads[0] == full.spreads[0]                  # the whole ensemble at 1e-12
+    assert cert.spreads[0][1] > 2 * cert.spreads[-1][1]
+

@@ -178,12 +178,28 @@ def test_the_cyrk_peer_runs_the_same_impact_and_converges_toward_the_core():
     # at its accepted steps): the nominal KE ratio within 1e-3 of the core's at rtol 1e-12
     pytest.importorskip("CyRK")
     from bistable_absorber import UNDAMPED as p
-    from harness.bench.work_precision import _core, _cyrk_dop853
+    from harness.bench.peers import cyrk_dop853
+    from harness.bench.work_precision import _core
     ratio = {}
-    for name, fn in (("cyrk", _cyrk_dop853), ("core", _core)):
+    for name, fn in (("cyrk", cyrk_dop853), ("core", _core)):
         b, l = (fn(p.M0_kg, p.V0_m_per_s, 0.0, p, m, 1e-12)[0] for m in ("bistable", "linear"))
         ratio[name] = l / b
     assert abs(ratio["cyrk"] / ratio["core"] - 1) < 1e-3
+
+
+def test_the_numbalsoda_peer_integrates_the_scaled_state_and_samples_the_maximum():
+    # numbalsoda's dop853 on the core's right-hand side in scaled variables, the maximum over
+    # 20,001 output points: at rtol 1e-12 its trajectory is the core's, so each sampled maximum
+    # lies at or below the core's (which is taken on the dense output) and within 1 %
+    pytest.importorskip("numbalsoda", reason="numbalsoda is not installed (the peers-source "
+                        "extra; it builds with a Fortran compiler)")
+    from bistable_absorber import UNDAMPED as p
+    from harness.bench.peers import numbalsoda_dop853
+    from harness.bench.work_precision import _core
+    for material in ("bistable", "linear"):
+        ke = numbalsoda_dop853(p.M0_kg, p.V0_m_per_s, 0.0, p, material, 1e-12)[0]
+        core = _core(p.M0_kg, p.V0_m_per_s, 0.0, p, material, 1e-12)[0]
+        assert core * (1 - 1e-2) < ke <= core * (1 + 1e-9), (material, ke, core)
 
 
 def test_comm_step_drives_a_kinematic_port_build_and_compares_builds_at_each_count(
