@@ -143,9 +143,7 @@ def measure_libcosim(paths: dict) -> dict:
 
 
 def floor_fmu(out_dir) -> Path:
-    """The FMU libcosim_floor times, built in ``out_dir`` (before this process hosts an FMU:
-    building one after fmpy hosted one here gave an FMU without binaries, a pythonfmu 0.7
-    build in a process that had loaded its library)."""
+    """The FMU libcosim_floor times, built in ``out_dir``."""
     from ..fmu.build import build
     return build(Path(out_dir) / "DropCarriage_kinematic.fmu", model="DropCarriage",
                  port="kinematic")

@@ -35,7 +35,7 @@ def _cmd_bench(args) -> int:
         paths = {"this": args.fmu or _sweep_fmu(args.out)}
         if args.against:
             paths["against"] = args.against
-        floor = floor_fmu(args.out) if args.libcosim else None  # built before fmpy hosts one
+        floor = floor_fmu(args.out) if args.libcosim else None
         rows = measure(paths)
         table_extra = ""
         if args.libcosim:

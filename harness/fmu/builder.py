@@ -9,6 +9,9 @@ Each step is one function, called by ``build`` in this order: ``_checked_options
 """
 from __future__ import annotations
 
+import contextlib
+import importlib
+import importlib.metadata
 import json
 import shutil
 import sys
@@ -143,6 +146,27 @@ def _stage(model: str, dest: Path) -> Path:
     return dest / "models" / model / f"{model}.py"
 
 
+def installed_package(name: str) -> Path:
+    """The folder of the installed distribution ``name`` (pythonfmu, pythonfmu3), whichever
+    copy of it this process imported: an FMU hosted here (fmpy loads its library into this
+    interpreter) imports the copy bundled in its resources/, which has no binaries."""
+    return Path(importlib.metadata.distribution(name).locate_file(name))
+
+
+@contextlib.contextmanager
+def _installed_builder(name: str):
+    """The builder module of the installed ``name``, its folder (HERE: where it finds its
+    Python files and binaries) the installed one while the build runs. Without this, a build
+    after an FMU was hosted in this process wrote an FMU without binaries."""
+    builder = importlib.import_module(f"{name}.builder")
+    here = builder.HERE
+    builder.HERE = installed_package(name)
+    try:
+        yield builder
+    finally:
+        builder.HERE = here
+
+
 def _pythonfmu_build(model: str, spec: ModelBuild, out: Path, tmp: Path, extra: list,
                      say, fmi_version: int = 2) -> Path:
     """pythonfmu's FMU of the staged slave, with its folder's other modules, the shared pieces,
@@ -151,7 +175,6 @@ def _pythonfmu_build(model: str, spec: ModelBuild, out: Path, tmp: Path, extra: 
     bundled too (its model; fmu_src/fmu3_base.py)."""
     if fmi_version == 3:
         return _pythonfmu3_build(model, spec, out, tmp, extra, say)
-    from pythonfmu import FmuBuilder
     staged = tmp / "src"
     slave = _stage(model, staged)
     bundled = [slave.parent / name for name in model_modules(model)]
@@ -160,8 +183,10 @@ def _pythonfmu_build(model: str, spec: ModelBuild, out: Path, tmp: Path, extra: 
         "pythonfmu instantiates the slave for modelDescription.xml")
     sys_path = list(sys.path)
     try:
-        return Path(FmuBuilder.build_FMU(slave, dest=out, project_files=bundled + extra,
-                                         **FMI_OPTIONS))
+        with _installed_builder("pythonfmu") as builder:
+            return Path(builder.FmuBuilder.build_FMU(slave, dest=out,
+                                                     project_files=bundled + extra,
+                                                     **FMI_OPTIONS))
     finally:
         sys.path[:] = sys_path  # pythonfmu leaves the (temporary) slave folder on it
 
@@ -169,13 +194,11 @@ def _pythonfmu_build(model: str, spec: ModelBuild, out: Path, tmp: Path, extra: 
 def _pythonfmu3_build(model: str, spec: ModelBuild, out: Path, tmp: Path, extra: list,
                       say) -> Path:
     """The FMI 3.0 FMU (see _pythonfmu_build): pythonfmu3 writes <model>.fmu into a folder."""
-    import pythonfmu
-    from pythonfmu3 import FmuBuilder
     staged = tmp / "src"
     slave = _stage(model, staged).parent / slave_file(model, 3)
     package = tmp / "pythonfmu"  # its Python files, as pythonfmu bundles itself
     package.mkdir()
-    for f in Path(pythonfmu.__file__).parent.glob("*.py"):
+    for f in installed_package("pythonfmu").glob("*.py"):
         shutil.copy2(f, package)
     bundled = [slave.parent / name for name in model_modules(model, 3)]
     bundled += [staged / name for name in (*SHARED, *SHARED_FMI3, *spec.bundle)]
@@ -183,8 +206,9 @@ def _pythonfmu3_build(model: str, spec: ModelBuild, out: Path, tmp: Path, extra:
         "pythonfmu's Python files; pythonfmu3 instantiates the slave for modelDescription.xml")
     sys_path = list(sys.path)
     try:
-        built = Path(FmuBuilder.build_FMU(slave, dest=tmp / "fmu3",
-                                          project_files=[*bundled, *extra, package]))
+        with _installed_builder("pythonfmu3") as builder:
+            built = Path(builder.FmuBuilder.build_FMU(slave, dest=tmp / "fmu3",
+                                                      project_files=[*bundled, *extra, package]))
     finally:
         sys.path[:] = sys_path
     shutil.move(str(built), str(out))

@@ -59,3 +59,24 @@ def test_the_coupled_build_documents_its_coupling_recipe(coupled_fmu, carriage_f
         page = zipfile.ZipFile(fmu).read("documentation/index.html").decode()
         for word in words:
             assert word in page, (fmu, word)
+
+
+def test_a_build_after_an_fmu_was_hosted_in_the_process_has_its_binaries(carriage_fmu, tmp_path):
+    # fmpy loads an FMU's library into this interpreter, and the slave imports the copy of
+    # pythonfmu bundled in the FMU's resources/ (no binaries there): a build after it must
+    # still take pythonfmu's binaries from the installed package (it wrote an FMU without
+    # them before). In a fresh process, so that no other test's FMU was hosted first.
+    script = f"""
+import sys, zipfile
+from fmpy import simulate_fmu
+from harness.fmu.build import build
+simulate_fmu({str(carriage_fmu)!r}, stop_time=0.001)
+assert "resources" in sys.modules["pythonfmu"].__file__, sys.modules["pythonfmu"].__file__
+out = build({str(tmp_path / "again.fmu")!r}, model="DropCarriage", reference=False)
+print(sorted(n for n in zipfile.ZipFile(out).namelist() if n.startswith("binaries/linux64")))
+"""
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.stdout.split("\n")[-2] == str(["binaries/linux64/DropCarriage.so",
+                                               "binaries/linux64/DropCarriage_pythonfmu.so"])
