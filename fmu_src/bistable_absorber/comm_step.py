@@ -24,9 +24,8 @@ import numpy as np
 
 from . import dop853 as _dp
 from .dop853_dense import build_dense, interval_peak
-from .dop853_state import (REACHED_STOP, REACHED_TARGET, SV_EERR_MAX, SV_H_LAST, SV_MAX_STEPS,
-                           SV_NACC, SV_NFEV, SV_NREJ, SV_T, SV_T_OLD, SV_T_STOP, Integrator, jit,
-                           workspace)
+from .dop853_state import (REACHED_TARGET, SV_EERR_MAX, SV_H_LAST, SV_NACC, SV_NFEV, SV_T,
+                           SV_T_OLD, Integrator, jit, workspace)
 from .equations import (P_ADRIVE, P_FEXT, P_KC, contact_force, drive_force, drive_force_rate,
                         energy_terms, rhs)
 from .layout import drive_position_index, drive_velocity_index, velocity_offset
@@ -137,12 +136,9 @@ def advance_comm(t_target, ig_fields, p, n, pk_fields, out_fields, drive_in, liv
     port = dims[D_PORT] != 0
     if port:
         _take_inputs(ig, p, n, drive_in, live, dims)
-    t_stop = sv[SV_T_STOP]
-    if port:
-        sv[SV_T_STOP] = min(t_stop, t_target)
     max_steps = float(dims[D_MAX_STEPS])
-    budget = min(max_steps, sv[SV_NACC] + sv[SV_NREJ] + dims[D_STEPS_PER_CALL])
-    sv[SV_MAX_STEPS] = budget
+    t_stop, budget = _dp.limit_call(sv, t_target, port, max_steps,
+                                    float(dims[D_STEPS_PER_CALL]))
     live[L_BUDGET] = budget
     if port:
         peak = live[L_PEAK:L_T_PEAK + 1]
@@ -155,11 +151,7 @@ def advance_comm(t_target, ig_fields, p, n, pk_fields, out_fields, drive_in, liv
             contact_peak_step(ig, p, n, peak)
     else:
         status = _dp.advance(t_target, ig_fields, p, n, pk_fields, out_fields)
-    sv[SV_T_STOP] = t_stop
-    sv[SV_MAX_STEPS] = max_steps
-    if status == REACHED_STOP and sv[SV_T] < t_stop:
-        status = REACHED_TARGET
-    return status
+    return _dp.end_call(sv, t_stop, max_steps, status)
 
 
 @jit

@@ -264,6 +264,31 @@ def advance(t_target, ig_fields, p, n, pk_fields, out_fields):
 
 
 @jit
+def limit_call(sv, t_target, clip, max_steps, steps_per_call):
+    """The limits of one caller's call that advances to t_target (an FMU's fmi2DoStep):
+    where ``clip`` (an input may change at t_target) steps end there, sv's stop time lowered
+    to it; at most ``steps_per_call`` more steps (accepted + rejected; inf: none) within the
+    run's ``max_steps``. Returns (the run's stop time, the call's step budget) for end_call."""
+    t_stop = sv[SV_T_STOP]
+    if clip:
+        sv[SV_T_STOP] = min(t_stop, t_target)
+    budget = min(max_steps, sv[SV_NACC] + sv[SV_NREJ] + steps_per_call)
+    sv[SV_MAX_STEPS] = budget
+    return t_stop, budget
+
+
+@jit
+def end_call(sv, t_stop, max_steps, status):
+    """The run's stop time and step limit back after a limit_call; a stop that was only the
+    call's own end (REACHED_STOP before the run's stop time) is REACHED_TARGET."""
+    sv[SV_T_STOP] = t_stop
+    sv[SV_MAX_STEPS] = max_steps
+    if status == REACHED_STOP and sv[SV_T] < t_stop:
+        return REACHED_TARGET
+    return status
+
+
+@jit
 def interpolate(t_query, ig_fields, p, n, out):
     """State at t_query in [t_old, t] (the last step) into out; builds F if needed (ig_fields:
     the Integrator's fields, as a named or a plain tuple, as for advance)."""

@@ -276,14 +276,12 @@ class ChainSimulation:
         same, bit for bit: the integrator is then asked for one step at a time).
         ``max_new_steps``: this call's own step budget (on top of the run's max_steps), so
         that one call fails in seconds, not minutes (an FMU's fmi2DoStep)."""
-        t_stop = self.sv[_dp.SV_T_STOP]
-        if self.clip_steps:
-            self.sv[_dp.SV_T_STOP] = min(t_stop, float(t_target))
-        budget = None
-        if max_new_steps is not None:
-            used = self.sv[_dp.SV_NACC] + self.sv[_dp.SV_NREJ]
-            budget = min(float(self.max_steps), used + max_new_steps)
-            self.sv[_dp.SV_MAX_STEPS] = budget
+        per_call = math.inf if max_new_steps is None else float(max_new_steps)
+        t_stop, budget = _dp.limit_call(self.sv, float(t_target), self.clip_steps,
+                                        float(self.max_steps), per_call)
+        if max_new_steps is None:
+            budget = None
+        status = _dp.REACHED_TARGET
         try:
             if on_step is None:
                 status = self._advance(t_target)
@@ -296,10 +294,7 @@ class ChainSimulation:
             raise self.integration_error(self._last_status, budget, max_new_steps,
                                          t_target) from None
         finally:
-            self.sv[_dp.SV_T_STOP] = t_stop
-            self.sv[_dp.SV_MAX_STEPS] = self.max_steps
-        if status == _dp.REACHED_STOP and self.t < t_stop:
-            status = _dp.REACHED_TARGET
+            status = _dp.end_call(self.sv, t_stop, float(self.max_steps), status)
         return status
 
     def compiled_arguments(self) -> tuple:

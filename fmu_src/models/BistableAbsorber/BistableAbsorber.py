@@ -348,7 +348,7 @@ class BistableAbsorber(_base.SlaveBase):
         status, self._fast_failure = self._fast_failure, 0
         if not status:  # (else the shim's fast path took this step and it failed)
             if self._port():
-                comm.set_inputs({k: getattr(self, k) for k in self._inputs()})
+                comm.set_inputs(self._input_values())
             status = comm.advance(t_run)
         if status < 0:
             # the outputs stay those of the last communication point; those not read there
@@ -366,12 +366,16 @@ class BistableAbsorber(_base.SlaveBase):
         """The port inputs this build has."""
         return self.PORT_INPUTS if self.scene["drive_input"] else self.PORT_INPUTS[:1]
 
+    def _input_values(self) -> dict:
+        """The port inputs this build has, as set now (for CommStep.set_inputs)."""
+        return {k: getattr(self, k) for k in self._inputs()}
+
     def _start_comm(self, sim, t_start):
         """The run's communication steps (comm_step.CommStep: the port's inputs as set now)."""
         span = _valid.SPAN_MAX_T_S * sim.params.T_s_s
         self._comm = CommStep(sim, self._port(), self.scene["drive_input"], STEPS_PER_DO_STEP,
                               t_start, span)
-        self._comm.set_inputs({k: getattr(self, k) for k in self._inputs()})
+        self._comm.set_inputs(self._input_values())
         self._fast = None
 
     def _o(self, key):
@@ -525,7 +529,7 @@ class BistableAbsorber(_base.SlaveBase):
         self._fast.update()
         comm = self._comm
         comm.live[_comm_mod.L_FMI_TIME] = self._fmi2_time
-        comm.set_inputs({k: getattr(self, k) for k in self._inputs()})
+        comm.set_inputs(self._input_values())
         self._fast_arm(*self._fast_args)
 
 
