@@ -11,7 +11,9 @@ differs is written here once:
   functions, lifecycle states and variable types of FMI 3.0: fmi3DoStep, 'stepMode',
   Float64, ...), written here independently of the FMU's own translation;
 * ``output_names(names, version)``: per-layer outputs name[1]..name[N] (FMI 2.0) as the
-  arrays ``name`` (FMI 3.0), the values in the same order.
+  arrays ``name`` (FMI 3.0), the values in the same order;
+* ``TWO_THREADS``: the two-thread script that calls each version's C functions directly
+  (test_fmu_instantiate.py, test_fmu3.py), after that version's prelude.
 """
 import re
 
@@ -61,3 +63,43 @@ def output_names(names, version):
 def version_of(host):
     """The FMI version of an AbsorberFMU (or any fmpy_host.HostedFMU)."""
     return getattr(host.fmu, "fmi_version", 2)
+
+
+#: Refusals and steps from two threads at once, then 80 instantiations from 80 threads; prints
+#: {"fatal", "refused", "steps", "instantiated"} as JSON. Its prelude (one per FMI version) loads
+#: the FMU as ``fmu`` and defines instantiate(name), initialise(c), set_eta(c, value) (raising
+#: fmpy's FMICallException where refused), do_step(c, t, h) and free_instance(c).
+TWO_THREADS = r'''
+import json, threading
+from fmpy.fmi1 import FMICallException
+out = {"fatal": 0, "refused": 0, "steps": 0}
+a, b = instantiate(b"refuser"), instantiate(b"stepper")
+for c in (a, b):
+    initialise(c)
+def refuse():
+    for _ in range(1000):  # eta = -1 after initialisation: an error, never fatal (4)
+        try:
+            set_eta(a, -1.0)
+        except FMICallException as exc:
+            out["fatal" if exc.status == 4 else "refused"] += 1
+def step():
+    t = 0.0
+    for _ in range(1000):
+        do_step(b, t, 1e-5)
+        t += 1e-5
+        out["steps"] += 1
+threads = [threading.Thread(target=refuse), threading.Thread(target=step)]
+[t.start() for t in threads]
+[t.join() for t in threads]
+made = [None] * 80
+def make(k):
+    made[k] = instantiate(b"concurrent%d" % k)
+threads = [threading.Thread(target=make, args=(k,)) for k in range(80)]
+[t.start() for t in threads]
+[t.join() for t in threads]
+out["instantiated"] = sum(c is not None for c in made)
+for c in made + [a, b]:
+    if c is not None:
+        free_instance(c)
+print(json.dumps(out))
+'''

@@ -12,6 +12,7 @@ from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import fmi3Float32, fmi3Float64, fmi3ValueReference
 from fmpy.validation import validate_fmu
+from fmi_versions import TWO_THREADS
 
 from harness.hosts.fmu_backend import AbsorberFMU
 
@@ -247,10 +248,9 @@ def test_an_fmu_unpacked_where_the_path_needs_care_runs_or_is_refused(small_fmu3
 
 
 THREADS3 = r'''
-import json, os, sys, threading
+import os, sys
 from ctypes import byref, c_double, c_uint32
 from fmpy import extract, read_model_description
-from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import (FMU3Slave, fmi3Boolean, fmi3Float64, fmi3IntermediateUpdateCallback,
                        fmi3InstanceEnvironment, fmi3LogMessageCallback, fmi3ValueReference)
 path = sys.argv[1]
@@ -265,37 +265,16 @@ def instantiate(name):
         name, md.guid.encode(), (os.path.join(unzipdir, "resources") + os.sep).encode(), False,
         False, False, False, (fmi3ValueReference * 0)(), 0, fmi3InstanceEnvironment(), log,
         fmi3IntermediateUpdateCallback()) or None
-out = {"fatal": 0, "refused": 0, "steps": 0}
-a, b = instantiate(b"refuser"), instantiate(b"stepper")
-for c in (a, b):
+def initialise(c):
     fmu.fmi3EnterInitializationMode(c, False, 0.0, 0.0, False, 0.0)
     fmu.fmi3ExitInitializationMode(c)
-def refuse():
-    for _ in range(1000):  # eta = -1 after initialisation: fmi3Error, never fmi3Fatal
-        try:
-            fmu.fmi3SetFloat64(a, (c_uint32 * 1)(vr["eta"]), 1, (c_double * 1)(-1.0), 1)
-        except FMICallException as exc:
-            out["fatal" if exc.status == 4 else "refused"] += 1
-def step():
+def set_eta(c, value):
+    fmu.fmi3SetFloat64(c, (c_uint32 * 1)(vr["eta"]), 1, (c_double * 1)(value), 1)
+def do_step(c, t, h):
     e, t_, r, l = fmi3Boolean(), fmi3Boolean(), fmi3Boolean(), fmi3Float64()
-    for k in range(1000):
-        fmu.fmi3DoStep(b, k * 1e-5, 1e-5, False, byref(e), byref(t_), byref(r), byref(l))
-        out["steps"] += 1
-threads = [threading.Thread(target=refuse), threading.Thread(target=step)]
-[t.start() for t in threads]
-[t.join() for t in threads]
-made = [None] * 80
-def make(k):
-    made[k] = instantiate(b"concurrent%d" % k)
-threads = [threading.Thread(target=make, args=(k,)) for k in range(80)]
-[t.start() for t in threads]
-[t.join() for t in threads]
-out["instantiated"] = sum(c is not None for c in made)
-for c in made + [a, b]:
-    if c is not None:
-        fmu.fmi3FreeInstance(c)
-print(json.dumps(out))
-'''
+    fmu.fmi3DoStep(c, t, h, False, byref(e), byref(t_), byref(r), byref(l))
+free_instance = fmu.fmi3FreeInstance
+''' + TWO_THREADS
 
 
 def test_refusals_under_two_threads_stay_errors_and_80_concurrent_instantiations_succeed(

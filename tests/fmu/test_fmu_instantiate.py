@@ -13,6 +13,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from fmi_versions import TWO_THREADS
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -104,40 +105,17 @@ def test_f3_an_fmu_unpacked_where_the_path_needs_percent_encoding_runs(small_fmu
 
 
 THREADS = PRELUDE + r'''
-out = {"fatal": 0, "refused": 0, "steps": 0}
-a, b = instantiate(b"refuser"), instantiate(b"stepper")
-for c in (a, b):
+from ctypes import c_double, c_uint
+def initialise(c):
     fmu.fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0)
     fmu.fmi2EnterInitializationMode(c)
     fmu.fmi2ExitInitializationMode(c)
-from ctypes import c_double, c_uint
-def refuse():
-    for _ in range(1000):  # eta = -1 after initialisation: fmi2Error, never fmi2Fatal
-        try:
-            fmu.fmi2SetReal(a, (c_uint * 1)(vr["eta"]), 1, (c_double * 1)(-1.0))
-        except FMICallException as exc:
-            out["fatal" if exc.status == 4 else "refused"] += 1
-def step():
-    t = 0.0
-    for _ in range(1000):
-        fmu.fmi2DoStep(b, t, 1e-5, 0)
-        t += 1e-5
-        out["steps"] += 1
-threads = [threading.Thread(target=refuse), threading.Thread(target=step)]
-[t.start() for t in threads]
-[t.join() for t in threads]
-made = [None] * 80
-def make(k):
-    made[k] = instantiate(b"concurrent%d" % k)
-threads = [threading.Thread(target=make, args=(k,)) for k in range(80)]
-[t.start() for t in threads]
-[t.join() for t in threads]
-out["instantiated"] = sum(c is not None for c in made)
-for c in made + [a, b]:
-    if c is not None:
-        fmu.fmi2FreeInstance(c)
-print(json.dumps(out))
-'''
+def set_eta(c, value):
+    fmu.fmi2SetReal(c, (c_uint * 1)(vr["eta"]), 1, (c_double * 1)(value))
+def do_step(c, t, h):
+    fmu.fmi2DoStep(c, t, h, 0)
+free_instance = fmu.fmi2FreeInstance
+''' + TWO_THREADS
 
 
 def test_f7_f9_refusals_under_two_threads_stay_errors_and_80_concurrent_instantiations_succeed(
