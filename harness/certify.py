@@ -183,10 +183,9 @@ class _Ensemble:
     def extremes(self) -> list[int]:
         """The members that set the spread of those run: the lowest and the highest, and the
         nearest (k = 1) where it was run."""
-        run_ = {k: v for k, v in self.value.items() if k}
         lo = min(self.value, key=self.value.get)
         hi = max(self.value, key=self.value.get)
-        return sorted({k for k in (1, lo, hi) if k and k in run_})
+        return sorted({k for k in (1, lo, hi) if k and k in self.value})
 
 
 def _stable(previous: float, current: float) -> bool:

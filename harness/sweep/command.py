@@ -264,9 +264,10 @@ def register(subparsers) -> None:
                    help="relative V step of the ensemble (default 1e-9)")
     p.add_argument("--settle", type=float, default=SETTLE, metavar="F",
                    help=f"the ensemble's nearest member settles it where it and the value agree "
-                        f"to F * target: the other members are run only near or above the "
-                        f"target (default {SETTLE:g}; 0 = the whole ensemble everywhere, as "
-                        "sweeps before it did)")
+                        f"to F * target, and a spread above the target is looked at again one "
+                        f"decade tighter with only the members that set it (docs/numerics.md; "
+                        f"default {SETTLE:g}; 0 = the whole ensemble at every tolerance, as "
+                        "sweeps before either shortcut did)")
     p.add_argument("--uncertainty", type=float, default=None, metavar="U",
                    help="also the local distribution of every cell: M and V sampled within +-U "
                         "(relative, e.g. 0.01), each sample converged (columns local_*)")
