@@ -21,13 +21,10 @@ ensemble     V scaled by 1 + k step (k = -K..K, step 1e-9): physically identical
              The ensemble is run only as far as the verdict needs (``settle``): the nearest
              member (k = 1) first. Where it and the value agree to SETTLE * target, those two
              are the ensemble (a spread 100x below the target is no evidence of sensitivity).
-             Where they differ by more than the target, that pair alone is measured again one
-             decade tighter, and the whole ensemble is run once, where the pair showed its
-             spread again. Otherwise the whole ensemble, and one decade tighter only the
-             members that set its spread (the lowest, the highest, k = 1). Where the impacts
-             measured again do not show their spread, the rest of the ensemble is run at both
-             tolerances and the whole ensembles are compared, as with ``settle=None`` (the
-             whole ensemble at every tolerance).
+             Where they already differ by more than the target, that pair alone is measured
+             again one decade tighter, and where it shows its spread again the whole ensemble
+             is run once, there (the spread reported); where it does not, the whole ensemble
+             at both tolerances, as with ``settle=None`` (the whole ensemble everywhere).
 verdict      "converged"   the value converged and its ensemble spread is <= target;
              "sensitive"   the value converged, and its spread is > target and
                            tolerance-independent: a single value is one sample (use the local
@@ -180,13 +177,6 @@ class _Ensemble:
         self.measure(self.ks)
         return [self.value[0]] + [self.value[k] for k in self.ks]
 
-    def extremes(self) -> list[int]:
-        """The members that set the spread of those run: the lowest and the highest, and the
-        nearest (k = 1) where it was run."""
-        lo = min(self.value, key=self.value.get)
-        hi = max(self.value, key=self.value.get)
-        return sorted({k for k in (1, lo, hi) if k and k in self.value})
-
 
 def _stable(previous: float, current: float) -> bool:
     if not (math.isfinite(previous) and math.isfinite(current)) or previous <= 0:
@@ -202,15 +192,15 @@ def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
             ensemble: int = DEFAULT_ENSEMBLE, ensemble_step: float = DEFAULT_ENSEMBLE_STEP,
             settle: float | None = SETTLE, key: str = "ke_ratio") -> Certificate:
     """Climb the ladder, then judge the ensemble spread as the module docstring says
-    (``settle``: SETTLE, or None for the whole ensemble everywhere and no re-measure of the
-    spread's impacts; ``key``: the value certified)."""
+    (``settle``: SETTLE, or None for the whole ensemble at every tolerance; ``key``: the value
+    certified)."""
     rtols = [float(r) for r in rtols]
     settle_below = None if settle is None else settle * target
     ladder = climb(lambda r: run(1.0, 1.0, r), rtols, target, key=key)
     where = len(ladder.rtols)           # rungs of `rtols` used so far
     spreads: list = []                  # the spreads compared, (rtol, spread)
     members: list = []                  # the whole ensemble (or the settled pair) reported
-    physical, again = False, []         # again: the members re-measured for the last spread
+    physical, again = False, []         # again: the members the last two spreads are of
     if ensemble > 0:
         settling = settle_below is not None and ensemble > 1
 
@@ -224,31 +214,27 @@ def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
             return p, (math.isfinite(p) and p < settle_below)
 
         ens = at(-1)
-        deferred = None   # a rung whose whole ensemble was not run: its pair already > target
-        probe: list = []  # the impacts that set the last spread, to measure one decade tighter
+        deferred = None   # the first rung, where the pair alone already differed by > target
         while True:
-            if probe:
-                # the same impacts again, one decade tighter: where they show the same spread,
-                # it is a property of the impacts, and the rest of this rung's ensemble is
-                # needed only for the spread reported
-                q = ens.measure(probe)
+            if deferred is not None:
+                # the pair again, one decade tighter: where it shows the same spread, that is a
+                # property of the two impacts, and the whole ensemble is run here only
+                q = ens.measure([1])
                 if q > target and _stable(spreads[-1][1], q):
                     spreads.append((ens.rtol, q))
-                    members = members or ens.whole()
-                    physical, again = True, probe
+                    members = ens.whole()
+                    physical, again = True, [1]
                     break
-                if deferred is not None:      # not shown again: the whole ensemble there after all
-                    members = deferred.whole()
-                    spreads[-1] = (deferred.rtol, spread(members))
-                    deferred = None
-                probe = []
+                members = deferred.whole()        # not shown again: the whole ensemble there
+                spreads[-1] = (deferred.rtol, spread(members))   # after all, as without it
+                deferred = None
             p, settled = look(ens)
             if settled:
                 members = [ens.value[0], ens.value[1]]
                 spreads.append((ens.rtol, p))
                 break                                   # a spread far below the target
             if math.isfinite(p) and p > target and not spreads and where < len(rtols):
-                deferred, probe = ens, [1]              # the pair alone is above the target
+                deferred = ens                          # the pair alone is above the target
                 spreads.append((ens.rtol, p))
             else:
                 members = ens.whole()
@@ -266,17 +252,15 @@ def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
                         spreads.insert(0, (looser.rtol, p if settled else spread(looser.whole())))
                         physical = _stable(spreads[0][1], s)
                     break
-                probe = ens.extremes() if settling else []
             ladder.add(rtols[where], run(1.0, 1.0, rtols[where]))  # one decade tighter
             where += 1
             if not ladder.converged:                    # the value moved too: keep climbing
                 ladder = climb(lambda r: run(1.0, 1.0, r), rtols[where:], target, ladder)
                 where = len(ladder.rtols)
-                if deferred is not None:                # (a re-measure is one decade apart)
+                if deferred is not None:                # (the pair is looked at one decade apart)
                     members = deferred.whole()
                     spreads[-1] = (deferred.rtol, spread(members))
                     deferred = None
-                probe = []
             ens = at(-1)
     return _judge(ladder, spreads, members, target, physical, again)
 

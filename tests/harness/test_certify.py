@@ -163,10 +163,10 @@ def test_a_pair_above_the_target_is_looked_at_again_before_the_whole_ensemble():
     assert "(impacts k = 0, 1: " in cert.evidence
 
 
-def test_the_impacts_that_set_the_spread_are_looked_at_again_and_only_they():
+def test_a_spread_the_pair_does_not_show_is_judged_on_whole_ensembles_at_both_rungs():
     # the nearest member agrees with the centre to 1e-4 (no evidence either way), k = -3 and
-    # k = 3 are 1 % off: the whole ensemble at 1e-12, then at 1e-13 the centre, k = 1 and the
-    # two extremes; they show the same spread, so k = -2, -1, 2 are not run again
+    # k = 3 are 1 % off: the whole ensemble at 1e-12 and again at 1e-13, as without settling,
+    # so the same runs, the same verdict and the same spread reported
     offsets = {-3: -0.01, -2: 1e-4, -1: 2e-4, 1: 1e-4, 2: 3e-4, 3: 0.01}
 
     def value(v, rtol):
@@ -174,12 +174,12 @@ def test_the_impacts_that_set_the_spread_are_looked_at_again_and_only_they():
         return 7.0 * (1.0 + offsets.get(k, 0.0)) * (1 + 10 * rtol)
     run, asked = _counting(value)
     cert = certify(run, DEFAULT_LADDER, 1e-3, ensemble=3, ensemble_step=1e-9)
-    assert cert.verdict == "sensitive", cert.evidence
-    again = sorted(round((v - 1.0) / 1e-9) for v, r in asked if r == 1e-13)
-    assert again == [-3, 0, 1, 3]
-    assert len(cert.members) == 7 and cert.robustness == pytest.approx(0.02, rel=1e-3)
-    full = certify(run, DEFAULT_LADDER, 1e-3, ensemble=3, ensemble_step=1e-9, settle=None)
-    assert (full.verdict, full.ladder.values) == (cert.verdict, cert.ladder.values)
+    full_run, full_asked = _counting(value)
+    full = certify(full_run, DEFAULT_LADDER, 1e-3, ensemble=3, ensemble_step=1e-9, settle=None)
+    assert cert.verdict == full.verdict == "sensitive", cert.evidence
+    assert sorted(asked) == sorted(full_asked)
+    assert (cert.robustness, cert.spreads, cert.evidence) == (full.robustness, full.spreads,
+                                                               full.evidence)
 
 
 def test_a_pair_whose_spread_is_integration_error_gets_the_whole_ensemble_at_both_rungs():
