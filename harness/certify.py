@@ -200,7 +200,7 @@ def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
     where = len(ladder.rtols)           # rungs of `rtols` used so far
     spreads: list = []                  # the spreads compared, (rtol, spread)
     members: list = []                  # the whole ensemble (or the settled pair) reported
-    physical, again = False, []         # again: the members the last two spreads are of
+    physical, by_pair = False, False    # by_pair: the last two spreads are the pair's
     if ensemble > 0:
         settling = settle_below is not None and ensemble > 1
 
@@ -215,6 +215,13 @@ def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
 
         ens = at(-1)
         deferred = None   # the first rung, where the pair alone already differed by > target
+
+        def run_deferred():
+            """The whole ensemble at the deferred rung after all, as without the shortcut."""
+            nonlocal members
+            members = deferred.whole()
+            spreads[-1] = (deferred.rtol, spread(members))
+
         while True:
             if deferred is not None:
                 # the pair again, one decade tighter: where it shows the same spread, that is a
@@ -223,10 +230,9 @@ def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
                 if q > target and _stable(spreads[-1][1], q):
                     spreads.append((ens.rtol, q))
                     members = ens.whole()
-                    physical, again = True, [1]
+                    physical, by_pair = True, True
                     break
-                members = deferred.whole()        # not shown again: the whole ensemble there
-                spreads[-1] = (deferred.rtol, spread(members))   # after all, as without it
+                run_deferred()                    # not shown again
                 deferred = None
             p, settled = look(ens)
             if settled:
@@ -258,20 +264,14 @@ def certify(run: Run, rtols=DEFAULT_LADDER, target: float = DEFAULT_TARGET,
                 ladder = climb(lambda r: run(1.0, 1.0, r), rtols[where:], target, ladder)
                 where = len(ladder.rtols)
                 if deferred is not None:                # (the pair is looked at one decade apart)
-                    members = deferred.whole()
-                    spreads[-1] = (deferred.rtol, spread(members))
+                    run_deferred()
                     deferred = None
             ens = at(-1)
-    return _judge(ladder, spreads, members, target, physical, again)
-
-
-def _again(ks) -> str:
-    """Which impacts the spreads compared are of, where not the whole ensemble's."""
-    return f"impacts k = {', '.join(map(str, sorted({0, *ks})))}: " if ks else ""
+    return _judge(ladder, spreads, members, target, physical, by_pair)
 
 
 def _judge(ladder: Ladder, spreads: list, members: list, target: float, physical: bool,
-           again: list) -> Certificate:
+           by_pair: bool) -> Certificate:
     conv = ladder.convergence
     rungs = ", ".join(f"{r:g}" for r in ladder.rtols)
     if not math.isfinite(conv):
@@ -288,7 +288,7 @@ def _judge(ladder: Ladder, spreads: list, members: list, target: float, physical
         if physical:
             return Certificate(ladder, "sensitive",
                                f"sensitive: ensemble spread {s:.2g} > {target:g}, "
-                               f"tolerance-independent ({_again(again)}"
+                               f"tolerance-independent ({'impacts k = 0, 1: ' if by_pair else ''}"
                                f"{_fmt_spreads(spreads[-2:])}); the value converged to "
                                f"{conv:.2g} at rtol {ladder.rtol:g}",
                                members, spreads)

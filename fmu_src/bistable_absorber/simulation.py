@@ -286,7 +286,6 @@ class ChainSimulation:
             if on_step is None:
                 status = self._advance(t_target)
             else:
-                status = _dp.REACHED_TARGET
                 while status == _dp.REACHED_TARGET and self.t < t_target:
                     status = self._advance(np.nextafter(self.t, math.inf))  # exactly one step
                     on_step(self)
