@@ -137,10 +137,16 @@ class ChainParameters:
 
     def check_spring_law(self) -> None:
         """ValueError naming b1, b2, b3 where F_L is not bistable (no snap, or no second stable
-        point) or its derived scales are not numbers: V0 and T_s must be finite and > 0, M0 =
-        2 PE / V0^2 finite (negative where the snapped state lies below the unstretched one:
-        a law that releases energy as it snaps, still bistable)."""
+        point), where its second stable point lies at or beyond full compression (|strain| >=
+        1: a layer would have to pass through its neighbour to reach it, and a run fails
+        mid-step instead of before it starts), or where its derived scales are not numbers:
+        V0 and T_s must be finite and > 0, M0 = 2 PE / V0^2 finite (negative where the snapped
+        state lies below the unstretched one: a law that releases energy as it snaps, still
+        bistable)."""
         self.u0_m, self.u2_m  # noqa: B018 -- each raises where its root is missing
+        strain = self.second_stable_strain()
+        if not abs(strain) < 1.0:
+            raise ValueError(self._beyond_full_compression(strain))
         for name, positive in (("V0_m_per_s", True), ("T_s_s", True), ("M0_kg", False)):
             try:
                 value = getattr(self, name)
@@ -150,6 +156,24 @@ class ChainParameters:
                 raise ValueError(self._not_bistable(
                     f"its derived {name} = {value!r} is not a finite number"
                     + (" > 0" if positive else "")))
+
+    def second_stable_strain(self) -> float:
+        """The strain u / a of F_L's second stable point: of its two nonzero zeros, the one
+        farther from 0 (F_L = b3 u (u - r1)(u - r2), so there the stiffness is positive; the
+        nearer one is the unstable top of the snap). From the fitted polynomial whatever
+        eps_variant: the chain simulates the polynomial, the rounded eps2 only sets V0, M0."""
+        roots = _real_roots(self.b3_N_per_m3, self.b2_N_per_m2, self.b1_N_per_m)
+        if not roots:
+            raise ValueError(self._not_bistable("it has no second zero"))
+        return max(roots, key=abs) / self.a_m
+
+    def _beyond_full_compression(self, strain: float) -> str:
+        paper = ChainParameters().second_stable_strain()  # quoted as a law that is valid
+        return (f"b1, b2, b3 = {self.b1_N_per_m!r}, {self.b2_N_per_m2!r}, {self.b3_N_per_m3!r} "
+                f"give a spring law F_L whose second stable point lies at strain {strain:.3g} "
+                f"(u = {strain * self.a_m:.3g} m, cell length a = {self.a_m!r} m): it must lie "
+                "within full compression, |strain| < 1; lower b2 or raise b3 (or the cell "
+                f"length a): the paper's law's lies at strain {paper:.3f}")
 
     def _not_bistable(self, why: str) -> str:
         return (f"b1, b2, b3 = {self.b1_N_per_m!r}, {self.b2_N_per_m2!r}, {self.b3_N_per_m3!r} "

@@ -136,7 +136,9 @@ def _write_ssp(args, sc) -> int:
         path = write_ssp(args.ssp, sc, args.port, args.step, partner=args.partner,
                          partner_connections=args.connect)
     print(f"wrote {path} (SSP 1.0: {args.port} port, H = {args.step:g} s; run it with "
-          f"`python -m harness cosim --from-ssp {path}` or any SSP tool, e.g. libcosim)")
+          f"`python -m harness cosim --from-ssp {path}` or any SSP tool, e.g. libcosim; "
+          f"OMSimulator takes the stop time from its command line only: `OMSimulator "
+          f"--stopTime={sc.t_stop!r} {path}`)")
     return 0
 
 

@@ -7,7 +7,9 @@ Parameterization, Modelica Association) that any SSP tool runs unchanged.
 
 The package: ``SystemStructure.ssd`` (the components, their connectors with units, the
 connections, the units' SI definitions, a DefaultExperiment from 0 to the example's T_s with
-the recommended step as libcosim's fixed-step annotation), ``resources/`` with the two FMUs and
+the recommended step as libcosim's fixed-step annotation; the same step as OMSimulator's
+fixed-step master on the system, and in the SSD's description the command line OMSimulator
+needs for the stop time), ``resources/`` with the two FMUs and
 one parameter set (``.ssv``) per component holding every start value of the example (ports.Port's
 recipe), bound to its component, each named after the system (``drop_tower``). Written with the standard library's ElementTree in the
 namespaces and prefixes of SSP 1.0 (libcosim's SSP 1.0 reader goes by the prefixes); read back
@@ -29,7 +31,8 @@ from .scenario import Scenario
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
       "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
-      "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations"}
+      "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+      "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"}
 for _prefix, _uri in NS.items():
     ET.register_namespace(_prefix, _uri)
 
@@ -37,6 +40,10 @@ for _prefix, _uri in NS.items():
 ABSORBER_RESULTS = ("KE_mid_max", "t_KE_mid_max", "contact_force", "contact_force_max",
                     "t_contact_force_max", "energy_error")
 FMU_TYPE = "application/x-fmu-sharedlibrary"
+#: OMSimulator's fixed-step master: its name and the relative tolerance its schema requires
+#: (OMSimulator's default, passed to fmi2SetupExperiment; the absorber runs at its own
+#: ``tolerance`` parameter, which its parameter set states)
+OMS_MASTER, OMS_RELATIVE_TOLERANCE = "oms-ma", 1e-4
 
 
 def _q(prefix, tag):
@@ -117,7 +124,8 @@ def system_structure(components: dict, connections, H: float, t_stop: float,
     {name: (FMU path, reals, integers, extra connectors)} joined by ``connections``
     [((from component, output), (to component, input))], run from 0 to t_stop at step H."""
     fmus = {c: _Fmu(path) for c, (path, *_) in components.items()}
-    root = ET.Element(_q("ssd", "SystemStructureDescription"), version="1.0", name=name)
+    root = ET.Element(_q("ssd", "SystemStructureDescription"), version="1.0", name=name,
+                      description=_description(t_stop))
     system = ET.SubElement(root, _q("ssd", "System"), name=name)
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     sets, used = {}, set()
@@ -143,6 +151,7 @@ def system_structure(components: dict, connections, H: float, t_stop: float,
     for (a, x), (b, y) in connections:
         ET.SubElement(conns, _q("ssd", "Connection"), startElement=a, startConnector=x,
                       endElement=b, endConnector=y)
+    _oms_master(system, H)
     root.append(_units("ssd", list(fmus.values()), used))
     experiment = ET.SubElement(root, _q("ssd", "DefaultExperiment"), startTime="0.0",
                                stopTime=_number(t_stop))
@@ -151,6 +160,29 @@ def system_structure(components: dict, connections, H: float, t_stop: float,
     algorithm = ET.SubElement(annotation, _q("osp", "Algorithm"))
     ET.SubElement(algorithm, _q("osp", "FixedStepAlgorithm"), baseStepSize=_number(H))
     return _xml(root), sets
+
+
+def _description(t_stop: float) -> str:
+    """The package's own note on running it: OMSimulator (v3.0) takes an SSP package's start
+    and stop time and tolerance from its command line, its defaults (stop at 1 s) where none
+    is given, whatever the DefaultExperiment says; libcosim and the project's master read the
+    DefaultExperiment."""
+    return (f"Runs from 0 to {_number(t_stop)} s (DefaultExperiment), nothing to set. "
+            "OMSimulator takes the stop time from its command line only (default 1 s): run "
+            f"OMSimulator --stopTime={_number(t_stop)} PACKAGE.ssp")
+
+
+def _oms_master(system, H: float) -> None:
+    """OMSimulator's master on the system: it loads an SSP system only where the system names
+    its master in OMSimulator's own annotation (else "[NewSystem] internal error"), and reads
+    only the first ssc:Annotation there (this one is alone). Other tools skip an annotation
+    type they do not know; libcosim's fixed step stays on the DefaultExperiment."""
+    annotations = ET.SubElement(system, _q("ssd", "Annotations"))
+    annotation = ET.SubElement(annotations, _q("ssc", "Annotation"), type="org.openmodelica")
+    info = ET.SubElement(ET.SubElement(annotation, _q("oms", "Annotations")),
+                         _q("oms", "SimulationInformation"))
+    ET.SubElement(info, _q("oms", "FixedStepMaster"), description=OMS_MASTER,
+                  stepSize=_number(H), relativeTolerance=_number(OMS_RELATIVE_TOLERANCE))
 
 
 def drop_tower_components(sc: Scenario, absorber_fmu, carriage_fmu, port_name: str) -> tuple:
@@ -263,11 +295,26 @@ def read_ssp(path) -> dict:
     if experiment is not None:
         algo = experiment.find(".//osp:FixedStepAlgorithm", NS)
         step = float(algo.get("baseStepSize")) if algo is not None else None
+    _check_oms_step(path, root, step)
     return {"components": components, "connections": connections,
             "start": float(experiment.get("startTime", 0.0)) if experiment is not None else 0.0,
             "stop": (float(experiment.get("stopTime")) if experiment is not None
                      and experiment.get("stopTime") else None),
             "step": step}
+
+
+def _check_oms_step(path, root, step) -> None:
+    """ValueError where OMSimulator's fixed step (the system's org.openmodelica annotation)
+    differs from libcosim's: the tools would run the package at two steps."""
+    master = root.find("ssd:System/ssd:Annotations/ssc:Annotation/oms:Annotations/"
+                       "oms:SimulationInformation/oms:FixedStepMaster", NS)
+    if master is None or step is None:
+        return
+    oms_step = float(master.get("stepSize", "nan"))
+    if oms_step != step:
+        raise ValueError(f"{path}: OMSimulator's FixedStepMaster stepSize = {oms_step!r} s "
+                         f"differs from libcosim's baseStepSize = {step!r} s: give both the "
+                         "same step")
 
 
 def scenario_of(ssp: dict, port_name: str | None = None) -> tuple[Scenario, str]:

@@ -50,6 +50,34 @@ def test_a_spring_law_that_is_not_bistable_is_named():
         p.u0_m
 
 
+def test_the_papers_law_has_its_second_stable_point_within_full_compression():
+    """eps2 = -0.449 (docs/model.md): both readings simulate the fitted polynomial, so both
+    check the same point (the mass-ratio reading's rounded eps2 = -0.46 only sets V0, M0)."""
+    from bistable_absorber.parameters import READINGS
+    for chain in READINGS.values():
+        chain.check_spring_law()
+        assert chain.second_stable_strain() == UNDAMPED.eps2
+    assert rel(UNDAMPED.second_stable_strain(), -0.44912697) < 5e-8
+    UNDAMPED.with_(b2_N_per_m2=1.74e7).check_spring_law()  # strain -0.9925: still within
+
+
+@pytest.mark.parametrize("changes, strain", [
+    (dict(b3_N_per_m3=1e-17), "-1.19e+26"),  # the issue's law: it passed, the run failed later
+    (dict(b3_N_per_m3=1e-17, eps_variant="paper"), "-1.19e+26"),
+    (dict(b2_N_per_m2=1.75e7), "-1 "),  # F_L(-a) = 0: the stable point at full compression
+    (dict(a_m=0.004), "-1.12"),  # the paper's law in a cell too short for it
+])
+def test_a_law_whose_second_stable_point_is_at_or_beyond_full_compression_is_refused(
+        changes, strain):
+    p = UNDAMPED.with_(**changes)  # valid value by value: refused as a law
+    with pytest.raises(ValueError) as err:
+        p.check_spring_law()
+    message = str(err.value)
+    for words in (f"second stable point lies at strain {strain}", "full compression, |strain| < 1",
+                  "lower b2 or raise b3", "b1, b2, b3 = 22570.0"):
+        assert words in message, message
+
+
 def test_times_and_speeds():
     p = UNDAMPED
     assert rel(p.c0_m_per_s, 0.010 * math.sqrt(2.257e4 / 0.011)) < 1e-15

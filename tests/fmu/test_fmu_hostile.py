@@ -259,6 +259,19 @@ def test_numerical_failure_at_initialisation_is_an_error_and_the_instance_stays_
     assert small.run(0.05, 2.0, stop_time=1e-3)["energy_error"] < 1e-8
 
 
+def test_a_law_whose_second_stable_point_lies_beyond_full_compression_is_refused_where_set(
+        small):
+    # b3 = 1e-17 is bistable (b2^2 > 4 b1 b3) but its second stable point lies at strain
+    # -1.19e26: it was accepted here and the run failed mid-step
+    f, vr = small.fmu, small.vr
+    f.reset()
+    _refused(small, f.setReal, [vr["b3"]], [1e-17], match="lies at strain -1.19e+26")
+    assert f.getReal([vr["b3"]]) == [UNDAMPED.b3_N_per_m3]  # nothing changed
+    _refused(small, f.setReal, [vr["b2"], vr["b3"]], [1.75e7, UNDAMPED.b3_N_per_m3],
+             match="full compression, |strain| < 1")
+    assert small.run(0.05, 2.0, stop_time=1e-3)["energy_error"] < 1e-8
+
+
 def test_setting_outputs_calculated_parameters_or_unknown_references_is_an_error(small):
     f, vr = small.fmu, small.vr
     f.reset()

@@ -1,12 +1,14 @@
 """The drop tower as an SSP 1.0 package (harness/cosim/ssp.py): valid against the SSP schemas,
 complete (a connection, a unit or a parameter binding taken out is caught), and run unchanged
 -- nothing set -- in libcosim (``CosimExecution.from_ssp_file``) and in the project's master,
-within 1e-3 of the independently computed monolithic solution."""
+within 1e-3 of the independently computed monolithic solution; in OMSimulator (its stop time
+on its command line, as the package says) like libcosim to 1e-9 (measured 7e-11)."""
 from __future__ import annotations
 
 import re
 import zipfile
 
+import numpy as np
 import pytest
 
 from harness import cosim
@@ -43,18 +45,48 @@ def test_the_package_runs_unchanged_in_libcosim_and_the_projects_master(package)
     assert abs(own["peak_contact_force"] / lc["contact_force_max"] - 1) < 1e-10
 
 
-def _without(package, tmp_path, pattern):
-    """The package with the first match of ``pattern`` cut out of SystemStructure.ssd."""
+def test_the_package_runs_unchanged_in_omsimulator_like_libcosim(package, tmp_path):
+    # OMSimulator (a C++ SSP tool, no Python: env -i, tests/fmitools.py) finds its fixed step
+    # in the package's org.openmodelica annotation, but takes the stop time from its command
+    # line only (default 1 s): the package's description says so, and the test passes it
+    import fmitools
+    fmitools.require("OMSimulator")
+    ssp = read_ssp(package)
+    assert f"--stopTime={ssp['stop']!r}" in zipfile.ZipFile(package).read(
+        "SystemStructure.ssd").decode()
+    fmitools.run("OMSimulator", [f"--stopTime={ssp['stop']!r}", "--resultFile=out.mat", package],
+                 tmp_path)
+    om = fmitools.last_at_each_time(fmitools.read_mat(tmp_path / "out.mat"))
+    absorber = {k.rsplit(".", 1)[1]: v for k, v in om.items() if ".absorber." in k}
+    assert om["time"][-1] == ssp["stop"] and np.all(np.diff(om["time"]) <= 1.0001 * ssp["step"])
+    lc = run_libcosim_ssp(package)["absorber"]
+    assert abs(absorber["KE_mid_max"][-1] / lc["KE_mid_max"] - 1) < 1e-9
+    assert abs(absorber["contact_force_max"][-1] / lc["contact_force_max"] - 1) < 1e-9
+
+
+def test_omsimulators_step_must_be_libcosims(package, tmp_path):
+    bad = _edited(package, tmp_path, r'stepSize="0.0001"', 'stepSize="0.001"')
+    with pytest.raises(ValueError, match="stepSize = 0.001 s differs from libcosim's"):
+        read_ssp(bad)
+
+
+def _edited(package, tmp_path, pattern, replacement):
+    """The package with the first match of ``pattern`` in SystemStructure.ssd replaced."""
     bad = tmp_path / "bad.ssp"
     with zipfile.ZipFile(package) as src, zipfile.ZipFile(bad, "w") as dst:
         for item in src.infolist():
             data = src.read(item.filename)
             if item.filename == "SystemStructure.ssd":
-                text, n = re.subn(pattern, "", data.decode(), count=1, flags=re.S)
+                text, n = re.subn(pattern, replacement, data.decode(), count=1, flags=re.S)
                 assert n == 1, pattern
                 data = text.encode()
             dst.writestr(item, data)
     return bad
+
+
+def _without(package, tmp_path, pattern):
+    """The package with the first match of ``pattern`` cut out of SystemStructure.ssd."""
+    return _edited(package, tmp_path, pattern, "")
 
 
 @pytest.mark.parametrize("piece, pattern", [

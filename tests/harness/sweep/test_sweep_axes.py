@@ -112,6 +112,8 @@ NOMINAL = ["--mass-ratio", "1", "--velocity-ratio", "1"]
 
 @pytest.mark.parametrize("args, words", [
     (["--axis", "b2=1.15e7,1.2e7", *NOMINAL], ["b2 = 11500000.0", "not bistable"]),
+    (["--axis", "b3=1.5e9,1e-17", *NOMINAL], ["b3 = 1e-17", "second stable point lies at "
+                                                 "strain -1.19e+26", "full compression"]),
     (["--axis", "m=1e-9", *NOMINAL], ["m = 1e-09", "M/m"]),
     (["--axis", "N=1", *NOMINAL], ["N = 1", "whole number >= 2"]),
     (["--axis", "eta=-1", *NOMINAL], ["eta = -1.0", ">= 0"]),
