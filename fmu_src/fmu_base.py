@@ -125,14 +125,18 @@ def load_package(slave_file, name):
         return sys.modules[module_name]
     base = Path(os.environ.get("BISTABLE_ABSORBER_CACHE")
                 or Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "bistable_absorber")
-    pkg = base / tag / name
+    shipped = shipped_compiled_core(src)
+    # a self-contained FMU's core, compiled for numba's generic CPU, has a folder of its own:
+    # the per-user copy of a default build (compiled for this CPU) keeps its cache
+    pkg = base / (f"{tag}-{shipped}" if shipped else tag) / name
     try:
         if not (pkg / "__init__.py").exists():
             base.mkdir(parents=True, exist_ok=True)
             tmp = Path(tempfile.mkdtemp(dir=base))
-            shutil.copytree(src, tmp / name, ignore=shutil.ignore_patterns("__pycache__"))
+            shutil.copytree(src, tmp / name, ignore=None if shipped else
+                            shutil.ignore_patterns("__pycache__"))
             try:
-                (base / tag).mkdir(exist_ok=True)
+                pkg.parent.mkdir(exist_ok=True)
                 os.replace(tmp / name, pkg)  # atomic: parallel processes are safe
             except OSError:
                 pass  # another process won the race; its copy is identical
@@ -145,6 +149,17 @@ def load_package(slave_file, name):
     sys.modules[module_name] = module
     spec.loader.exec_module(module)
     return module
+
+
+def shipped_compiled_core(src):
+    """The CPU name a self-contained FMU's compiled core (numba's cache, in the bundled
+    package's __pycache__) was compiled for, where this process's numba targets that CPU
+    (the FMU's own runtime, or a host that lacked numba: the status shim set NUMBA_CPU_NAME);
+    else None (the core compiles for this CPU, cached per user)."""
+    cpu = os.environ.get("NUMBA_CPU_NAME")
+    if cpu and any((Path(src) / "__pycache__").glob("*.nbc")):
+        return cpu
+    return None
 
 
 def end_of_slave_file(cls, module_globals, run_locals, *loaded):

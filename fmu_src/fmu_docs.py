@@ -193,7 +193,7 @@ def _table(headers, rows) -> str:
 def index_html(model_description: bytes, *, readme: Path, notes_html: str = "",
                build_summary: str = "", env: dict | None = None,
                reference_name: str | None = None, reference_text: str | None = None,
-               status_shim: bool = True) -> str:
+               status_shim: bool = True, pictures=(), runtime: dict | None = None) -> str:
     """documentation/index.html of an FMU (see the module docstring)."""
     root = ET.fromstring(model_description)
     cs = root.find("CoSimulation")
@@ -242,12 +242,19 @@ pre {{ padding: 0.5em; overflow-x: auto; }}
         parts.append("<p>Default experiment: " + ", ".join(
             f"{k} = {esc(de.get(k))}" for k in ("startTime", "stopTime", "stepSize", "tolerance")
             if de.get(k) is not None) + ".</p>\n")
+    if "documentation/schematic.svg" in pictures:
+        parts.append('<p><img src="schematic.svg" alt="the block: impactor, Hertz contact, '
+                     'chain of layers, wall; its inputs and outputs"></p>\n')
+    parts.append(quick_start(model_description))
+    if "documentation/reference.png" in pictures:
+        parts.append('<p><img src="reference.png" alt="the reference experiment\'s curves '
+                     'against time"></p>\n')
     parts.append("<h2>Variables</h2>\n")
     parts.append(_table(["name", "causality", "variability", "type", "unit", "start",
                          "value reference", "description"], rows))
     if notes_html:
         parts.append(notes_html)
-    parts.append(_python_section(env, status_shim))
+    parts.append(_runtime_section(env, runtime) if runtime else _python_section(env, status_shim))
     if reference_name and reference_text:
         ref = read_reference(reference_text)
         last = {k: v[-1] for k, v in ref.items()}
@@ -350,7 +357,8 @@ carriage on a suspension) the wiring is:</p>
 <code>KE_mid_max</code> and the peak contact force in this project's master, which re-reads
 <code>F_striker</code> after setting the striker's motion; a master that does not (libcosim's
 fixed-step algorithm) needs H = 1e-6 s. The kinematic port (<code>--drive-input</code>) reaches
-1e-3 at H = 1e-4 s in either master (docs/cosim.md). Unstable beyond H ~ 2e-3 s.
+1e-3 at H = 1e-4 s in either master (measured in the project's co-simulation notes). Unstable
+beyond H ~ 2e-3 s.
 <code>contact_force_max</code> is the continuous-time peak contact force.</p>
 """
 
@@ -380,8 +388,8 @@ sets and reads. <code>contact_force_max</code> is the continuous-time peak conta
 </table>
 <p>with the carriage built with <code>--port kinematic</code>; start values: absorber
 <code>F_ext</code> = -M g, <code>y_drive</code> = 0, <code>v_drive</code> = -V, <code>a_drive</code> = -g.
-Measured against the monolithic solution in docs/cosim.md (libcosim's and this project's
-fixed-step masters).</p>
+Measured against the monolithic solution in libcosim's and the project's fixed-step
+masters.</p>
 """
 
 
@@ -406,4 +414,237 @@ ModelStructure): after fmi2DoStep set the striker's new position and velocity, t
 <code>F_striker</code>. Set <code>M_striker</code> and <code>V</code> to the absorber's
 <code>M</code> and <code>V</code>. A step longer than <code>max_step_size</code> (0 = no limit)
 returns fmi2Discard.</p>
+"""
+
+
+# -- pictures: the block's schematic and the reference experiment's curves -------------------------
+#: the reference curves, by preference (the absorber's; the carriage's); else the first outputs
+_CURVES = (("KE_mid", "J", "kinetic energy of layer N/2"),
+           ("contact_force", "N", "Hertz contact force"),
+           ("energy_error", "1", "energy balance error (relative)"),
+           ("y_carriage", "m", "carriage position"), ("F_striker", "N", "force on the striker"))
+
+
+def pictures(model_description: bytes, reference_text: str | None, schematic: bool) -> dict:
+    """documentation/schematic.svg (the block: impactor, contact, chain, wall and its ports
+    with units; ``schematic``: a model with such a drawing, the absorber) and
+    documentation/reference.png (the reference experiment's curves), by name -> bytes."""
+    files = {}
+    if schematic:
+        files["documentation/schematic.svg"] = schematic_svg(model_description).encode()
+    if reference_text:
+        png = reference_png(model_description, reference_text)
+        if png:
+            files["documentation/reference.png"] = png
+    return files
+
+
+def schematic_svg(model_description: bytes) -> str:
+    """The absorber as a picture: wall, N layers (masses, bistable springs and dampers), the
+    Hertz contact and the impactor (M, V), its inputs on the left and outputs on the right."""
+    esc = html.escape
+    variables = model_variables(model_description)
+    ports = {c: [v for v in _grouped([v for v in variables if v["causality"] == c])]
+             for c in ("input", "output")}
+    n = next((v["start"] for v in variables if v["name"] == "N"), "N")
+    rows = max(len(ports["input"]), len(ports["output"]))
+    height = max(260, 150 + 16 * rows)
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="900" height="{height}" '
+           'font-family="sans-serif" font-size="12">',
+           '<rect x="0" y="0" width="900" height="100%" fill="white"/>',
+           # the wall, hatched
+           '<line x1="660" y1="40" x2="660" y2="150" stroke="black" stroke-width="4"/>']
+    out += [f'<line x1="660" y1="{y}" x2="672" y2="{y - 12}" stroke="black"/>'
+            for y in range(52, 151, 14)]
+    out.append('<text x="650" y="170" text-anchor="middle">wall</text>')
+    # the chain: layers as masses between springs, layer 1 at the wall
+    x = 640
+    for i, label in enumerate(("1", "2", "…", f"N/2", "…", str(n))):
+        out.append(_spring(x - 40, x, 95))
+        out.append(f'<rect x="{x - 64}" y="75" width="24" height="40" fill="#cde" stroke="black"/>')
+        out.append(f'<text x="{x - 52}" y="130" text-anchor="middle">{esc(label)}</text>')
+        x -= 64
+    out.append(f'<text x="{(x + 640) // 2 + 32}" y="60" text-anchor="middle">chain of N = '
+               f'{esc(n)} layers: mass m, bistable spring F_L(u) = b1 u + b2 u² + b3 u³, '
+               'damping η</text>')
+    # the Hertz contact and the impactor
+    out.append(f'<path d="M {x - 2} 95 q -10 -14 -20 0 q -10 14 -20 0" fill="none" stroke="#a33" '
+               'stroke-width="2"/>')
+    out.append(f'<text x="{x - 22}" y="150" text-anchor="middle" fill="#a33">Hertz contact '
+               '(K_c, push only)</text>')
+    out.append(f'<rect x="{x - 100}" y="65" width="56" height="60" fill="#eca" stroke="black"/>')
+    out.append(f'<text x="{x - 72}" y="100" text-anchor="middle">M</text>')
+    out.append(f'<line x1="{x - 140}" y1="45" x2="{x - 60}" y2="45" stroke="black" '
+               'marker-end="url(#arrow)"/>')
+    out.append(f'<text x="{x - 100}" y="38" text-anchor="middle">impact speed V</text>')
+    out.insert(1, '<defs><marker id="arrow" markerWidth="8" markerHeight="8" refX="7" refY="4" '
+               'orient="auto"><path d="M0,0 L8,4 L0,8 z"/></marker></defs>')
+    for side, x0, anchor in (("input", 10, "start"), ("output", 700, "start")):
+        out.append(f'<text x="{x0}" y="190" font-weight="bold">{side}s</text>')
+        for k, v in enumerate(ports[side]):
+            unit = f" [{v['unit']}]" if v["unit"] else ""
+            out.append(f'<text x="{x0}" y="{206 + 16 * k}" text-anchor="{anchor}">'
+                       f'{esc(v["name"])}{esc(unit)}</text>')
+    out.append("</svg>\n")
+    return "\n".join(out)
+
+
+def _spring(x0, x1, y) -> str:
+    """A zigzag spring from x0 to x1 at height y (SVG path)."""
+    step = (x1 - x0) / 8
+    points = [f"{x0},{y}"] + [f"{x0 + step * (k + 0.5):.1f},{y + (8 if k % 2 else -8)}"
+                              for k in range(7)] + [f"{x1},{y}"]
+    return f'<polyline points="{" ".join(points)}" fill="none" stroke="black"/>'
+
+
+def reference_png(model_description: bytes, reference_text: str) -> bytes | None:
+    """The reference experiment's curves against time (matplotlib, PNG); None where the
+    reference has none of the outputs to draw."""
+    ref = read_reference(reference_text)
+    units = {v["name"]: v["unit"] for v in model_variables(model_description)}
+    curves = [c for c in _CURVES if c[0] in ref][:3]
+    if not curves:
+        curves = [(k, units.get(k, ""), k) for k in list(ref)[1:4]]
+    if not curves:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    t = [1e3 * x for x in ref["time"]]
+    fig, axes = plt.subplots(len(curves), 1, figsize=(7, 2.1 * len(curves)), sharex=True)
+    for ax, (name, unit, what) in zip(list(getattr(axes, "flat", [axes])), curves):
+        ax.plot(t, ref[name], lw=1.2)
+        ax.set_ylabel(f"{name} [{unit}]" if unit else name)
+        ax.set_title(what, fontsize=9, loc="left")
+        ax.grid(alpha=0.3)
+    ax.set_xlabel("time [ms]")
+    fig.suptitle("the reference experiment (default experiment, start values as in the "
+                 "variables table)", fontsize=9)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+# -- quick start ---------------------------------------------------------------------------------
+def quick_start(model_description: bytes) -> str:
+    """How to run this FMU from fmpy and from a C host (fmusim, or the FMI calls themselves)."""
+    esc = html.escape
+    root = ET.fromstring(model_description)
+    fmi3 = root.get("fmiVersion", "").startswith("3")
+    name = root.get("modelName")
+    variables = model_variables(model_description)
+    inputs = [v for v in variables if v["causality"] == "input" and v["start"]][:2]
+    outputs = [v["name"] for v in variables if v["causality"] == "output"
+               and not v["name"].endswith("]")][:2]
+    de = root.find("DefaultExperiment")
+    stop = de.get("stopTime") if de is not None else "1.0"
+    starts = ", ".join(f'"{v["name"]}": {v["start"]}' for v in inputs)
+    vr = {v["name"]: v["valueReference"] for v in variables}
+    get = "fmi3GetFloat64" if fmi3 else "fmi2GetReal"
+    calls = ("fmi3InstantiateCoSimulation, fmi3EnterInitializationMode, "
+             "fmi3ExitInitializationMode, then fmi3DoStep and fmi3GetFloat64 each step, "
+             "fmi3Terminate, fmi3FreeInstance" if fmi3 else
+             "fmi2Instantiate (fmi2CoSimulation, the GUID of modelDescription.xml), "
+             "fmi2SetupExperiment, fmi2EnterInitializationMode, fmi2ExitInitializationMode, then "
+             "fmi2DoStep and fmi2GetReal each step, fmi2Terminate, fmi2FreeInstance")
+    return f"""<h2>Quick start</h2>
+<p><b>From Python</b> (<code>pip install fmpy</code>):</p>
+<pre>from fmpy import simulate_fmu
+r = simulate_fmu("{esc(name)}.fmu", start_values={{{esc(starts)}}}, stop_time={esc(stop)},
+                 output={esc(repr(outputs))})
+print(r[{esc(repr(outputs[0]) if outputs else "'time'")}][-1])</pre>
+<p><b>From a C host</b>, e.g. the Modelica Association's fmusim:</p>
+<pre>fmusim --interface-type cs --stop-time {esc(stop)} --output-file out.csv {esc(name)}.fmu</pre>
+<p>or your own master: load <code>binaries/{'x86_64-linux' if fmi3 else 'linux64'}/{esc(name)}.so</code>
+and call {calls}; read the outputs by value reference ({', '.join(
+        f'<code>{esc(o)}</code> = {esc(vr[o])}' for o in outputs)}; the table below has them
+all) with <code>{get}</code>. Every call returns an error with a logged message for a bad value
+or a call out of order.</p>
+"""
+
+
+# -- a self-contained build's runtime ---------------------------------------------------------------
+def _license_text(entry) -> str:
+    texts = []
+    for f in entry.get("license_files") or ([entry["license_file"]] if entry.get("license_file")
+                                            else []):
+        try:
+            texts.append(f"==> {Path(f).name} <==\n" + Path(f).read_text(errors="replace"))
+        except OSError:
+            pass
+    return "\n\n".join(texts)
+
+
+def runtime_documentation(info: dict) -> dict:
+    """documentation/runtime.html (what a self-contained FMU carries and what the target
+    needs) and documentation/licenses/<name>.txt, by name -> bytes."""
+    esc = html.escape
+    files, rows = {}, []
+    for entry in info["bundled"]:
+        text = _license_text(entry)
+        link = ""
+        if text:
+            fname = re.sub(r"[^A-Za-z0-9_.-]+", "_", entry["name"]) + ".txt"
+            files[f"documentation/licenses/{fname}"] = text.encode()
+            link = f' (<a href="licenses/{esc(fname)}">text</a>)'
+        rows.append([esc(entry["name"]), esc(str(entry["version"])),
+                     esc(entry["license"]) + link])
+    minimum = info.get("minimum") or {}
+    glibc = minimum.get("GLIBC", "unknown")
+    cxx = minimum.get("GLIBCXX", "unknown")
+    baseline = ", ".join(info.get("numpy_cpu_baseline") or []) or "unknown"
+    left = ", ".join(info.get("left_out_modules") or []) or "none"
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>The runtime this FMU carries</title>
+<style>body {{ font-family: sans-serif; max-width: 60em; margin: 2em auto; line-height: 1.4; }}
+table {{ border-collapse: collapse; }} th, td {{ border: 1px solid #bbb; padding: 0.2em 0.5em; }}
+</style></head><body>
+<h1>The runtime this FMU carries</h1>
+<p>This FMU is self-contained: it carries the Python it runs on in
+<code>resources/runtime/</code> (a CPython installation: interpreter, shared libpython, the
+standard library, the packages below) and its compiled core (numba's cache, compiled for a
+generic x86-64 CPU, in <code>resources/</code>). In a host without Python its binary starts that
+runtime and no other Python on the machine (it reads none of the machine's Python installations,
+site-packages, <code>PYTHON*</code> variables or <code>BISTABLE_ABSORBER_PYTHON</code>). In a
+Python host the FMU runs in the host's interpreter: the host's packages where it has them, the
+FMU's where it lacks them and is Python {esc(info['abi'])}.</p>
+<h2>What the target machine needs</h2>
+<ul>
+<li>Linux on x86-64 with glibc {esc(glibc)} or newer (the newest GLIBC symbol version any
+bundled file needs) and libstdc++ with GLIBCXX {esc(cxx)} or newer (what every C++ FMI host
+has);</li>
+<li>a CPU with {esc(baseline)} (numpy's baseline; the compiled core assumes only x86-64's
+SSE2);</li>
+<li>{info['unpacked_bytes'] / 1e6:.0f} MB of disk where the host unpacks the FMU, and a writable
+per-user cache (<code>~/.cache/bistable_absorber</code>, or <code>$BISTABLE_ABSORBER_CACHE</code>)
+where the compiled core is copied at the first instantiation (about 1 MB).</li>
+</ul>
+<h2>Bundled software</h2>
+{_table(["software", "version", "license"], rows)}
+<p>Left out of the standard library: the test suite, IDLE, Tk, turtle, ensurepip, lib2to3 and
+the extension modules {esc(left)} (their libraries may be missing on a target; nothing of the
+FMU imports them).</p>
+</body></html>
+"""
+    files["documentation/runtime.html"] = page.encode()
+    return files
+
+
+def _runtime_section(env: dict, runtime: dict) -> str:
+    esc = html.escape
+    mods = ", ".join(f"{esc(e['name'])} {esc(str(e['version']))}" for e in runtime["bundled"]
+                     if not e["name"].endswith((".so", ".so.1", ".so.6", ".so.8")) and
+                     ".so" not in e["name"])
+    return f"""<h2>What it runs on</h2>
+<p><b>Self-contained</b>: the model is Python code that runs on the CPython runtime this FMU
+carries ({mods}; <a href="runtime.html">runtime.html</a> lists every piece with its license
+and what the machine needs: Linux x86-64, glibc {esc((runtime.get('minimum') or {}).get('GLIBC', '?'))}
+or newer). Nothing has to be installed: a host without Python (fmusim, OMSimulator, a C/C++
+master) runs it as it is, and its first instantiation loads the compiled core shipped inside
+(nothing is compiled). In a Python host (fmpy, libcosimpy, ...) it runs in the host's
+interpreter, with the host's packages where it has them and its own where the host lacks them
+and is Python {esc(env.get('abi', ''))}; where the host is another Python version and lacks
+them, the instantiate function returns NULL and logs both versions.</p>
 """

@@ -54,6 +54,7 @@
 #define ENV_RECORD "python_env.json"
 #define ENV_PROBE "python_env.py"
 #define ENV_FORMAT "bistable-absorber python_env 1"
+#define SELF_CONTAINED "self-contained" /* the record's "kind" of a self-contained build */
 
 extern char **environ;
 
@@ -66,6 +67,8 @@ typedef struct {
     char libpython[PATH_MAX];
     char stdlib[PATH_MAX];
     char requires[512]; /* "numpy, numba" (joined) */
+    char kind[32];      /* "self-contained": the FMU's own runtime (paths relative to resources/) */
+    char preload[4096]; /* libraries the runtime needs besides glibc, loaded first (joined) */
     char *json;         /* the whole text, handed to the start-up check */
 } PyEnv;
 
@@ -280,6 +283,8 @@ static int parse_env(const char *text, size_t n, PyEnv *env)
         {"libpython", env->libpython, sizeof env->libpython},
         {"stdlib", env->stdlib, sizeof env->stdlib},
         {"requires", env->requires, sizeof env->requires},
+        {"kind", env->kind, sizeof env->kind},
+        {"preload", env->preload, sizeof env->preload},
     };
     json_ws(&j);
     if (j.p >= j.end || *j.p != '{')
@@ -475,6 +480,11 @@ static const char BOOTSTRAP[] =
     "        record = json.loads(sys._bistable_absorber_record or '{}')\n"
     "        first = [p for p in env.get('sys_path') or [] if isinstance(p, str)]\n"
     "        sys.path[:] = first + [p for p in sys.path if p not in first]\n"
+    "        if env.get('numba_cpu_name'):\n" /* the CPU its shipped compiled core is for */
+    "            import os\n"
+    "            os.environ['NUMBA_CPU_NAME'] = env['numba_cpu_name']\n"
+    "            os.environ['NUMBA_CPU_FEATURES'] = ''\n"
+    "            os.environ.pop('NUMBA_CACHE_DIR', None)\n"
     "        missing = [m for m in record.get('requires') or []\n"
     "                   if importlib.util.find_spec(m) is None]\n"
     "        sys._bistable_absorber_error = (\n"
@@ -485,6 +495,42 @@ static const char BOOTSTRAP[] =
     "                                        % (type(exc).__name__, exc))\n"
     "_bistable_absorber_start()\n"
     "del _bistable_absorber_start\n";
+
+/* A self-contained FMU in a Python host: the host's interpreter runs it (one process, one
+ * interpreter), its own packages where the host has them, the FMU's (its record's
+ * site_packages, appended to sys.path) for those it lacks, if the host's Python is the
+ * version they were built for; else the error names both versions. */
+static const char HOST_CHECK[] =
+    "def _bistable_absorber_host():\n"
+    "    import sys\n"
+    "    try:\n"
+    "        import importlib.util, json, os\n"
+    "        env = json.loads(sys._bistable_absorber_env)\n"
+    "        base = sys._bistable_absorber_base\n"
+    "        need = [m for m in env.get('requires') or [] if importlib.util.find_spec(m) is None]\n"
+    "        have = '%d.%d' % sys.version_info[:2]\n"
+    "        error = ''\n"
+    "        if need and have != env.get('abi'):\n"
+    "            error = ('the host runs Python %s (%s), which lacks %s, and the packages this FMU '\n"
+    "                     'carries are built for Python %s: run it in a Python %s host, in one '\n"
+    "                     'that has %s installed, or in a host without Python (a C host)'\n"
+    "                     % (sys.version.split()[0], sys.executable, ', '.join(need),\n"
+    "                        env.get('python_version'), env.get('abi'), ', '.join(need)))\n"
+    "        elif need:\n"
+    "            if 'numba' in need and env.get('numba_cpu_name'):\n"
+    "                os.environ['NUMBA_CPU_NAME'] = env['numba_cpu_name']\n"
+    "                os.environ['NUMBA_CPU_FEATURES'] = ''\n"
+    "            sys.path += [os.path.join(base, p) for p in env.get('site_packages') or []]\n"
+    "            importlib.invalidate_caches()\n"
+    "            still = [m for m in need if importlib.util.find_spec(m) is None]\n"
+    "            if still:\n"
+    "                error = 'its own packages lack %s' % ', '.join(still)\n"
+    "        sys._bistable_absorber_error = error\n"
+    "    except BaseException as exc:\n"
+    "        sys._bistable_absorber_error = ('its check of the host Python failed: %s: %s'\n"
+    "                                        % (type(exc).__name__, exc))\n"
+    "_bistable_absorber_host()\n"
+    "del _bistable_absorber_host\n";
 
 /* Where the Python came from, for the messages. */
 static char source[PATH_MAX + 128];
@@ -501,6 +547,14 @@ static int fail(const PyEnv *env, const char *fmt, ...)
     va_end(ap);
     const char *abi = env && env->abi[0] ? env->abi : "3";
     const char *requires = env && env->requires[0] ? env->requires : "numpy";
+    if (env && !strcmp(env->kind, SELF_CONTAINED)) {
+        snprintf(python_error, sizeof python_error,
+                 "cannot start the Python this FMU carries: %s (%s; a self-contained FMU never "
+                 "starts another Python, and %s is not read). It needs Linux x86-64 with the "
+                 "glibc and CPU its documentation/runtime.html names; a damaged extraction is "
+                 "the other cause: extract the FMU again.", what, source, OVERRIDE_VARIABLE);
+        return -1;
+    }
     snprintf(python_error, sizeof python_error,
              "cannot start the Python this FMU runs in: %s (the Python of %s). Set %s to a "
              "Python %s interpreter that has %s installed (a path such as "
@@ -565,9 +619,92 @@ static int choose_python(const char *resource_directory, const PyEnv *record, Py
     return 0;
 }
 
+/* A self-contained FMU's record names its runtime relative to resources/ (the folder of the
+ * record): make those paths absolute.  -1 (python_error set) where one does not fit. */
+static int resolve_bundled(const char *record_path, PyEnv *env)
+{
+    char dir[PATH_MAX], joined[PATH_MAX];
+    const char *slash = strrchr(record_path, '/');
+    size_t n = slash ? (size_t)(slash - record_path) : 0;
+    if (n + 1 > sizeof dir)
+        return fail(env, "the path %s is too long", record_path);
+    memcpy(dir, record_path, n);
+    dir[n] = '\0';
+    char *fields[] = {env->executable, env->libpython, env->stdlib};
+    for (size_t i = 0; i < sizeof fields / sizeof fields[0]; i++) {
+        if (!fields[i][0] || fields[i][0] == '/')
+            continue;
+        if ((size_t)snprintf(joined, sizeof joined, "%s/%s", dir, fields[i]) >= sizeof joined)
+            return fail(env, "the path %s/%s is too long", dir, fields[i]);
+        memcpy(fields[i], joined, strlen(joined) + 1);
+    }
+    return 0;
+}
+
+/* Load the libraries a self-contained runtime needs besides glibc (its record's "preload",
+ * relative to the record's folder), so that its extension modules find them by soname. */
+static int preload_bundled(const char *record_path, const PyEnv *env)
+{
+    char list[sizeof env->preload], path[PATH_MAX];
+    const char *slash = strrchr(record_path, '/');
+    int dir = slash ? (int)(slash - record_path) : 0;
+    snprintf(list, sizeof list, "%s", env->preload);
+    for (char *save = NULL, *item = strtok_r(list, ", ", &save); item;
+         item = strtok_r(NULL, ", ", &save)) {
+        snprintf(path, sizeof path, "%.*s/%s", dir, record_path, item);
+        if (!dlopen(path, RTLD_NOW | RTLD_GLOBAL))
+            return fail(env, "its library %s does not load: %s", path, dlerror());
+    }
+    return 0;
+}
+
 static void *py_symbol(void *lib, const char *name)
 {
     return dlsym(lib ? lib : RTLD_DEFAULT, name);
+}
+
+/* HOST_CHECK in the host's running interpreter (under the GIL).  0, or -1 with python_error
+ * set. */
+static int check_host_python(const char *record_path, const PyEnv *record)
+{
+    int (*gil_ensure)(void) = (int (*)(void))py_symbol(NULL, "PyGILState_Ensure");
+    void (*gil_release)(int) = (void (*)(int))py_symbol(NULL, "PyGILState_Release");
+    int (*run_string)(const char *) = (int (*)(const char *))py_symbol(NULL, "PyRun_SimpleString");
+    int (*sys_set)(const char *, void *) =
+        (int (*)(const char *, void *))py_symbol(NULL, "PySys_SetObject");
+    void *(*sys_get)(const char *) = (void *(*)(const char *))py_symbol(NULL, "PySys_GetObject");
+    void *(*from_utf8)(const char *) = (void *(*)(const char *))py_symbol(NULL, "PyUnicode_FromString");
+    const char *(*as_utf8)(void *) = (const char *(*)(void *))py_symbol(NULL, "PyUnicode_AsUTF8");
+    void (*dec_ref)(void *) = (void (*)(void *))py_symbol(NULL, "Py_DecRef");
+    void (*err_clear)(void) = (void (*)(void))py_symbol(NULL, "PyErr_Clear");
+    if (!gil_ensure || !gil_release || !run_string || !sys_set || !sys_get || !from_utf8 ||
+        !as_utf8 || !dec_ref || !err_clear)
+        return fail(record, "the host's Python lacks the embedding functions this FMU uses");
+    char base[PATH_MAX];
+    const char *slash = strrchr(record_path, '/');
+    snprintf(base, sizeof base, "%.*s", slash ? (int)(slash - record_path) : 0, record_path);
+    char check[4096] = "";
+    int state = gil_ensure();
+    void *values[2] = {from_utf8(record->json ? record->json : "{}"), from_utf8(base)};
+    err_clear();
+    sys_set("_bistable_absorber_env", values[0]);
+    sys_set("_bistable_absorber_base", values[1]);
+    for (int i = 0; i < 2; i++)
+        if (values[i])
+            dec_ref(values[i]);
+    if (run_string(HOST_CHECK) != 0)
+        snprintf(check, sizeof check, "its check of the host Python raised (traceback on stderr)");
+    else {
+        void *message = sys_get("_bistable_absorber_error"); /* borrowed */
+        const char *text = message ? as_utf8(message) : NULL;
+        snprintf(check, sizeof check, "%s", text ? text : "its check of the host Python gave no answer");
+    }
+    sys_set("_bistable_absorber_env", NULL);
+    sys_set("_bistable_absorber_base", NULL);
+    sys_set("_bistable_absorber_error", NULL);
+    err_clear();
+    gil_release(state);
+    return check[0] ? fail(record, "%s", check) : 0;
 }
 
 /* See the top of this file.  0 when fmi2Instantiate may go on (python_note says how), -1
@@ -586,8 +723,19 @@ static int start_python(const char *resource_directory)
         goto done;
     }
     /* 1. a Python running in the process already */
+    resource_path(resource_directory, ENV_RECORD, record_path, sizeof record_path);
+    size_t n = 0;
+    char *text = read_file(record_path, &n);
     IntFn is_initialized = (IntFn)dlsym(RTLD_DEFAULT, "Py_IsInitialized");
     if (is_initialized && is_initialized()) {
+        if (text && !parse_env(text, n, &record) && !strcmp(record.kind, SELF_CONTAINED)) {
+            snprintf(source, sizeof source, "the host process");
+            if (check_host_python(record_path, &record)) {
+                free(text);
+                goto done;
+            }
+        }
+        free(text);
         snprintf(python_note, sizeof python_note, "uses the Python already running in the "
                  "host process (%s is not read)", OVERRIDE_VARIABLE);
         python_started = 1;
@@ -595,10 +743,7 @@ static int start_python(const char *resource_directory)
         goto done;
     }
     /* 2. which Python */
-    resource_path(resource_directory, ENV_RECORD, record_path, sizeof record_path);
     snprintf(source, sizeof source, "the build, recorded in %s", record_path);
-    size_t n = 0;
-    char *text = read_file(record_path, &n);
     if (!text || parse_env(text, n, &record) || strcmp(record.format, ENV_FORMAT)) {
         free(text);
         free(record.json);
@@ -610,7 +755,13 @@ static int start_python(const char *resource_directory)
         snprintf(record.format, sizeof record.format, "%s", ENV_FORMAT);
     } else
         free(text);
-    if (choose_python(resource_directory, &record, &env))
+    int self_contained = !strcmp(record.kind, SELF_CONTAINED);
+    if (self_contained) { /* its own runtime, whatever the machine has (no override) */
+        snprintf(source, sizeof source, "the FMU's own runtime, recorded in %s", record_path);
+        if (resolve_bundled(record_path, &record))
+            goto done;
+        env = record;
+    } else if (choose_python(resource_directory, &record, &env))
         goto done;
     /* 3. its files */
     if (!env.executable[0] || !is_file(env.executable)) {
@@ -644,6 +795,8 @@ static int start_python(const char *resource_directory)
             goto done;
         }
     } else {
+        if (self_contained && preload_bundled(record_path, &env))
+            goto done;
         lib = dlopen(env.libpython, RTLD_NOW | RTLD_GLOBAL);
         if (!lib) {
             fail(&env, "its library %s does not load: %s", env.libpython, dlerror());
@@ -683,6 +836,7 @@ static int start_python(const char *resource_directory)
     IntFn is_init = (IntFn)py_symbol(lib, "Py_IsInitialized");
     int *ignore_environment = (int *)py_symbol(lib, "Py_IgnoreEnvironmentFlag");
     int *unbuffered = (int *)py_symbol(lib, "Py_UnbufferedStdioFlag");
+    int *no_user_site = (int *)py_symbol(lib, "Py_NoUserSiteDirectory");
     if (!decode || !set_program_name || !initialize_ex || !run_string || !save_thread ||
         !sys_set || !sys_get || !from_utf8 || !as_utf8 || !dec_ref || !err_clear || !is_init) {
         fail(&env, "its library %s lacks the embedding functions this FMU uses "
@@ -699,6 +853,8 @@ static int start_python(const char *resource_directory)
         *ignore_environment = 1;
     if (unbuffered)
         *unbuffered = 1;
+    if (self_contained && no_user_site) /* as `python -s`: not the user's site-packages */
+        *no_user_site = 1;
     set_program_name(program_name);
     initialize_ex(0);
     if (!is_init()) {

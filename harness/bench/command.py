@@ -29,6 +29,14 @@ def _cmd_bench(args) -> int:
         from .fmu_profile import profile_fmu
         profile_fmu(args.out, baseline=args.baseline)
         return 0
+    if args.comm_step and args.self_contained:
+        from . import self_contained
+        rows = self_contained.measure(args.self_contained, args.fmu or _sweep_fmu(args.out))
+        table = self_contained.format_rows(rows)
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        (Path(args.out) / "comm_step_self_contained.md").write_text(table + "\n")
+        print(table)
+        return 0
     if args.comm_step:
         from .comm_step import format_rows, measure
         from .comm_step import floor_fmu, libcosim_floor, measure_libcosim
@@ -86,4 +94,9 @@ def register(sub) -> None:
     p.add_argument("--against", default=None, metavar="FMU",
                    help="with --comm-step: also time this FMU (e.g. an older build), alternated "
                         "with --fmu in one process")
+    p.add_argument("--self-contained", default=None, metavar="FMU",
+                   help="with --comm-step: time this self-contained build in the C host on a "
+                        "machine without Python (a mount namespace) against --fmu (default: the "
+                        "sweep build) in the same host outside it, alternated "
+                        "(harness/bench/self_contained.py)")
     p.set_defaults(func=_cmd_bench)

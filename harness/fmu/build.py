@@ -120,7 +120,8 @@ def main(argv=None, prog: str | None = None) -> int:
                              f"to {args.model}")
         path = build(args.out, args.model, warm=not args.no_warm,
                      status_shim=not args.no_status_shim, reference=not args.no_reference,
-                     verbose=not args.quiet, fmi_version=args.fmi_version, **options)
+                     verbose=not args.quiet, fmi_version=args.fmi_version,
+                     self_contained=args.self_contained, **options)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -159,6 +160,12 @@ def _parser(prog: str | None) -> argparse.ArgumentParser:
                          "instead of fmi2Error, and a host without Python must preload libpython "
                          "and set PYTHONHOME/PYTHONPATH itself (default: compile the shim with gcc "
                          "on Linux; without gcc the FMU is built without it, with a warning)")
+    ap.add_argument("--self-contained", action="store_true",
+                    help="the FMU carries the Python it runs on (CPython, numpy, numba and "
+                         "llvmlite, the core compiled for a generic x86-64 CPU): it runs on a "
+                         "Linux x86-64 machine with no Python at all (~100 MB; the build takes a "
+                         "minute or two more; docs/fmu.md, \"Giving the FMU to someone\"; "
+                         "default: the FMU runs on this machine's Python)")
     ap.add_argument("--quiet", action="store_true",
                     help="no progress messages (default: progress on stderr, the FMU's path on stdout)")
     group = ap.add_argument_group("BistableAbsorber options (the absorber's scene, fixed at build time)")

@@ -44,7 +44,7 @@ FMI_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True,
 
 def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bool = True,
           status_shim: bool = True, reference: bool = True, verbose: bool = False,
-          fmi_version: int = 2, **options) -> Path:
+          fmi_version: int = 2, self_contained: bool = False, **options) -> Path:
     """Build the FMU of ``model`` (a folder of fmu_src/models/) and return its path.
 
     ``out``: the .fmu file to write (default fmu_dir()/<model>.fmu: dist/<model>.fmu in a
@@ -67,7 +67,10 @@ def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bo
     which the shim starts in a host without Python) and documentation/index.html.
     ``verbose``: progress messages on stderr.  ``fmi_version``: 2 (pythonfmu 0.7) or 3 (an
     FMI 3.0 Co-Simulation FMU through pythonfmu3, of a model with an FMI 3.0 slave: the
-    same model, its per-layer outputs as arrays; fmu_src/fmu3_base.py)."""
+    same model, its per-layer outputs as arrays; fmu_src/fmu3_base.py).  ``self_contained``:
+    the FMU carries the Python it runs on (CPython, the model's packages, its core compiled
+    for a generic x86-64 CPU: harness/fmu/runtime.py), so that a machine without Python runs
+    it; needs gcc (the status shim, and the C host that compiles the core)."""
     slave_file(model, fmi_version)  # ValueError for a version the model is not built for
     spec, options = _checked_options(model, options)
     out = Path(fmu_dir() / f"{model}.fmu" if out is None else out)
@@ -86,7 +89,13 @@ def build(out: str | Path | None = None, model: str = DEFAULT_MODEL, *, warm: bo
                 f"{_SHIMS[fmi_version][1]}/{model}.so")
             shimmed = add_status_shim(path, model, fmi_version)
         ref_text = _reference_run(path, model, spec, Path(tmp), reference, warm, say)
-        _write_documentation(path, model, spec, options, env, ref_text, shimmed, say)
+        if self_contained:
+            if not shimmed:
+                raise ValueError("a self-contained FMU needs its status shim (gcc, Linux): "
+                                 "drop --no-status-shim, or build without --self-contained")
+            _self_contained(path, model, spec, options, ref_text, fmi_version, say)
+        else:
+            _write_documentation(path, model, spec, options, env, ref_text, shimmed, say)
     say(f"done: {path}")
     return path
 
@@ -237,20 +246,50 @@ def _write_documentation(path: Path, model: str, spec: ModelBuild, options: dict
                          ref_text: str | None, shimmed: bool, say) -> None:
     """documentation/index.html (from the built modelDescription) and the reference result
     documentation/<model>_ref.csv, written into the FMU."""
-    ref_name = f"{model}_ref.csv"
     with zipfile.ZipFile(path) as z:
         model_description = z.read("modelDescription.xml")
-    page = _docs().index_html(
+    added = _documentation(model_description, model, spec, options, env, ref_text, shimmed)
+    say(f"writing {', '.join(added)}")
+    rewrite_fmu(path, added)
+
+
+def _documentation(model_description: bytes, model: str, spec: ModelBuild, options: dict,
+                   env: dict, ref_text: str | None, shimmed: bool, runtime: dict | None = None
+                   ) -> dict:
+    """The FMU's documentation/ files by name: index.html, the reference result
+    <model>_ref.csv and its curves; with ``runtime`` (a self-contained build's) runtime.html
+    and the bundled software's licenses."""
+    ref_name = f"{model}_ref.csv"
+    docs = _docs()
+    files = docs.pictures(model_description, ref_text, spec.notes is not None)
+    page = docs.index_html(
         model_description, readme=MODELS_DIR / model / "README.md",
         notes_html=spec.notes(**options) if spec.notes else "",
         build_summary=spec.summary(**options) if spec.summary else "",
         env=env, reference_name=ref_name if ref_text else None, reference_text=ref_text,
-        status_shim=shimmed)
-    added = {"documentation/index.html": page.encode()}
+        status_shim=shimmed, pictures=sorted(files), runtime=runtime)
+    files["documentation/index.html"] = page.encode()
     if ref_text:
-        added[f"documentation/{ref_name}"] = ref_text.encode()
-    say(f"writing documentation/index.html{f' and documentation/{ref_name}' if ref_text else ''}")
-    rewrite_fmu(path, added)
+        files[f"documentation/{ref_name}"] = ref_text.encode()
+    if runtime:
+        files.update(docs.runtime_documentation(runtime))
+    return files
+
+
+def _self_contained(path: Path, model: str, spec: ModelBuild, options: dict,
+                    ref_text: str | None, fmi_version: int, say) -> None:
+    """Make the built FMU self-contained (harness/fmu/runtime.py) and write its
+    documentation, the bundled software's included."""
+    from . import runtime
+
+    if not spec.bundle:
+        raise ValueError(f"{model} bundles no compiled package: it needs no self-contained build")
+
+    def documentation(info, record, model_description):
+        return _documentation(model_description, model, spec, options, record, ref_text, True,
+                              runtime=info)
+    runtime.make_self_contained(path, spec.bundle[0], spec.requires, fmi_version, say,
+                                documentation)
 
 
 def rewrite_fmu(fmu_path, add: dict, rename: dict | None = None) -> None:

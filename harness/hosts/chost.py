@@ -186,6 +186,7 @@ def run_c_host(
     timeout: float | None = None,
     environment: Mapping[str, str] | None = None,
     check: bool = True,
+    without_python: bool = False,
 ) -> CHostResult:
     """Simulate an FMI 2.0 CS FMU in the C host and return its outputs.
 
@@ -209,7 +210,9 @@ def run_c_host(
     Raises :class:`CHostError` with the host's stderr if it fails (any FMI
     call returning fmi2Error/fmi2Fatal), :class:`CHostUnavailable` if it
     cannot be built; with ``check=False`` returns instead, the exit status in
-    ``result.returncode`` (and no runs where it printed none).
+    ``result.returncode`` (and no runs where it printed none).  ``without_python``: run it as
+    on a machine without Python (harness/hosts/without_python.py: a private mount namespace;
+    *environment* then adds to its PATH and HOME).
     """
     from fmpy import read_model_description
 
@@ -238,7 +241,13 @@ def run_c_host(
                    tolerance=tolerance, sets=[(real_vr(n), v) for n, v in start_values.items()],
                    get_vrs=get_vrs, reset=reset, state=state, debug_logging=debug_logging,
                    finalize=finalize)]
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+        if without_python:
+            from .without_python import run_without_python
+            env.pop("PATH", None)
+            proc = run_without_python(cmd, visible=[tmp, str(exe.parent)], timeout=timeout,
+                                      home=f"{tmp}/home", env=env)
+        else:
+            proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
 
     return _result(proc, cmd, env, vr_to_names, check)
 

@@ -44,9 +44,11 @@ def compile_fmi3_host() -> Path:
 
 def run_fmi3_host(fmu, start_values: dict, outputs, stop_time: float, step_size: float,
                   tolerance: float | None = None, reset: bool = False, state: bool = False,
-                  timeout: float = 300, environment: dict | None = None) -> dict:
+                  timeout: float = 300, environment: dict | None = None,
+                  without_python: bool = False) -> dict:
     """Run ``fmu`` in the C host (see the module); CHostError with its stderr if it fails.
-    ``environment``: variables besides PATH (e.g. BISTABLE_ABSORBER_PYTHON)."""
+    ``environment``: variables besides PATH (e.g. BISTABLE_ABSORBER_PYTHON).
+    ``without_python``: as on a machine without Python (harness/hosts/without_python.py)."""
     md = read_model_description(str(fmu))
     by_name = {v.name: v for v in md.modelVariables}
     n = {v.valueReference: int(v.start) for v in md.modelVariables
@@ -64,8 +66,13 @@ def run_fmi3_host(fmu, start_values: dict, outputs, stop_time: float, step_size:
         if tolerance is not None:
             cmd += ["--tol", repr(tolerance)]
         cmd += ["--reset"] * reset + ["--state"] * state
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                              env={**MINIMAL_ENVIRONMENT, **(environment or {})})
+        if without_python:
+            from .without_python import run_without_python
+            proc = run_without_python(cmd, visible=[tmp, str(Path(cmd[0]).parent)],
+                                      timeout=timeout, home=f"{tmp}/home", env=environment)
+        else:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                                  env={**MINIMAL_ENVIRONMENT, **(environment or {})})
     if proc.returncode != 0:
         raise CHostError(f"the FMI 3.0 C host failed (exit status {proc.returncode}): "
                          f"{' '.join(cmd)}\n{proc.stderr[-4000:]}")

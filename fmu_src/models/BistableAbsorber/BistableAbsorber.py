@@ -115,7 +115,7 @@ def _defaults(n):
 class BistableAbsorber(_base.SlaveBase):
     description = ("Bistable-metamaterial impact absorber: a chain of N masses joined by cubic "
                    "bistable springs with intersite damping, a wall, and a rigid impactor behind "
-                   "a Hertz contact (Fancher et al.; docs/model.md)")
+                   "a Hertz contact (Fancher et al.)")
 
     # parameters and inputs (a saved state holds all of them; F_ext also without its port)
     SAVED_VALUES = ("material", "eta", "b1", "b2", "b3", "k_lin", "m", "K_c", "a", "tolerance",

@@ -47,6 +47,7 @@
  */
 #define _GNU_SOURCE /* realpath */
 #include <dlfcn.h>
+#include <time.h>
 #include <limits.h>
 #include <math.h>
 #include <stdarg.h>
@@ -397,6 +398,17 @@ static void initialize(fmi2Component c, const Fmu *f, const Options *o)
  * save_fn(c, time) is called after the step that ends at index save_at. */
 typedef void SaveFn(fmi2Component c, const Fmu *f, double time);
 
+/* Seconds since the host started fmi2Instantiate (printed to stderr: "# timing: ..."), and
+ * the time the first step ended (the cost of the steps after it: the main run's). */
+static double started_at = -1, first_step_done = -1;
+
+static double seconds(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
 static void step_loop(fmi2Component c, const Fmu *f, const Options *o, long n0, double time,
                       long save_at, SaveFn *save_fn)
 {
@@ -408,6 +420,12 @@ static void step_loop(fmi2Component c, const Fmu *f, const Options *o, long n0, 
         fmi2Status s = CALL(f->DoStep(c, time, next - time, fmi2False), "fmi2DoStep");
         if (s == fmi2Discard || s == fmi2Pending)
             die("fmi2DoStep at t=%g did not complete (fmi2%s)", time, status_name(s));
+        if (started_at >= 0) {
+            first_step_done = seconds();
+            fprintf(stderr, "# timing: first fmi2DoStep done %.3f s after fmi2Instantiate began\n",
+                    first_step_done - started_at);
+            started_at = -1;
+        }
         time = next;
         n++;
         print_row(c, f, o, time);
@@ -485,10 +503,12 @@ int main(int argc, char **argv)
 
     /* must stay valid for the lifetime of the instance (the FMU keeps the pointer) */
     static const fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
+    started_at = seconds();
     fmi2Component c = f.Instantiate("instance", fmi2CoSimulation, o.guid, uri, &callbacks,
                                     fmi2False, o.debug_logging ? fmi2True : fmi2False);
     if (!c)
         die("fmi2Instantiate failed (resource location %s)", uri);
+    fprintf(stderr, "# timing: fmi2Instantiate took %.3f s\n", seconds() - started_at);
     if (o.debug_logging && f.SetDebugLogging)
         CALL(f.SetDebugLogging(c, fmi2True, 0, NULL), "fmi2SetDebugLogging");
 
@@ -501,6 +521,7 @@ int main(int argc, char **argv)
     print_header("main", &o);
     initialize(c, &f, &o);
     step_loop(c, &f, &o, 0, o.start, o.state ? n_half : -1, save_state);
+    fprintf(stderr, "# timing: main run after its first step %.6f s\n", seconds() - first_step_done);
 
     if (o.state) {
         if (!saved_state)

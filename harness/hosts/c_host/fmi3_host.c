@@ -18,6 +18,7 @@
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <time.h>
 #include <stdbool.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -70,6 +71,16 @@ typedef fmi3Status (*Float64s)(fmi3Instance, const fmi3ValueReference[], size_t,
 typedef fmi3Status (*SetFloat64s)(fmi3Instance, const fmi3ValueReference[], size_t,
                                   const double[], size_t);
 typedef fmi3Status (*DoStep)(fmi3Instance, double, double, bool, bool *, bool *, bool *, double *);
+
+/* Seconds since the host started fmi3InstantiateCoSimulation (stderr: "# timing: ..."). */
+static double started_at = -1;
+
+static double seconds(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
 typedef fmi3Status (*StateFn)(fmi3Instance, fmi3FMUState *);
 typedef fmi3Status (*SetState)(fmi3Instance, fmi3FMUState);
 typedef fmi3Status (*StateSize)(fmi3Instance, fmi3FMUState, size_t *);
@@ -108,6 +119,11 @@ static void steps(double t0, double h, long k0, long n)
         bool event = false, terminate = false, early = false;
         double last = 0.0, t = t0 + k * h;
         CALL(DoStep, "fmi3DoStep", instance, t, h, false, &event, &terminate, &early, &last);
+        if (started_at >= 0) {
+            fprintf(stderr, "# timing: first fmi3DoStep done %.3f s after "
+                    "fmi3InstantiateCoSimulation began\n", seconds() - started_at);
+            started_at = -1;
+        }
         print_row(t0 + (k + 1) * h);
     }
 }
@@ -167,9 +183,11 @@ int main(int argc, char **argv)
     lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!lib) { fprintf(stderr, "fmi3_host: cannot load %s: %s\n", path, dlerror()); return 1; }
     InstantiateCoSimulation instantiate = (InstantiateCoSimulation)fn("fmi3InstantiateCoSimulation");
+    started_at = seconds();
     instance = instantiate("fmi3_host", token, resources, false, false, false, false, NULL, 0,
                            NULL, log_message, NULL);
     if (!instance) { fprintf(stderr, "fmi3_host: fmi3InstantiateCoSimulation failed\n"); return 1; }
+    fprintf(stderr, "# timing: fmi3InstantiateCoSimulation took %.3f s\n", seconds() - started_at);
     long n = (long)((stop - t0) / h + 0.5), half = n / 2;
     initialise(t0, stop, tol);
     header("main");
