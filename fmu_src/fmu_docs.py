@@ -604,8 +604,9 @@ table {{ border-collapse: collapse; }} th, td {{ border: 1px solid #bbb; padding
 <h1>The runtime this FMU carries</h1>
 <p>This FMU is self-contained: it carries the Python it runs on in
 <code>resources/runtime/</code> (a CPython installation: interpreter, shared libpython, the
-standard library, the packages below) and its compiled core (numba's cache, compiled for a
-generic x86-64 CPU, in <code>resources/</code>). In a host without Python its binary starts that
+standard library, the packages below) and its compiled core (numba's cache, compiled for
+{esc(' and '.join(info.get('numba_cpus') or ['generic']))} x86-64 CPUs, the first this machine
+has chosen at start, in <code>resources/</code>). In a host without Python its binary starts that
 runtime and no other Python on the machine (it reads none of the machine's Python installations,
 site-packages, <code>PYTHON*</code> variables or <code>BISTABLE_ABSORBER_PYTHON</code>). In a
 Python host the FMU runs in the host's interpreter: the host's packages where it has them, the
@@ -615,8 +616,8 @@ FMU's where it lacks them and is Python {esc(info['abi'])}.</p>
 <li>Linux on x86-64 with glibc {esc(glibc)} or newer (the newest GLIBC symbol version any
 bundled file needs) and libstdc++ with GLIBCXX {esc(cxx)} or newer (what every C++ FMI host
 has);</li>
-<li>a CPU with {esc(baseline)} (numpy's baseline; the compiled core assumes only x86-64's
-SSE2);</li>
+<li>a CPU with {esc(baseline)} (numpy's baseline; the compiled core runs on any x86-64: SSE2
+where the CPU lacks AVX2);</li>
 <li>{info['unpacked_bytes'] / 1e6:.0f} MB of disk where the host unpacks the FMU, and a writable
 per-user cache (<code>~/.cache/bistable_absorber</code>, or <code>$BISTABLE_ABSORBER_CACHE</code>)
 where the compiled core is copied at the first instantiation (about 1 MB).</li>

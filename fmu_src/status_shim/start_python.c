@@ -471,7 +471,28 @@ static void resource_path(const char *resource_directory, const char *name, char
 /* -- the decision ------------------------------------------------------------------------- */
 typedef int (*IntFn)(void);
 
+/* Python (indented for the `if` it follows in BOOTSTRAP and HOST_CHECK): numba targets the
+ * best of the CPUs a self-contained FMU's compiled core was compiled for (its record's
+ * "numba_cpus": [name, [/proc/cpuinfo flags it needs]], best first, the last for any x86-64)
+ * that this machine has; BISTABLE_ABSORBER_NUMBA_CPU names one of them instead. */
+#define NUMBA_CPU_CHOICE \
+    "def _bistable_absorber_cpu(env):\n" \
+    "    import os\n" \
+    "    try:\n" \
+    "        with open('/proc/cpuinfo') as f:\n" \
+    "            have = set(next(l for l in f if l.startswith('flags')).split(':')[1].split())\n" \
+    "    except Exception:\n" \
+    "        have = set()\n" \
+    "    forced = os.environ.get('BISTABLE_ABSORBER_NUMBA_CPU')\n" \
+    "    cpus = env['numba_cpus']\n" \
+    "    os.environ['NUMBA_CPU_NAME'] = next(\n" \
+    "        (c for c, needs in cpus if (c == forced if forced else set(needs) <= have)),\n" \
+    "        cpus[-1][0])\n" \
+    "    os.environ['NUMBA_CPU_FEATURES'] = ''\n" \
+    "    os.environ.pop('NUMBA_CACHE_DIR', None)\n"
+
 static const char BOOTSTRAP[] =
+    NUMBA_CPU_CHOICE
     "def _bistable_absorber_start():\n"
     "    import sys\n"
     "    try:\n"
@@ -480,11 +501,8 @@ static const char BOOTSTRAP[] =
     "        record = json.loads(sys._bistable_absorber_record or '{}')\n"
     "        first = [p for p in env.get('sys_path') or [] if isinstance(p, str)]\n"
     "        sys.path[:] = first + [p for p in sys.path if p not in first]\n"
-    "        if env.get('numba_cpu_name'):\n" /* the CPU its shipped compiled core is for */
-    "            import os\n"
-    "            os.environ['NUMBA_CPU_NAME'] = env['numba_cpu_name']\n"
-    "            os.environ['NUMBA_CPU_FEATURES'] = ''\n"
-    "            os.environ.pop('NUMBA_CACHE_DIR', None)\n"
+    "        if env.get('numba_cpus'):\n" /* the CPUs its shipped compiled core is for */
+    "            _bistable_absorber_cpu(env)\n"
     "        missing = [m for m in record.get('requires') or []\n"
     "                   if importlib.util.find_spec(m) is None]\n"
     "        sys._bistable_absorber_error = (\n"
@@ -494,13 +512,14 @@ static const char BOOTSTRAP[] =
     "        sys._bistable_absorber_error = ('its start-up check failed: %s: %s'\n"
     "                                        % (type(exc).__name__, exc))\n"
     "_bistable_absorber_start()\n"
-    "del _bistable_absorber_start\n";
+    "del _bistable_absorber_start, _bistable_absorber_cpu\n";
 
 /* A self-contained FMU in a Python host: the host's interpreter runs it (one process, one
  * interpreter), its own packages where the host has them, the FMU's (its record's
  * site_packages, appended to sys.path) for those it lacks, if the host's Python is the
  * version they were built for; else the error names both versions. */
 static const char HOST_CHECK[] =
+    NUMBA_CPU_CHOICE
     "def _bistable_absorber_host():\n"
     "    import sys\n"
     "    try:\n"
@@ -517,9 +536,8 @@ static const char HOST_CHECK[] =
     "                     % (sys.version.split()[0], sys.executable, ', '.join(need),\n"
     "                        env.get('python_version'), env.get('abi'), ', '.join(need)))\n"
     "        elif need:\n"
-    "            if 'numba' in need and env.get('numba_cpu_name'):\n"
-    "                os.environ['NUMBA_CPU_NAME'] = env['numba_cpu_name']\n"
-    "                os.environ['NUMBA_CPU_FEATURES'] = ''\n"
+    "            if 'numba' in need and env.get('numba_cpus'):\n"
+    "                _bistable_absorber_cpu(env)\n"
     "            sys.path += [os.path.join(base, p) for p in env.get('site_packages') or []]\n"
     "            importlib.invalidate_caches()\n"
     "            still = [m for m in need if importlib.util.find_spec(m) is None]\n"
@@ -530,7 +548,7 @@ static const char HOST_CHECK[] =
     "        sys._bistable_absorber_error = ('its check of the host Python failed: %s: %s'\n"
     "                                        % (type(exc).__name__, exc))\n"
     "_bistable_absorber_host()\n"
-    "del _bistable_absorber_host\n";
+    "del _bistable_absorber_host, _bistable_absorber_cpu\n";
 
 /* Where the Python came from, for the messages. */
 static char source[PATH_MAX + 128];
@@ -892,8 +910,10 @@ static int start_python(const char *resource_directory)
         python_failed = 1; /* it runs now: nothing else can be started in this process */
         goto done;
     }
+    const char *cpu = self_contained ? getenv("NUMBA_CPU_NAME") : NULL; /* set by BOOTSTRAP */
     snprintf(python_note, sizeof python_note, "started Python %s: %s (libpython %s), chosen by "
-             "%s", env.python_version, env.executable, env.libpython, source);
+             "%s%s%s", env.python_version, env.executable, env.libpython, source,
+             cpu ? "; its compiled core for the CPU " : "", cpu ? cpu : "");
     python_started = 1;
     result = 0;
 done:

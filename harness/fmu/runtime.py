@@ -17,8 +17,9 @@ library and site-packages by itself:
 
 Every .py file gets an unchecked-hash .pyc beside it (PEP 552): valid wherever the FMU is
 unpacked, whatever the files' times, so nothing is compiled at the first import.  The compiled
-core is numba's cache of the model's bundled package, compiled for a generic x86-64 CPU
-(``NUMBA_CPU_NAME=generic``) by the numba this runtime bundles, in one run of the FMU's whole
+core is numba's cache of the model's bundled package, compiled for x86-64-v3 (AVX2) and for a
+generic x86-64 CPU (``NUMBA_CPUS``; the shim picks the best the machine has) by the numba this
+runtime bundles, in one run of the FMU's whole
 lifecycle at build time (``fill_compile_cache``) and shipped in ``resources/<package>/__pycache__/``: numba keys it by the
 sources' content and the CPU name, so it loads on any x86-64 machine and nothing is compiled
 there (fmu_base.load_package).
@@ -46,8 +47,14 @@ from pathlib import Path
 RUNTIME = "runtime"
 #: what this build marks in python_env.json (the shim and fmu_base read it)
 RECORD_KIND = "self-contained"
-#: the CPU the shipped compiled core is compiled for (numba's portable target)
-NUMBA_CPU = "generic"
+#: the CPUs the shipped compiled core is compiled for, best first, each with the flags of
+#: /proc/cpuinfo it needs (the x86-64 micro-architecture levels); the status shim picks the
+#: first one the machine has. The last, numba's generic x86-64 (SSE2), runs on any. Measured:
+#: in the C host a step of the generic code costs 1.2-1.45x this CPU's, of x86-64-v3's (AVX2)
+#: 1.02-1.07x (bench --comm-step --self-contained; docs/fmu.md)
+NUMBA_CPUS = (("x86-64-v3", ("avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe",
+                             "xsave", "cx16", "lahf_lm", "popcnt", "sse4_1", "sse4_2", "ssse3")),
+              ("generic", ()))
 #: standard-library folders and modules an FMU never imports (tests, GUIs, installers, the
 #: build configuration with its static library)
 STDLIB_LEFT_OUT = ("test", "idlelib", "tkinter", "turtledemo", "ensurepip", "lib2to3",
@@ -247,7 +254,7 @@ def runtime_record(requires, abi: str, preload) -> dict:
         "sys_path": [],
         "preload": list(preload),
         "requires": list(requires),
-        "numba_cpu_name": NUMBA_CPU,
+        "numba_cpus": [[name, list(flags)] for name, flags in NUMBA_CPUS],
         "recorded_by": "build_fmu.py --self-contained",
     }
 
@@ -324,17 +331,19 @@ slave.freeInstance()
 def fill_compile_cache(fmu_path: Path, package: str, fmi_version: int, output: str,
                        stop_time: float, cache: Path) -> Path:
     """Run the FMU's whole lifecycle (``_LIFECYCLE``) through fmpy in a child process of this
-    interpreter -- the very numba and llvmlite the runtime bundles -- with numba targeting
-    NUMBA_CPU and the per-user cache in ``cache``: the core compiles there, for that CPU.
+    interpreter -- the very numba and llvmlite the runtime bundles -- once for each of
+    NUMBA_CPUS, numba targeting that CPU, with the per-user cache in ``cache``: the core
+    compiles there for each (numba's index holds them side by side).
     Returns the folder of the compiled core's cache (``<cache>/<tag>/<package>/__pycache__``).
     (The shipped cache serves the FMU's own runtime because numba keys it by the sources'
     content, numba's version and the CPU name only; tests/harness/fmu/test_self_contained.py
     shows its first step loads it in under a second, where a compile takes tens.)"""
-    env = {**os.environ, "BISTABLE_ABSORBER_CACHE": str(cache), "NUMBA_CPU_NAME": NUMBA_CPU,
-           "NUMBA_CPU_FEATURES": ""}
-    env.pop("NUMBA_CACHE_DIR", None)
-    subprocess.run([sys.executable, "-c", _LIFECYCLE, str(fmu_path), output, repr(stop_time),
-                    str(fmi_version)], check=True, env=env)
+    for cpu, _ in NUMBA_CPUS:
+        env = {**os.environ, "BISTABLE_ABSORBER_CACHE": str(cache), "NUMBA_CPU_NAME": cpu,
+               "NUMBA_CPU_FEATURES": ""}
+        env.pop("NUMBA_CACHE_DIR", None)
+        subprocess.run([sys.executable, "-c", _LIFECYCLE, str(fmu_path), output,
+                        repr(stop_time), str(fmi_version)], check=True, env=env)
     found = sorted(cache.glob(f"*/{package}/__pycache__"))
     if len(found) != 1 or not any(found[0].glob("*.nbc")):
         raise RuntimeError(f"the run of {fmu_path} left no compiled core in {cache} (found "
@@ -357,7 +366,7 @@ def store_zip(folder: Path, out: Path, compress: bool) -> None:
 def make_self_contained(fmu_path: Path, package: str, requires, fmi_version: int, say,
                         documentation) -> dict:
     """Turn the built FMU ``fmu_path`` into a self-contained one, in place: the runtime and
-    its record (python_env.json), the core compiled for NUMBA_CPU, the modelDescription's
+    its record (python_env.json), the core compiled for NUMBA_CPUS, the modelDescription's
     needsExecutionTool false, and the documentation files ``documentation(info, record,
     model_description)`` returns (name -> bytes).  Returns ``info``: what the documentation
     says of the runtime (bundled software, minimum glibc and CPU, sizes)."""
@@ -381,9 +390,9 @@ def make_self_contained(fmu_path: Path, package: str, requires, fmi_version: int
         md.write_text(text, encoding="utf-8")
         stop = _default_stop_time(text)
         output = re.search(r'name="([^"]+)"[^>]*causality="output"', text).group(1)
-        say(f"compiling the core for a generic x86-64 CPU (numba {NUMBA_CPU!r}): the FMU's whole "
-            f"lifecycle through fmpy in a child process, to t = {stop} s with saved states and "
-            "reset (tens of seconds)")
+        say(f"compiling the core for {' and '.join(c for c, _ in NUMBA_CPUS)} x86-64 CPUs: the "
+            f"FMU's whole lifecycle through fmpy in a child process each, to t = {stop} s with "
+            "saved states and reset (tens of seconds each)")
         # the FMU as built (the runtime is not needed where fmpy's Python runs it)
         compiled = fill_compile_cache(fmu_path, package, fmi_version, output, stop,
                                       tmp / "cache")
@@ -395,7 +404,7 @@ def make_self_contained(fmu_path: Path, package: str, requires, fmi_version: int
         info["compiled_core_files"] = len(list(dest.glob("*.nbc")))
         info["minimum"] = minimum_versions(tree / "resources" / RUNTIME)
         info["numpy_cpu_baseline"] = numpy_cpu_baseline()
-        info["numba_cpu_name"] = NUMBA_CPU
+        info["numba_cpus"] = [c for c, _ in NUMBA_CPUS]
         info["unpacked_bytes"] = sum(f.stat().st_size for f in tree.rglob("*") if f.is_file())
         for name, data in documentation(info, record, md.read_bytes()).items():
             (tree / name).parent.mkdir(parents=True, exist_ok=True)

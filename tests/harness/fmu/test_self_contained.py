@@ -74,6 +74,27 @@ def test_c_host_without_python_bit_for_bit(self_contained_fmu, default_fmu):
 
 
 @needs_namespace
+@pytest.mark.parametrize("cpu", ["x86-64-v3", "generic"])
+def test_each_shipped_cpu_level_bit_for_bit(self_contained_fmu, default_fmu, cpu):
+    """The core is shipped compiled for x86-64-v3 (AVX2) and for any x86-64 (SSE2); each,
+    chosen by BISTABLE_ABSORBER_NUMBA_CPU, loads without compiling and gives the default
+    build's numbers bit for bit (where this machine has the CPU: x86-64-v3 needs AVX2)."""
+    if cpu != "generic" and "avx2" not in Path("/proc/cpuinfo").read_text():
+        pytest.skip("this CPU has no AVX2: x86-64-v3 code cannot run here")
+    kw = dict(start_values={}, outputs=["KE_mid_max", "KE[50]", "energy_error"], stop_time=STOP,
+              step_size=STOP / 100, state=True)
+    ours = run_c_host(self_contained_fmu, without_python=True, timeout=300,
+                      extra_env={"BISTABLE_ABSORBER_NUMBA_CPU": cpu}, **kw)
+    theirs = run_c_host(default_fmu, **kw)
+    assert f"its compiled core for the CPU {cpu}" in ours.stderr, ours.stderr[-2000:]
+    first = float(re.search(r"first fmi2DoStep done ([0-9.]+) s", ours.stderr).group(1))
+    assert first < 5.0  # loaded, not compiled
+    for run in ours.runs:
+        for name in kw["outputs"]:
+            np.testing.assert_array_equal(ours.runs[run][name], theirs.runs[run][name])
+
+
+@needs_namespace
 def test_first_instantiate_with_empty_caches(self_contained_fmu):
     """With an empty HOME (no per-user cache), the first fmi2Instantiate and the first step
     load the shipped compiled core: nothing is compiled (a compile takes tens of seconds)."""
