@@ -174,6 +174,20 @@ class Fmi3Face:
     def _library(self):
         return self._fmu_library().own_library(self.resources, self.modelName)
 
+    # -- the status shim's fast path (fmu_src/status_shim/fast_path.c) ------------------------
+    def fast_path_codes(self, outputs, inputs):
+        """The FMI 2.0 slave's codes (SlaveBase.fast_path_codes), by FMI 3.0 value reference:
+        the shim's fmi3GetFloat64 / fmi3SetFloat64 get FMI 3.0's. A scalar Float64 keeps its
+        FMI 2.0 variable's code; time and the arrays go to the slave (-1)."""
+        import numpy as np
+        codes2 = super().fast_path_codes(outputs, inputs)
+        v3 = fmi3_variables(self, self.ARRAYS)
+        codes = np.full(len(v3), -1, dtype=np.int64)
+        for var in v3:
+            if var.type == "Float64" and not var.array and len(var.vrs2) == 1:
+                codes[var.vr] = codes2[var.vrs2[0]]
+        return codes
+
     # -- the FMI 2.0 slave's checked methods (fmi2_checked, without their second balancing) --
     def _v2(self, name, *args):
         method = getattr(self.FMI2, name)

@@ -125,19 +125,8 @@ EXPORT void fmi2_status_shim_invalid_state(const char *why)
 #include "instantiate_args.c" /* check_instantiate_args(): what pythonfmu would crash on */
 #include "fast_path.c"        /* the every-step calls answered in C */
 #include "instances.c"        /* the live instances and FMU states */
-
-/* Called by the Python slave (ctypes) at the end of a call it answered, where the instance
- * may step: the shim answers the every-step calls with these callbacks until the next call
- * it forwards (fast_path.c). */
-EXPORT void fmi2_status_shim_fast_arm(void *step, void *output, void **arrays, long long *dims,
-                                      double *live, const long long *codes, size_t n_codes,
-                                      long long inputs_set_slot)
-{
-    if (!calling || !step || !output || !arrays || !dims || !live || !codes)
-        return;
-    calling->fast = (FastPath){1, (FastStep)step, (FastOutput)output, arrays, dims, live,
-                               codes, n_codes, inputs_set_slot};
-}
+#define FAST_ARM_NAME fmi2_status_shim_fast_arm
+#include "forwarding.c"       /* a call handed to the slave; the slave arming the fast path */
 
 static void *real_library;
 static pthread_mutex_t real_lock = PTHREAD_MUTEX_INITIALIZER;
@@ -214,26 +203,6 @@ static void *real(const char *name)
 {
     return real_library ? dlsym(real_library, name) : NULL;
 }
-
-/* Before a call goes to the slave: the fast path off (the slave takes the instance over and
- * arms it again at the end where it may step), the thread's calling instance set, the
- * status marks clear.  FORWARDED(w, call) does that, makes the call, and settles. */
-static struct Instance *forwarding(struct Instance *w)
-{
-    struct Instance *outer = calling;
-    w->fast.armed = 0;
-    calling = w;
-    refused = warned = 0;
-    return outer;
-}
-
-#define settle_forwarded(W, CALL)                                                            \
-    ({                                                                                       \
-        struct Instance *outer_ = forwarding(W);                                             \
-        fmi2Status status_ = (CALL);                                                         \
-        calling = outer_;                                                                    \
-        settle(status_);                                                                     \
-    })
 
 static fmi2Status settle(fmi2Status status)
 {

@@ -14,8 +14,7 @@
         Fn f = (Fn)real(SYMBOL);                                                \
         if (!f)                                                                 \
             return fmi3Fatal;                                                   \
-        refused = warned = 0;                                                   \
-        return settle(f ARGS);                                                  \
+        return settle_forwarded(w, f ARGS);                                     \
     }
 #define FORWARD3(NAME, PARAMS, ARGS) FORWARD3_TO(EXPORT, NAME, #NAME, PARAMS, ARGS, (void)w)
 /* get/set of nvr references and nValues values: neither array NULL where it has elements;
@@ -51,10 +50,9 @@ EXPORT fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_t n,
     if (!f)
         return fmi3Fatal;
     w->host_logging = on != 0;
-    refused = warned = 0;
     /* pythonfmu3 keeps logging on, for every category: its logger drops a message whose
      * category is not in the list, an fmi3Error's included (FMI 3.0 wants those logged) */
-    return settle(f(c, 1, 0, NULL));
+    return settle_forwarded(w, f(c, 1, 0, NULL));
 }
 
 EXPORT fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean tol_defined,
@@ -75,8 +73,7 @@ EXPORT fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean tol_de
     experiment[3] = stop_defined ? 1.0 : 0.0;
     experiment[4] = stop;
     experiment_set = 1; /* pythonfmu3 drops them: the slave asks (fmu3_base.py) */
-    refused = warned = 0;
-    fmi3Status status = settle(f(c, tol_defined, tol, start, stop_defined, stop));
+    fmi3Status status = settle_forwarded(w, f(c, tol_defined, tol, start, stop_defined, stop));
     experiment_set = 0;
     return status;
 }
@@ -86,13 +83,23 @@ FORWARD3(fmi3EnterConfigurationMode, (fmi3Instance c), (c))
 FORWARD3(fmi3ExitConfigurationMode, (fmi3Instance c), (c))
 FORWARD3(fmi3Terminate, (fmi3Instance c), (c))
 FORWARD3(fmi3Reset, (fmi3Instance c), (c))
-VALUES3(fmi3GetFloat64, fmi3Float64)
+/* get/set the fast path may answer: every reference a scalar (nValues = nvr), FAST(w) 1 */
+#define VALUES3_FAST(NAME, TYPE, FAST)                                                         \
+    FORWARD3_TO(EXPORT, NAME, #NAME,                                                           \
+                (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, TYPE v[],          \
+                 size_t nv),                                                                   \
+                (c, vr, nvr, v, nv),                                                           \
+                if ((nvr && !vr) || (nv && !v)) return refuse(w, #NAME ": %s is NULL for %zu " \
+                    "values", nvr && !vr ? "valueReferences" : "values", nvr && !vr ? nvr : nv); \
+                if (nv == nvr && (FAST)) return fmi3OK;                                        \
+                n_values = (long long)nv)
+VALUES3_FAST(fmi3GetFloat64, fmi3Float64, fast_get_real(&w->fast, vr, nvr, v))
 VALUES3(fmi3GetInt32, fmi3Int32)
 VALUES3(fmi3GetInt64, fmi3Int64)
 VALUES3(fmi3GetUInt64, fmi3UInt64)
 VALUES3(fmi3GetBoolean, fmi3Boolean)
 VALUES3(fmi3GetString, fmi3String)
-VALUES3(fmi3SetFloat64, const fmi3Float64)
+VALUES3_FAST(fmi3SetFloat64, const fmi3Float64, fast_set_real(&w->fast, vr, nvr, v))
 VALUES3(fmi3SetInt32, const fmi3Int32)
 VALUES3(fmi3SetInt64, const fmi3Int64)
 VALUES3(fmi3SetUInt64, const fmi3UInt64)
@@ -128,9 +135,13 @@ EXPORT fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h,
     if (!f)
         return fmi3Fatal;
     *event_handling = *terminate = *early_return = 0; /* no events, never early */
+    if (fast_do_step(&w->fast, t, h)) { /* the slave's lastSuccessfulTime of a whole step */
+        *last_time = t + h;
+        return fmi3OK;
+    }
     *last_time = t;
-    refused = warned = 0;
-    return settle(f(c, t, h, no_set_prior, event_handling, terminate, early_return, last_time));
+    return settle_forwarded(w, f(c, t, h, no_set_prior, event_handling, terminate, early_return,
+                                 last_time));
 }
 
 /* -- FMU states -------------------------------------------------------------------------- */

@@ -26,6 +26,9 @@
  *    fmi3SerializeFMUState with a small or large buffer as in the FMI 2.0 shim; instantiation
  *    is serialised.
  *  - Python: started where the host has none, as for FMI 2.0 (start_python.c).
+ *  - The fast path: fmi3DoStep, and fmi3GetFloat64 / fmi3SetFloat64 of scalar outputs and of
+ *    the port's inputs, answered in C while the slave says the instance may step, as for FMI
+ *    2.0 (fast_path.c; the slave's codes are by FMI 3.0 value reference, fmu3_base.py).
  *
  * build_fmu.py --fmi-version 3 compiles it on Linux (gcc -shared -fPIC -pthread
  * fmi3_status_shim.c -ldl -DREAL_LIBRARY='"<id>_pythonfmu3.so"').
@@ -34,6 +37,7 @@
 #include <dlfcn.h>
 #include <errno.h>
 #include <limits.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdint.h>
@@ -71,9 +75,12 @@ typedef void *fmi2Component;
 typedef void *fmi2FMUstate;
 typedef const char *fmi2String;
 typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
+typedef fmi3ValueReference fmi2ValueReference;
+typedef fmi3Float64 fmi2Real;
 #define SHIM_HOST_FIELDS                                                                      \
     fmi3LogMessageCallback logger; /* the host's (may be NULL) */                            \
-    fmi3InstanceEnvironment environment;
+    fmi3InstanceEnvironment environment;                                                      \
+    FastPath fast; /* the slave's compiled communication step (fast_path.c) */
 
 static __thread int refused, warned;
 static __thread long long n_values = -1; /* the nValues of this thread's get/set call */
@@ -108,7 +115,10 @@ EXPORT long long fmi3_status_shim_values(void) { return n_values; }
 
 #include "start_python.c"
 #include "instantiate_args.c" /* valid_utf8, resource_directory, has_slave_files */
+#include "fast_path.c"        /* fmi3DoStep, scalar fmi3GetFloat64 / fmi3SetFloat64 in C */
 #include "instances.c"
+#define FAST_ARM_NAME fmi3_status_shim_fast_arm
+#include "forwarding.c"       /* a call handed to the slave; the slave arming the fast path */
 
 static void *real_library;
 static pthread_mutex_t real_lock = PTHREAD_MUTEX_INITIALIZER;

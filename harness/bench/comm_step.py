@@ -22,7 +22,7 @@ import json
 import subprocess
 import sys
 import time
-from ctypes import c_double, c_uint
+from ctypes import byref, c_double, c_uint
 from pathlib import Path
 
 from bistable_absorber import UNDAMPED
@@ -49,6 +49,8 @@ def _time_run(host, n_steps: int, t_end: float):
     dvrs = (c_uint * 3)(*(host.vr[k] for k in ("y_drive", "v_drive", "a_drive"))) if drive else None
     dvals = (c_double * 3)()
     speed = host.get("V")[0]
+    if getattr(f, "fmi_version", 2) == 3:
+        return _time_run3(f.slave, n_steps, t_end, vrs, out, dvrs, dvals, speed)
     h, t = t_end / n_steps, 0.0
     t0 = time.perf_counter()
     for k in range(n_steps):
@@ -58,6 +60,29 @@ def _time_run(host, n_steps: int, t_end: float):
             f.fmi2SetReal(f.component, dvrs, 3, dvals)
         f.fmi2DoStep(f.component, t, step, 1)
         f.fmi2GetReal(f.component, vrs, len(outputs), out)
+        t += step
+    return time.perf_counter() - t0, out[0]
+
+
+def _time_run3(slave, n_steps: int, t_end: float, vrs, out, dvrs, dvals, speed):
+    """_time_run's loop for an FMI 3.0 FMU: fmpy's bound fmi3DoStep, fmi3GetFloat64 (and
+    fmi3SetFloat64) on prebuilt arguments, as the FMI 2.0 loop calls fmi2DoStep (fmpy's
+    FMU3Slave.doStep builds its four output arguments every call: a master's own loop
+    would not)."""
+    from fmpy.fmi3 import fmi3Boolean, fmi3Float64
+    c, n_out = slave.component, len(out)
+    flags = (fmi3Boolean(), fmi3Boolean(), fmi3Boolean(), fmi3Float64())
+    refs = [byref(x) for x in flags]
+    no_set_prior = fmi3Boolean(True)
+    h, t = t_end / n_steps, 0.0
+    t0 = time.perf_counter()
+    for k in range(n_steps):
+        step = t_end - t if k == n_steps - 1 else h
+        if dvrs is not None:
+            dvals[0], dvals[1] = -speed * t, -speed
+            slave.fmi3SetFloat64(c, dvrs, 3, dvals, 3)
+        slave.fmi3DoStep(c, t, step, no_set_prior, *refs)
+        slave.fmi3GetFloat64(c, vrs, n_out, out, n_out)
         t += step
     return time.perf_counter() - t0, out[0]
 

@@ -17,10 +17,11 @@ def _host(monkeypatch, fmu, fast, name=None):
     """The FMU instantiated with the fast path on or off (read at fmi2Instantiate)."""
     monkeypatch.setenv(VARIABLE, "1" if fast else "0")
     host = HostedFMU(fmu, name or ("fast" if fast else "slow"))
-    reals = [v.name for v in host.md.modelVariables
-             if v.causality == "output" and v.type == "Real"]
-    host.scalars = [n for n in reals if "[" not in n]
-    host.layers = [n for n in reals if "[" in n]
+    reals = [v for v in host.md.modelVariables
+             if v.causality == "output" and v.type in ("Real", "Float64")]
+    # FMI 2.0's per-layer outputs are KE[1] .. KE[N]; FMI 3.0's one array KE of dimension N
+    host.scalars = [v.name for v in reals if "[" not in v.name and not v.dimensions]
+    host.layers = [v.name for v in reals if "[" in v.name or v.dimensions]
     host.stop = float(host.md.defaultExperiment.stopTime)
     return host
 
@@ -47,12 +48,15 @@ def _run(host, n_steps, drive, layers_every):
     return rows
 
 
+@pytest.mark.parametrize("version", [2, 3])
 @pytest.mark.parametrize("build", ["small", "drive"])
 @pytest.mark.parametrize("n_steps, layers_every", [(1, 1), (9, 1), (60, 4)])
-def test_fast_path_answers_as_the_slave_does_bit_for_bit(build, n_steps, layers_every,
-                                                         small_fmu, small_drive_fmu,
-                                                         monkeypatch):
-    fmu = small_fmu if build == "small" else small_drive_fmu
+def test_fast_path_answers_as_the_slave_does_bit_for_bit(build, n_steps, layers_every, version,
+                                                         request, monkeypatch):
+    """FMI 2.0 and 3.0 (fmi3DoStep, fmi3GetFloat64, fmi3SetFloat64 answered in C by the FMI
+    3.0 shim, by FMI 3.0 value reference)."""
+    fmu = request.getfixturevalue(("small_fmu" if build == "small" else "small_drive_fmu")
+                                  + ("3" if version == 3 else ""))
     results = []
     for fast in (True, False):
         host = _host(monkeypatch, fmu, fast)
@@ -60,6 +64,14 @@ def test_fast_path_answers_as_the_slave_does_bit_for_bit(build, n_steps, layers_
         results.append(_run(host, n_steps, build == "drive", layers_every))
         host.close()
     fast_rows, slow_rows = results
+    if version == 3:  # and the FMI 2.0 build's numbers (its fast path)
+        host = _host(monkeypatch, request.getfixturevalue(
+            "small_fmu" if build == "small" else "small_drive_fmu"), True, "fmi2")
+        host.start(0.0, host.stop, tolerance=1e-10)
+        fmi2_rows = _run(host, n_steps, build == "drive", n_steps + 1)
+        host.close()
+        for a, b in zip(fast_rows, fmi2_rows):
+            assert np.array_equal(np.array(a)[:len(b)], np.array(b), equal_nan=True)
     assert len(fast_rows) == len(slow_rows) == n_steps
     for a, b in zip(fast_rows, slow_rows):
         assert np.array_equal(np.array(a), np.array(b), equal_nan=True)
@@ -73,11 +85,13 @@ def _slave(instance_name, model="BistableAbsorber"):
     return found[0]
 
 
-def test_the_fast_path_answers_without_the_slave_and_hands_its_time_over(small_drive_fmu,
+@pytest.mark.parametrize("version", [2, 3])
+def test_the_fast_path_answers_without_the_slave_and_hands_its_time_over(version, request,
                                                                           monkeypatch):
-    host = _host(monkeypatch, small_drive_fmu, True, "handed-over")
+    fmu = request.getfixturevalue("small_drive_fmu" + ("3" if version == 3 else ""))
+    host = _host(monkeypatch, fmu, True, f"handed-over-{version}")
     host.start(0.0, host.stop)
-    slave = _slave("handed-over")
+    slave = _slave(f"handed-over-{version}")
     h = host.stop / 50
     for k in range(5):
         host.set(F_ext=-0.5 * k)
