@@ -460,79 +460,44 @@ FORWARD_TO(static, real_fmi2DeSerializeFMUstate, "fmi2DeSerializeFMUstate",
            (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s), (c, b, size, s),
            (void)w)
 
+#include "fmu_states.c" /* the FMU-state calls' rules, shared with the FMI 3.0 shim */
+static const StateNames STATES2 = {"fmi2FreeFMUstate", "fmi2SerializeFMUstate",
+                                   "fmi2SerializedFMUstateSize", "fmi2DeSerializeFMUstate",
+                                   "FMUstate"};
+
 EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s)
 {
     Instance *w = instance_of(c, "fmi2FreeFMUstate");
-    if (!w)
-        return fmi2Error;
-    if (!s)
-        return refuse(w, "fmi2FreeFMUstate: FMUstate is NULL (a pointer to the state is expected)");
-    if (!*s)
-        return fmi2OK; /* FMI 2.0: a NULL state is ignored */
-    if (!remove_state(*s))
-        return refuse(w, "fmi2FreeFMUstate: FMU state %p is not live (freed already, or never "
-                      "handed out): refused", *s);
-    fmi2Status status = real_fmi2FreeFMUstate(c, s);
-    *s = NULL;
-    return status;
+    return w ? (fmi2Status)states_free(w, c, s, (StateGetFn)real_fmi2FreeFMUstate, &STATES2)
+             : fmi2Error;
 }
 
 EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s)
 {
     Instance *w = instance_of(c, "fmi2GetFMUstate");
-    if (!w)
-        return fmi2Error;
-    if (!s)
-        return refuse(w, "fmi2GetFMUstate: FMUstate is NULL (a pointer to the state is expected)");
-    fmi2FMUstate previous = *s, fresh = NULL;
-    fmi2Status status = real_fmi2GetFMUstate(c, &fresh);
-    if (status > fmi2Warning)
-        return status; /* *s untouched */
-    if (previous && remove_state(previous))
-        real_fmi2FreeFMUstate(c, &previous); /* "overwritten": the old state is released */
-    add_state(fresh, w);
-    *s = fresh;
-    return status;
+    return w ? (fmi2Status)states_get(w, c, s, (StateGetFn)real_fmi2GetFMUstate,
+                                      (StateGetFn)real_fmi2FreeFMUstate, "fmi2GetFMUstate",
+                                      &STATES2)
+             : fmi2Error;
 }
 
 EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t size,
                                           fmi2FMUstate *s)
 {
     Instance *w = instance_of(c, "fmi2DeSerializeFMUstate");
-    if (!w)
-        return fmi2Error;
-    if (!s || (size && !b))
-        return refuse(w, "fmi2DeSerializeFMUstate: %s is NULL", !s ? "FMUstate" : "serializedState");
-    fmi2FMUstate fresh = NULL;
-    invalid_state[0] = 0;
-    fmi2Status status = real_fmi2DeSerializeFMUstate(c, b, size, &fresh);
-    if (status > fmi2Warning)
-        return status;
-    if (invalid_state[0]) { /* no state of this FMU: refused here, not at fmi2SetFMUstate */
-        real_fmi2FreeFMUstate(c, &fresh);
-        return refuse(w, "%s", invalid_state);
-    }
-    add_state(fresh, w);
-    *s = fresh;
-    return status;
+    return w ? (fmi2Status)states_deserialize(w, c, (const unsigned char *)b, size, s,
+                                              (StateDeserializeFn)real_fmi2DeSerializeFMUstate,
+                                              (StateGetFn)real_fmi2FreeFMUstate, &STATES2)
+             : fmi2Error;
 }
 
 EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size)
 {
     Instance *w = instance_of(c, "fmi2SerializeFMUstate");
-    if (!w)
-        return fmi2Error;
-    size_t needed = 0;
-    fmi2Status status = fmi2SerializedFMUstateSize(c, s, &needed);
-    if (status > fmi2Warning)
-        return status;
-    if (size < needed || !b)
-        return refuse(w, "fmi2SerializeFMUstate: buffer of %zu bytes%s is too small: the state "
-                      "needs %zu (fmi2SerializedFMUstateSize)", size, b ? "" : " (NULL)", needed);
-    status = real_fmi2SerializeFMUstate(c, s, b, needed);
-    if (size > needed)
-        memset(b + needed, 0, size - needed);
-    return status;
+    return w ? (fmi2Status)states_serialize(w, c, s, (unsigned char *)b, size,
+                                            (StateSizeFn)fmi2SerializedFMUstateSize,
+                                            (StateSerializeFn)real_fmi2SerializeFMUstate, &STATES2)
+             : fmi2Error;
 }
 FORWARD(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference u[], size_t nu,
                                        const fmi2ValueReference z[], size_t nz,

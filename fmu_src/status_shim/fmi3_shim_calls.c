@@ -161,79 +161,42 @@ FORWARD3_TO(static, real_deserialize, "fmi3DeserializeFMUState",
             (fmi3Instance c, const fmi3Byte b[], size_t size, fmi3FMUState *s), (c, b, size, s),
             (void)w)
 
+#include "fmu_states.c" /* the FMU-state calls' rules, shared with the FMI 2.0 shim */
+static const StateNames STATES3 = {"fmi3FreeFMUState", "fmi3SerializeFMUState",
+                                   "fmi3SerializedFMUStateSize", "fmi3DeserializeFMUState",
+                                   "FMUState"};
+
 EXPORT fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *s)
 {
     Instance *w = instance_of(c, "fmi3FreeFMUState");
-    if (!w)
-        return fmi3Error;
-    if (!s)
-        return refuse(w, "fmi3FreeFMUState: FMUState is NULL (a pointer to the state is expected)");
-    if (!*s)
-        return fmi3OK; /* FMI 3.0: a NULL state is ignored */
-    if (!remove_state(*s))
-        return refuse(w, "fmi3FreeFMUState: FMU state %p is not live (freed already, or never "
-                      "handed out): refused", *s);
-    fmi3Status status = real_free_state(c, s);
-    *s = NULL;
-    return status;
+    return w ? (fmi3Status)states_free(w, c, s, (StateGetFn)real_free_state, &STATES3) : fmi3Error;
 }
 
 EXPORT fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *s)
 {
     Instance *w = instance_of(c, "fmi3GetFMUState");
-    if (!w)
-        return fmi3Error;
-    if (!s)
-        return refuse(w, "fmi3GetFMUState: FMUState is NULL (a pointer to the state is expected)");
-    fmi3FMUState previous = *s, fresh = NULL;
-    fmi3Status status = real_get_state(c, &fresh);
-    if (status > fmi3Warning)
-        return status;
-    if (previous && remove_state(previous))
-        real_free_state(c, &previous); /* "overwritten": the old state is released */
-    add_state(fresh, w);
-    *s = fresh;
-    return status;
+    return w ? (fmi3Status)states_get(w, c, s, (StateGetFn)real_get_state,
+                                      (StateGetFn)real_free_state, "fmi3GetFMUState", &STATES3)
+             : fmi3Error;
 }
 
 EXPORT fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[], size_t size,
                                           fmi3FMUState *s)
 {
     Instance *w = instance_of(c, "fmi3DeserializeFMUState");
-    if (!w)
-        return fmi3Error;
-    if (!s || (size && !b))
-        return refuse(w, "fmi3DeserializeFMUState: %s is NULL", !s ? "FMUState" : "serializedState");
-    fmi3FMUState fresh = NULL;
-    invalid_state[0] = 0;
-    fmi3Status status = real_deserialize(c, b, size, &fresh);
-    if (status > fmi3Warning)
-        return status;
-    if (invalid_state[0]) {
-        real_free_state(c, &fresh);
-        return refuse(w, "%s", invalid_state);
-    }
-    add_state(fresh, w);
-    *s = fresh;
-    return status;
+    return w ? (fmi3Status)states_deserialize(w, c, b, size, s,
+                                              (StateDeserializeFn)real_deserialize,
+                                              (StateGetFn)real_free_state, &STATES3)
+             : fmi3Error;
 }
 
 EXPORT fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState s, fmi3Byte b[], size_t size)
 {
     Instance *w = instance_of(c, "fmi3SerializeFMUState");
-    if (!w)
-        return fmi3Error;
-    size_t needed = 0;
-    fmi3Status status = fmi3SerializedFMUStateSize(c, s, &needed);
-    if (status > fmi3Warning)
-        return status;
-    if (size < needed || !b)
-        return refuse(w, "fmi3SerializeFMUState: buffer of %zu bytes%s is too small: the state "
-                      "needs %zu (fmi3SerializedFMUStateSize)", size, b ? "" : " (NULL)", needed);
-    status = real_serialize(c, s, b, needed);
-    if (size > needed)
-        memset(b + needed, 0, size - needed);
-    return status;
+    return w ? (fmi3Status)states_serialize(w, c, s, b, size,
+                                            (StateSizeFn)fmi3SerializedFMUStateSize,
+                                            (StateSerializeFn)real_serialize, &STATES3)
+             : fmi3Error;
 }
 
 /* -- what this FMU does not support: fmi3Error (pythonfmu3 aborts the host on several) ------ */
