@@ -24,7 +24,7 @@ from .system_ode import monolithic
 
 def _fmus(args, build_dir, port_name=None) -> tuple[Path, Path]:
     """The FMUs given (checked first, to be FMU files), or built into build_dir for the port
-    (default: --port)."""
+    (default: --port), self-contained with --self-contained."""
     port_name = port_name or getattr(args, "port", DEFAULT_PORT)
     absorber = carriage = None
     flag = "--force-input" if port_name == "force" else "--drive-input"
@@ -34,8 +34,10 @@ def _fmus(args, build_dir, port_name=None) -> tuple[Path, Path]:
     if args.carriage_fmu:
         carriage = check_fmu_file(args.carriage_fmu, "leave out --carriage-fmu to build one")
     extra = () if port_name == DEFAULT_PORT else (port_name,)  # the force port: as before
-    return (absorber or build_absorber(build_dir, args.n_layers, *extra),
-            carriage or build_carriage(build_dir, *extra))
+    self_contained = getattr(args, "self_contained", False)
+    return (absorber or build_absorber(build_dir, args.n_layers, *extra,
+                                       self_contained=self_contained),
+            carriage or build_carriage(build_dir, *extra, self_contained=self_contained))
 
 
 def _scenario(args) -> Scenario:
@@ -134,8 +136,11 @@ def _write_ssp(args, sc) -> int:
                              partner=args.partner, partner_connections=args.connect)
     else:
         path = write_ssp(args.ssp, sc, args.port, args.step, partner=args.partner,
-                         partner_connections=args.connect)
-    print(f"wrote {path} (SSP 1.0: {args.port} port, H = {args.step:g} s; run it with "
+                         partner_connections=args.connect, self_contained=args.self_contained)
+    built = "" if not args.self_contained else (
+        f"; the FMUs built for it self-contained, {path.stat().st_size / 1e6:.0f} MB: "
+        "they run on a machine without Python")
+    print(f"wrote {path} (SSP 1.0: {args.port} port, H = {args.step:g} s{built}; run it with "
           f"`python -m harness cosim --from-ssp {path}` or any SSP tool, e.g. libcosim; "
           f"OMSimulator takes the stop time from its command line only: `OMSimulator "
           f"--stopTime={sc.t_stop!r} {path}`)")
@@ -184,6 +189,9 @@ def _cmd_cosim(args) -> int:
     if args.step is None:
         args.step = port(args.port).recommended_step
     sc = _scenario(args)
+    if args.self_contained and not args.ssp:
+        raise ValueError("--self-contained applies to --ssp OUT.ssp (the package's FMUs): "
+                         "give --ssp, or leave out --self-contained")
     if args.ssp:
         return _write_ssp(args, sc)
     out = ensure_writable_dir(args.out)  # before computing, not after
@@ -286,6 +294,13 @@ def register(subparsers) -> None:
     p.add_argument("--ssp", default=None, metavar="OUT.ssp",
                    help="write the system (the port's FMUs, its connections, the scenario's "
                         "values as parameter sets, the step) as an SSP 1.0 package and stop")
+    p.add_argument("--self-contained", action="store_true",
+                   help="with --ssp: build the package's FMUs (the absorber, and the carriage "
+                        "unless --partner) self-contained: each carries its own Python "
+                        "runtime, numpy and numba, so that an SSP tool on a machine without "
+                        "Python (OMSimulator, libcosim) runs the package; ~1 min per FMU to "
+                        "build, a package of ~190 MB (FMUs given with --absorber-fmu, "
+                        "--carriage-fmu or --partner go in as they are)")
     p.add_argument("--partner", default=None, metavar="X.fmu",
                    help="with --ssp: the absorber joined to this FMU (your system) instead of "
                         "the carriage; give the connections with --connect")

@@ -218,12 +218,16 @@ def write_package(out, components: dict, connections, H: float, t_stop: float,
 
 def write_ssp(out, sc: Scenario | None = None, port_name: str = RECOMMENDED_PORT,
               H: float | None = None, fmus: tuple | None = None, n_layers: int = 100,
-              partner: str | Path | None = None, partner_connections=None) -> Path:
+              partner: str | Path | None = None, partner_connections=None,
+              self_contained: bool = False) -> Path:
     """The drop tower as an SSP package at ``out`` (FMUs built for it unless ``fmus`` =
     (absorber, carriage) are given); with ``partner`` (an FMU) and ``partner_connections``
     [("component.variable", "component.variable")], the absorber in a user's own system
     instead: the absorber (the port's build) with the scenario's impact and drive start
-    values, the partner with its own defaults, joined as given."""
+    values, the partner with its own defaults, joined as given.  ``self_contained``: the
+    FMUs built here carry the Python they run on (build(..., self_contained=True)), so that
+    an SSP tool on a machine without Python runs the package (given ``fmus`` and the
+    ``partner`` go in as they are)."""
     from .fmus import build_absorber, build_carriage
     sc = sc or Scenario(n_layers=n_layers)
     H = port_named(port_name).recommended_step if H is None else float(H)
@@ -231,11 +235,13 @@ def write_ssp(out, sc: Scenario | None = None, port_name: str = RECOMMENDED_PORT
         raise ValueError(f"communication step H = {H!r} is invalid: must be in (0, t_stop)")
     with tempfile.TemporaryDirectory(prefix="ssp_fmus_") as tmp:
         if partner is None:
-            absorber, carriage = fmus or (build_absorber(tmp, sc.n_layers, port_name),
-                                          build_carriage(tmp, port_name))
+            absorber, carriage = fmus or (
+                build_absorber(tmp, sc.n_layers, port_name, self_contained=self_contained),
+                build_carriage(tmp, port_name, self_contained=self_contained))
             components, connections = drop_tower_components(sc, absorber, carriage, port_name)
             return write_package(out, components, connections, H, sc.t_stop)
-        absorber = fmus[0] if fmus else build_absorber(tmp, sc.n_layers, port_name)
+        absorber = fmus[0] if fmus else build_absorber(tmp, sc.n_layers, port_name,
+                                                       self_contained=self_contained)
         components = {"absorber": _absorber(sc, absorber, port_named(port_name)),
                       "partner": (Path(partner), {}, {}, ())}
         return write_package(out, components, parse_connections(partner_connections or []),

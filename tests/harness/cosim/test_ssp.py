@@ -2,11 +2,15 @@
 complete (a connection, a unit or a parameter binding taken out is caught), and run unchanged
 -- nothing set -- in libcosim (``CosimExecution.from_ssp_file``) and in the project's master,
 within 1e-3 of the independently computed monolithic solution; in OMSimulator (its stop time
-on its command line, as the package says) like libcosim to 1e-9 (measured 7e-11)."""
+on its command line, as the package says) like libcosim to 1e-9 (measured 7e-11). The slow
+run: the package of self-contained FMUs (``cosim --ssp OUT.ssp --self-contained``) in
+OMSimulator on a machine without Python (harness/hosts/without_python.py), like libcosim on
+the default package to 1e-9, and in libcosim bit for bit."""
 from __future__ import annotations
 
 import re
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -156,3 +160,79 @@ def test_the_package_runs_in_ecos_choosing_its_parameter_set_by_name(package):
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     assert abs(r["KE_mid_max"] / KE_MID_MAX_J - 1) < 1e-3
     assert abs(r["contact_force_max"] / PEAK_FORCE_N - 1) < 1e-3
+
+
+@pytest.mark.slow
+def test_a_self_contained_package_runs_in_omsimulator_without_python(package, tmp_path):
+    # `cosim --ssp OUT.ssp --self-contained` (two self-contained builds, ~1 min each):
+    # OMSimulator (a C++ tool) runs the package on a machine without Python
+    # (harness/hosts/without_python.py), its FMUs on their own runtime, with libcosim's
+    # numbers on the default package (to 1e-9, as OMSimulator on that package)
+    import json
+    import subprocess
+    import sys
+
+    import fmitools
+    from harness.hosts import without_python
+    why = without_python.available()
+    if why:
+        pytest.skip(f"no private mount namespace: {why}")
+    omsimulator = fmitools.require("OMSimulator")
+    out = tmp_path / "drop_tower_self_contained.ssp"
+    proc = subprocess.run([sys.executable, "-m", "harness", "cosim", "--ssp", str(out),
+                           "--self-contained"], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
+    assert "self-contained" in proc.stdout, proc.stdout
+    size = out.stat().st_size
+    print(f"self-contained package: {size / 1e6:.1f} MB")
+    assert size < 300e6, size
+    ssp = read_ssp(out)
+    with zipfile.ZipFile(out) as z:
+        for comp in ssp["components"].values():
+            z.extract(comp["source"], tmp_path / "fmus")
+    for comp in ssp["components"].values():
+        with zipfile.ZipFile(tmp_path / "fmus" / comp["source"]) as fmu:
+            record = json.loads(fmu.read("resources/python_env.json"))
+            assert record["kind"] == "self-contained", comp["source"]
+            assert 'needsExecutionTool="false"' in fmu.read("modelDescription.xml").decode()
+    work = tmp_path / "om"
+    work.mkdir()
+    proc = without_python.run_without_python(
+        [omsimulator, f"--stopTime={ssp['stop']!r}", f"--resultFile={work / 'out.mat'}",
+         f"--tempDir={work / 'temp'}", f"--workingDir={work}", out],
+        visible=[tmp_path, omsimulator.parent.parent], timeout=600)
+    assert proc.returncode == 0, (proc.returncode, (proc.stdout + proc.stderr)[-3000:])
+    om = fmitools.last_at_each_time(fmitools.read_mat(work / "out.mat"))
+    absorber = {k.rsplit(".", 1)[1]: v for k, v in om.items() if ".absorber." in k}
+    assert om["time"][-1] == ssp["stop"]
+    lc = run_libcosim_ssp(package)["absorber"]
+    for name in ("KE_mid_max", "contact_force_max"):
+        print(f"{name}: OMSimulator without Python {float(absorber[name][-1])!r}, libcosim "
+              f"{lc[name]!r}, relative difference {absorber[name][-1] / lc[name] - 1:+.1e}")
+        assert abs(absorber[name][-1] / lc[name] - 1) < 1e-9, (name, absorber[name][-1], lc[name])
+    # libcosim (in this Python process: the FMUs run in its interpreter) runs the package
+    # with the default package's numbers, bit for bit
+    assert run_libcosim_ssp(out)["absorber"] == lc
+
+
+@pytest.mark.parametrize("partner", [False, True])
+def test_self_contained_reaches_the_builds_of_the_package(fmus, tmp_path, monkeypatch, partner):
+    # `cosim --ssp --self-contained` builds every FMU it builds self-contained (the carriage
+    # too; with --partner only the absorber): the build's calls recorded, the default FMUs
+    # standing in for the builds (the builds themselves: the slow test above)
+    import shutil
+
+    from harness.cli import main
+    from harness.cosim import fmus as cosim_fmus
+    calls = []
+
+    def build(out, model="BistableAbsorber", **options):
+        calls.append((model, options.get("self_contained")))
+        return Path(shutil.copy(fmus[0] if model == "BistableAbsorber" else fmus[1], out))
+    monkeypatch.setattr(cosim_fmus, "build", build)
+    argv = ["cosim", "--ssp", str(tmp_path / "p.ssp"), "--self-contained"]
+    if partner:
+        argv += ["--partner", str(fmus[1]), "--connect", "partner.y_carriage=absorber.y_drive"]
+    assert main(argv) == 0
+    assert calls == [("BistableAbsorber", True)] + [("DropCarriage", True)] * (not partner)
+    assert main(["cosim", "--self-contained"]) == 2  # applies to --ssp only
