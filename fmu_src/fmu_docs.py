@@ -83,13 +83,13 @@ with open(out, "w", newline="") as f:
 """
 
 
-def reference_result(fmu_path, tmp_dir) -> str:
+def reference_result(fmu_path, tmp_dir, intervals: int = REFERENCE_INTERVALS) -> str:
     """Run the FMU's default experiment through fmpy in a child process (which also fills
-    numba's compile cache) and return the CSV text: time and every output, quoted names,
-    values with all their digits."""
-    out = Path(tmp_dir) / "reference.csv"
+    numba's compile cache) and return the CSV text: time and every output at ``intervals``
+    equal intervals, quoted names, values with all their digits."""
+    out = Path(tmp_dir) / f"reference_{intervals}.csv"
     subprocess.run([sys.executable, "-c", _REFERENCE_RUN, str(fmu_path), str(out),
-                    str(REFERENCE_INTERVALS)], check=True)
+                    str(intervals)], check=True)
     return out.read_text()  # csv writes repr(float): round-trips exactly
 
 
@@ -425,15 +425,25 @@ _CURVES = (("KE_mid", "J", "kinetic energy of layer N/2"),
            ("y_carriage", "m", "carriage position"), ("F_striker", "N", "force on the striker"))
 
 
-def pictures(model_description: bytes, reference_text: str | None, schematic: bool) -> dict:
+#: intervals of the reference experiment's curves (finer than the CSV's: the contact's pulses
+#: last a few hundredths of T_s)
+CURVE_INTERVALS = 2000
+
+
+def pictures(model_description: bytes, reference_text: str | None, schematic: bool,
+             fmu_path=None, tmp_dir=None) -> dict:
     """documentation/schematic.svg (the block: impactor, contact, chain, wall and its ports
     with units; ``schematic``: a model with such a drawing, the absorber) and
-    documentation/reference.png (the reference experiment's curves), by name -> bytes."""
+    documentation/reference.png (the reference experiment's curves: from a run of
+    ``fmu_path`` at CURVE_INTERVALS where given, else from the reference result), by name ->
+    bytes."""
     files = {}
     if schematic:
         files["documentation/schematic.svg"] = schematic_svg(model_description).encode()
     if reference_text:
-        png = reference_png(model_description, reference_text)
+        curves = (reference_result(fmu_path, tmp_dir, CURVE_INTERVALS) if fmu_path and tmp_dir
+                  else reference_text)
+        png = reference_png(model_description, curves)
         if png:
             files["documentation/reference.png"] = png
     return files
@@ -446,9 +456,10 @@ def schematic_svg(model_description: bytes) -> str:
     variables = model_variables(model_description)
     ports = {c: [v for v in _grouped([v for v in variables if v["causality"] == c])]
              for c in ("input", "output")}
-    n = next((v["start"] for v in variables if v["name"] == "N"), "N")
+    n = (next((v["start"] for v in variables if v["name"] == "N" and v["start"]), "")
+         or str(sum(bool(re.fullmatch(r"KE\[\d+\]", v["name"])) for v in variables) or "N"))
     rows = max(len(ports["input"]), len(ports["output"]))
-    height = max(260, 150 + 16 * rows)
+    height = 230 + 16 * rows
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="900" height="{height}" '
            'font-family="sans-serif" font-size="12">',
            '<rect x="0" y="0" width="900" height="100%" fill="white"/>',
@@ -464,9 +475,8 @@ def schematic_svg(model_description: bytes) -> str:
         out.append(f'<rect x="{x - 64}" y="75" width="24" height="40" fill="#cde" stroke="black"/>')
         out.append(f'<text x="{x - 52}" y="130" text-anchor="middle">{esc(label)}</text>')
         x -= 64
-    out.append(f'<text x="{(x + 640) // 2 + 32}" y="60" text-anchor="middle">chain of N = '
-               f'{esc(n)} layers: mass m, bistable spring F_L(u) = b1 u + b2 u² + b3 u³, '
-               'damping η</text>')
+    out.append(f'<text x="{x - 140}" y="20">chain of N = {esc(n)} layers: mass m, bistable '
+               'spring F_L(u) = b1 u + b2 u² + b3 u³, intersite damping η</text>')
     # the Hertz contact and the impactor
     out.append(f'<path d="M {x - 2} 95 q -10 -14 -20 0 q -10 14 -20 0" fill="none" stroke="#a33" '
                'stroke-width="2"/>')
@@ -518,8 +528,8 @@ def reference_png(model_description: bytes, reference_text: str) -> bytes | None
         ax.set_title(what, fontsize=9, loc="left")
         ax.grid(alpha=0.3)
     ax.set_xlabel("time [ms]")
-    fig.suptitle("the reference experiment (default experiment, start values as in the "
-                 "variables table)", fontsize=9)
+    fig.suptitle(f"the reference experiment (the default experiment), {len(t) - 1} "
+                 "communication points", fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)

@@ -248,20 +248,23 @@ def _write_documentation(path: Path, model: str, spec: ModelBuild, options: dict
     documentation/<model>_ref.csv, written into the FMU."""
     with zipfile.ZipFile(path) as z:
         model_description = z.read("modelDescription.xml")
-    added = _documentation(model_description, model, spec, options, env, ref_text, shimmed)
+    added = _documentation(model_description, model, spec, options, env, ref_text, shimmed,
+                           fmu_path=path)
     say(f"writing {', '.join(added)}")
     rewrite_fmu(path, added)
 
 
 def _documentation(model_description: bytes, model: str, spec: ModelBuild, options: dict,
-                   env: dict, ref_text: str | None, shimmed: bool, runtime: dict | None = None
-                   ) -> dict:
+                   env: dict, ref_text: str | None, shimmed: bool, runtime: dict | None = None,
+                   fmu_path: Path | None = None) -> dict:
     """The FMU's documentation/ files by name: index.html, the reference result
-    <model>_ref.csv and its curves; with ``runtime`` (a self-contained build's) runtime.html
-    and the bundled software's licenses."""
+    <model>_ref.csv and its curves (run again from ``fmu_path`` at finer intervals); with
+    ``runtime`` (a self-contained build's) runtime.html and the bundled software's
+    licenses."""
     ref_name = f"{model}_ref.csv"
     docs = _docs()
-    files = docs.pictures(model_description, ref_text, spec.notes is not None)
+    with tempfile.TemporaryDirectory() as tmp:
+        files = docs.pictures(model_description, ref_text, model == DEFAULT_MODEL, fmu_path, tmp)
     page = docs.index_html(
         model_description, readme=MODELS_DIR / model / "README.md",
         notes_html=spec.notes(**options) if spec.notes else "",
@@ -287,7 +290,7 @@ def _self_contained(path: Path, model: str, spec: ModelBuild, options: dict,
 
     def documentation(info, record, model_description):
         return _documentation(model_description, model, spec, options, record, ref_text, True,
-                              runtime=info)
+                              runtime=info, fmu_path=path)
     runtime.make_self_contained(path, spec.bundle[0], spec.requires, fmi_version, say,
                                 documentation)
 
