@@ -18,15 +18,18 @@
     }
 #define FORWARD3(NAME, PARAMS, ARGS) FORWARD3_TO(EXPORT, NAME, #NAME, PARAMS, ARGS, (void)w)
 /* get/set of nvr references and nValues values: neither array NULL where it has elements;
- * the slave checks nValues against the variables (fmi3_status_shim_values) */
-#define VALUES3(NAME, TYPE)                                                                    \
+ * the slave checks nValues against the variables (fmi3_status_shim_values); FAST(w): 1 where
+ * the fast path answered (every reference a scalar it knows, nValues = nvr) */
+#define VALUES3_FAST(NAME, TYPE, FAST)                                                         \
     FORWARD3_TO(EXPORT, NAME, #NAME,                                                           \
                 (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, TYPE v[],          \
                  size_t nv),                                                                   \
                 (c, vr, nvr, v, nv),                                                           \
                 if ((nvr && !vr) || (nv && !v)) return refuse(w, #NAME ": %s is NULL for %zu " \
                     "values", nvr && !vr ? "valueReferences" : "values", nvr && !vr ? nvr : nv); \
+                if (nv == nvr && (FAST)) return fmi3OK;                                        \
                 n_values = (long long)nv)
+#define VALUES3(NAME, TYPE) VALUES3_FAST(NAME, TYPE, 0)
 #define LIVE_STATE3(NAME)                                                                      \
     if (!state_is_live(s))                                                                     \
         return refuse(w, NAME ": FMU state %p is %s: refused (a state from fmi3GetFMUState "   \

@@ -681,47 +681,66 @@ static void *py_symbol(void *lib, const char *name)
     return dlsym(lib ? lib : RTLD_DEFAULT, name);
 }
 
+/* A check in Python (BOOTSTRAP, HOST_CHECK) run with the values it reads as sys attributes
+ * (names[i] = values[i], UTF-8 text, removed after); what it leaves in
+ * sys._bistable_absorber_error (the empty string: passed) is copied into out, or why there
+ * is none ("<what> raised", "<what> gave no answer").  -1 where lib (NULL: the process's
+ * symbols) lacks the functions it needs.  The caller holds the GIL. */
+static int run_check(void *lib, const char *code, const char *what, const char *const names[],
+                     const char *const values[], int n, char *out, size_t cap)
+{
+    int (*run_string)(const char *) = (int (*)(const char *))py_symbol(lib, "PyRun_SimpleString");
+    int (*sys_set)(const char *, void *) =
+        (int (*)(const char *, void *))py_symbol(lib, "PySys_SetObject");
+    void *(*sys_get)(const char *) = (void *(*)(const char *))py_symbol(lib, "PySys_GetObject");
+    void *(*from_utf8)(const char *) = (void *(*)(const char *))py_symbol(lib, "PyUnicode_FromString");
+    const char *(*as_utf8)(void *) = (const char *(*)(void *))py_symbol(lib, "PyUnicode_AsUTF8");
+    void (*dec_ref)(void *) = (void (*)(void *))py_symbol(lib, "Py_DecRef");
+    void (*err_clear)(void) = (void (*)(void))py_symbol(lib, "PyErr_Clear");
+    if (!run_string || !sys_set || !sys_get || !from_utf8 || !as_utf8 || !dec_ref || !err_clear)
+        return -1;
+    for (int i = 0; i < n; i++) {
+        void *text = from_utf8(values[i]); /* NULL (undecodable): the check says so */
+        err_clear();
+        sys_set(names[i], text);
+        if (text)
+            dec_ref(text);
+    }
+    if (run_string(code) != 0)
+        snprintf(out, cap, "%s raised (traceback on stderr)", what);
+    else {
+        void *message = sys_get("_bistable_absorber_error"); /* borrowed */
+        const char *text = message ? as_utf8(message) : NULL;
+        if (!text)
+            err_clear();
+        snprintf(out, cap, text ? "%s" : "%s gave no answer", text ? text : what);
+    }
+    for (int i = 0; i < n; i++)
+        sys_set(names[i], NULL);
+    sys_set("_bistable_absorber_error", NULL);
+    err_clear();
+    return 0;
+}
+
 /* HOST_CHECK in the host's running interpreter (under the GIL).  0, or -1 with python_error
  * set. */
 static int check_host_python(const char *record_path, const PyEnv *record)
 {
     int (*gil_ensure)(void) = (int (*)(void))py_symbol(NULL, "PyGILState_Ensure");
     void (*gil_release)(int) = (void (*)(int))py_symbol(NULL, "PyGILState_Release");
-    int (*run_string)(const char *) = (int (*)(const char *))py_symbol(NULL, "PyRun_SimpleString");
-    int (*sys_set)(const char *, void *) =
-        (int (*)(const char *, void *))py_symbol(NULL, "PySys_SetObject");
-    void *(*sys_get)(const char *) = (void *(*)(const char *))py_symbol(NULL, "PySys_GetObject");
-    void *(*from_utf8)(const char *) = (void *(*)(const char *))py_symbol(NULL, "PyUnicode_FromString");
-    const char *(*as_utf8)(void *) = (const char *(*)(void *))py_symbol(NULL, "PyUnicode_AsUTF8");
-    void (*dec_ref)(void *) = (void (*)(void *))py_symbol(NULL, "Py_DecRef");
-    void (*err_clear)(void) = (void (*)(void))py_symbol(NULL, "PyErr_Clear");
-    if (!gil_ensure || !gil_release || !run_string || !sys_set || !sys_get || !from_utf8 ||
-        !as_utf8 || !dec_ref || !err_clear)
+    if (!gil_ensure || !gil_release)
         return fail(record, "the host's Python lacks the embedding functions this FMU uses");
-    char base[PATH_MAX];
+    char base[PATH_MAX], check[4096] = "";
     const char *slash = strrchr(record_path, '/');
     snprintf(base, sizeof base, "%.*s", slash ? (int)(slash - record_path) : 0, record_path);
-    char check[4096] = "";
+    const char *names[] = {"_bistable_absorber_env", "_bistable_absorber_base"};
+    const char *values[] = {record->json ? record->json : "{}", base};
     int state = gil_ensure();
-    void *values[2] = {from_utf8(record->json ? record->json : "{}"), from_utf8(base)};
-    err_clear();
-    sys_set("_bistable_absorber_env", values[0]);
-    sys_set("_bistable_absorber_base", values[1]);
-    for (int i = 0; i < 2; i++)
-        if (values[i])
-            dec_ref(values[i]);
-    if (run_string(HOST_CHECK) != 0)
-        snprintf(check, sizeof check, "its check of the host Python raised (traceback on stderr)");
-    else {
-        void *message = sys_get("_bistable_absorber_error"); /* borrowed */
-        const char *text = message ? as_utf8(message) : NULL;
-        snprintf(check, sizeof check, "%s", text ? text : "its check of the host Python gave no answer");
-    }
-    sys_set("_bistable_absorber_env", NULL);
-    sys_set("_bistable_absorber_base", NULL);
-    sys_set("_bistable_absorber_error", NULL);
-    err_clear();
+    int missing = run_check(NULL, HOST_CHECK, "its check of the host Python", names, values, 2,
+                            check, sizeof check);
     gil_release(state);
+    if (missing)
+        return fail(record, "the host's Python lacks the embedding functions this FMU uses");
     return check[0] ? fail(record, "%s", check) : 0;
 }
 
@@ -842,21 +861,13 @@ static int start_python(const char *resource_directory)
     void (*set_program_name)(const wchar_t *) =
         (void (*)(const wchar_t *))py_symbol(lib, "Py_SetProgramName");
     void (*initialize_ex)(int) = (void (*)(int))py_symbol(lib, "Py_InitializeEx");
-    int (*run_string)(const char *) = (int (*)(const char *))py_symbol(lib, "PyRun_SimpleString");
     void *(*save_thread)(void) = (void *(*)(void))py_symbol(lib, "PyEval_SaveThread");
-    int (*sys_set)(const char *, void *) =
-        (int (*)(const char *, void *))py_symbol(lib, "PySys_SetObject");
-    void *(*sys_get)(const char *) = (void *(*)(const char *))py_symbol(lib, "PySys_GetObject");
-    void *(*from_utf8)(const char *) = (void *(*)(const char *))py_symbol(lib, "PyUnicode_FromString");
-    const char *(*as_utf8)(void *) = (const char *(*)(void *))py_symbol(lib, "PyUnicode_AsUTF8");
-    void (*dec_ref)(void *) = (void (*)(void *))py_symbol(lib, "Py_DecRef");
-    void (*err_clear)(void) = (void (*)(void))py_symbol(lib, "PyErr_Clear");
     IntFn is_init = (IntFn)py_symbol(lib, "Py_IsInitialized");
     int *ignore_environment = (int *)py_symbol(lib, "Py_IgnoreEnvironmentFlag");
     int *unbuffered = (int *)py_symbol(lib, "Py_UnbufferedStdioFlag");
     int *no_user_site = (int *)py_symbol(lib, "Py_NoUserSiteDirectory");
-    if (!decode || !set_program_name || !initialize_ex || !run_string || !save_thread ||
-        !sys_set || !sys_get || !from_utf8 || !as_utf8 || !dec_ref || !err_clear || !is_init) {
+    if (!decode || !set_program_name || !initialize_ex || !save_thread || !is_init ||
+        !py_symbol(lib, "PyRun_SimpleString")) {
         fail(&env, "its library %s lacks the embedding functions this FMU uses "
              "(Py_SetProgramName, Py_InitializeEx, ...)", env.libpython);
         goto done;
@@ -879,31 +890,12 @@ static int start_python(const char *resource_directory)
         fail(&env, "Py_InitializeEx did not start it");
         goto done;
     }
-    void *env_text = from_utf8(env.json);   /* NULL (undecodable): the check says so */
-    void *record_text = from_utf8(record.json ? record.json : "{}");
-    err_clear();
-    sys_set("_bistable_absorber_env", env_text);
-    sys_set("_bistable_absorber_record", record_text);
-    if (env_text)
-        dec_ref(env_text);
-    if (record_text)
-        dec_ref(record_text);
     char check[4096] = "";
-    if (run_string(BOOTSTRAP) != 0) {
-        snprintf(check, sizeof check, "its start-up check raised (traceback on stderr)");
-    } else {
-        void *message = sys_get("_bistable_absorber_error"); /* borrowed */
-        const char *s = message ? as_utf8(message) : NULL;
-        if (!s) {
-            err_clear();
-            snprintf(check, sizeof check, "its start-up check gave no answer");
-        } else
-            snprintf(check, sizeof check, "%s", s);
-    }
-    sys_set("_bistable_absorber_env", NULL);
-    sys_set("_bistable_absorber_record", NULL);
-    sys_set("_bistable_absorber_error", NULL);
-    err_clear();
+    const char *names[] = {"_bistable_absorber_env", "_bistable_absorber_record"};
+    const char *values[] = {env.json ? env.json : "{}", record.json ? record.json : "{}"};
+    if (run_check(lib, BOOTSTRAP, "its start-up check", names, values, 2, check, sizeof check))
+        snprintf(check, sizeof check, "its library %s lacks PyRun_SimpleString, PySys_SetObject, "
+                 "...", env.libpython);
     save_thread(); /* the GIL goes to whoever calls next (pythonfmu: PyGILState_Ensure) */
     if (check[0]) {
         fail(&env, "the interpreter %s started, but %s", env.executable, check);

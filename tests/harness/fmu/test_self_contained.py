@@ -39,7 +39,10 @@ def test_namespace_hides_what_it_finds(tmp_path):
     content reads empty inside), and the check passes: nothing of Python is left."""
     if WHY_NOT:
         pytest.skip(WHY_NOT)
-    stray = Path(fmubuild.checkout_root() or tmp_path) / "build" / "nopy_probe"
+    # outside /tmp, which the namespace covers whole (a checkout there: /mnt instead)
+    root = fmubuild.checkout_root()
+    stray = (root if root and not str(root).startswith("/tmp/") else Path("/mnt")) / "build" / \
+        "nopy_probe"
     stray.mkdir(parents=True, exist_ok=True)
     fake = stray / "libpython3.99.so.1.0"
     fake.write_bytes(b"\x7fELF not really")
