@@ -132,12 +132,40 @@ def _shim_function(lib, name, restype, argtypes):
     return fn
 
 
+#: the slave methods pythonfmu3's library calls -> their FMI 3.0 function
+_FMI3_FUNCTION = {
+    "get_float64": "fmi3GetFloat64", "get_int32": "fmi3GetInt32", "get_uint64": "fmi3GetUInt64",
+    "get_int64": "fmi3GetInt64", "get_boolean": "fmi3GetBoolean", "get_string": "fmi3GetString",
+    "set_float64": "fmi3SetFloat64", "set_int32": "fmi3SetInt32", "set_uint64": "fmi3SetUInt64",
+    "set_int64": "fmi3SetInt64", "set_boolean": "fmi3SetBoolean", "set_string": "fmi3SetString",
+    "enter_initialization_mode": "fmi3EnterInitializationMode",
+    "exit_initialization_mode": "fmi3ExitInitializationMode", "do_step": "fmi3DoStep",
+    "terminate": "fmi3Terminate", "_get_fmu_state": "fmi3GetFMUState",
+    "_set_fmu_state": "fmi3SetFMUState"}
+#: what Configuration Mode allows (FMI 3.0 section 2.3.3: fmi3Set{VariableType} of structural
+#: parameters, here N, fmi3UInt64), besides fmi3ExitConfigurationMode (routed through
+#: set_int64, see Fmi3Face.set_int64); the getters, which this FMU answers in every state
+_IN_CONFIGURATION = ("set_uint64", "set_int64", "get_float64", "get_int32", "get_uint64",
+                     "get_int64", "get_boolean", "get_string")
+
+
+def _configuration_refusal(name):
+    return ValueError(f"{_FMI3_FUNCTION[name]} is not allowed in Configuration Mode (FMI 3.0: "
+                      "there only fmi3Set{VariableType} of structural parameters, this FMU's N, "
+                      "and fmi3ExitConfigurationMode); call fmi3ExitConfigurationMode first")
+
+
 def _entry(method):
-    """A method pythonfmu3's library calls: the FMI 2.0 slave's refusals in FMI 3.0's words.
-    fmi3_class then puts pythonfmu_fixes.balanced_on_error around it (the references
-    pythonfmu3 releases after an exception taken back, a refused value marked as one)."""
+    """A method pythonfmu3's library calls: the FMI 2.0 slave's refusals in FMI 3.0's words,
+    and FMI 3.0's Configuration Mode (_IN_CONFIGURATION).  fmi3_class then puts
+    pythonfmu_fixes.balanced_on_error around it (the references pythonfmu3 releases after an
+    exception taken back, a refused value marked as one)."""
+    name = method.__name__
+
     @functools.wraps(method)
     def translated(self, *args):
+        if self._configuration and name not in _IN_CONFIGURATION:
+            raise _configuration_refusal(name)
         try:
             return method(self, *args)
         except ValueError as exc:
@@ -152,18 +180,30 @@ class Fmi3Face:
     description) and ``FMI2`` (the FMI 2.0 slave class) set, and is finished by
     ``fmi3_class``."""
     ARRAYS = {}
+    #: in FMI 3.0's Configuration Mode (fmi3EnterConfigurationMode .. Exit; fmi3Reset: a new
+    #: instance, not in it)
+    _configuration = False
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         lib = self._library()
         self._experiment_of = _shim_function(lib, "fmi3_status_shim_experiment", ctypes.c_int,
                                              [ctypes.POINTER(ctypes.c_double)])
+        # 1: this thread's call is fmi3EnterConfigurationMode, 2: Exit (the shim routes them
+        # through fmi3SetInt64: pythonfmu3 answers them itself, without the slave)
+        self._configuration_call = _shim_function(lib, "fmi3_status_shim_configuration",
+                                                  ctypes.c_int, [])
         self._values_of = _shim_function(lib, "fmi3_status_shim_values", ctypes.c_longlong, [])
+        self._discard_time = _shim_function(lib, "fmi3_status_shim_discard_time", None,
+                                            [ctypes.c_double])
         self._v3 = fmi3_variables(self, self.ARRAYS)
         # pythonfmu3 imports the slave file once per process, by its name: the next instance
-        # (another extraction: another build, or this one deleted) imports its own
+        # (another extraction: another build, or this one deleted) imports its own.  Only the
+        # module that made this class, once: fmi3Reset makes a new instance too, and deleting
+        # a later instantiation's module there (one of this extraction, imported under the
+        # status shim's process-wide lock: instantiate_lock.c) failed that import (issue 31)
         module = sys.modules.get(type(self).__module__)
-        if self.resources and str(getattr(module, "__file__", "")).startswith(str(self.resources)):
+        if self.resources and getattr(module, type(self).__name__, None) is type(self):
             del sys.modules[type(self).__module__]
         # pythonfmu3, as pythonfmu 0.7, inserts the resources folder at the front of sys.path
         # at every instantiation (it kept growing, one entry per instance): one is kept
@@ -247,7 +287,18 @@ class Fmi3Face:
 
     @_entry
     def set_uint64(self, vrs, values):
-        """N, the structural parameter: fixed by the build (another N is another build)."""
+        """N, the structural parameter: fixed by the build (another N is another build).  Its
+        own value is accepted where a structural parameter may be set (FMI 3.0: Instantiated,
+        Configuration Mode, Initialization Mode); Step Mode sets only inputs and tunable
+        parameters, and where the FMI 2.0 slave refuses every set (Terminated, after a
+        Discard) its empty set_integer refuses this one."""
+        self._v2("set_integer", [], [])
+        fixes = self._fmu_fixes()
+        if not self._configuration and self._fmi2_state not in (fixes.INSTANTIATED,
+                                                                fixes.INITIALIZATION_MODE):
+            raise ValueError(f"fmi3SetUInt64: the structural parameter 'N' can be set only in "
+                             f"Instantiated, Configuration Mode or Initialization Mode, not in "
+                             f"FMI state {fmi3_message(repr(self._fmi2_state))}")
         flat = self._references("fmi3SetUInt64", "UInt64", vrs, True)
         current = self._v2("get_integer", flat)
         for vr, value, now in zip(vrs, values, current):
@@ -274,7 +325,29 @@ class Fmi3Face:
 
     @_entry
     def set_int64(self, vrs, values):
+        call = self._configuration_call() if self._configuration_call is not None else 0
+        if call:  # fmi3EnterConfigurationMode (1) or fmi3ExitConfigurationMode (2)
+            return self._configuration_mode(call == 1)
+        if self._configuration:
+            raise _configuration_refusal("set_int64")
         self._no_variables("fmi3SetInt64", "Int64", vrs)
+
+    def _configuration_mode(self, enter):
+        """FMI 3.0's Configuration Mode: entered from 'instantiated' only, left back to it."""
+        state = self._fmi2_state
+        if enter and self._configuration:
+            raise ValueError("fmi3EnterConfigurationMode: the FMU is in Configuration Mode "
+                             "already; leave it with fmi3ExitConfigurationMode")
+        if enter and state != self._fmu_fixes().INSTANTIATED:
+            raise ValueError(f"fmi3EnterConfigurationMode is not allowed in FMI state {state!r} "
+                             "(FMI 3.0: Configuration Mode only from 'instantiated'; from "
+                             "'stepComplete' it would be Reconfiguration Mode, which needs a "
+                             "tunable structural parameter: this FMU has none, N is fixed)")
+        if not enter and not self._configuration:
+            raise ValueError(f"fmi3ExitConfigurationMode is not allowed in FMI state {state!r}: "
+                             "the FMU is not in Configuration Mode (fmi3EnterConfigurationMode "
+                             "enters it)")
+        self._configuration = enter
 
     @_entry
     def set_boolean(self, vrs, values):
@@ -307,7 +380,11 @@ class Fmi3Face:
     def do_step(self, current_time, step_size):
         # pythonfmu3 reads .status and .terminateSimulation where they exist (a bool has
         # neither: two failed attribute lookups per step)
-        return _STEP_OK if self._v2("do_step", current_time, step_size) else _STEP_DISCARD
+        if self._v2("do_step", current_time, step_size):
+            return _STEP_OK
+        if self._discard_time is not None:  # lastSuccessfulTime: where the FMU stayed
+            self._discard_time(self._fmi2_time)
+        return _STEP_DISCARD
 
     @_entry
     def terminate(self):

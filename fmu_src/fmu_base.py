@@ -36,8 +36,9 @@ touches no file: a slave file binds what it loads as ``_x = globals().get("_x") 
     Name = _base.end_of_slave_file(Name, globals(), locals(), *what_it_loaded)
 
 which binds the one class per content (pythonfmu_fixes.slave_class) and, in the second run,
-balances what pythonfmu leaks there (pythonfmu_fixes.finish_second_run; the module then leaves
-sys.modules, so that the next instance imports its own file).  The base itself is found by
+balances what pythonfmu leaks there (pythonfmu_fixes.finish_second_run: it binds None in the
+run's locals, and pythonfmu finds the class through the module's ``__getattr__``; the module
+then leaves sys.modules, so that the next instance imports its own file).  The base itself is found by
 a few lines at the top of each slave file (it cannot be imported before it is found):
 ``resources/fmu_base.py`` in the FMU, ``fmu_src/fmu_base.py`` in the source tree.
 """
@@ -173,8 +174,8 @@ def end_of_slave_file(cls, module_globals, run_locals, *loaded):
             module_globals["__file__"], __name__, fixes.__name__, library.__name__,
             model_description.__name__, *(m.__name__ for m in loaded))
     cls = fixes.slave_class(cls, module_globals["_SLAVE_KEY"])
-    if run_locals is not module_globals:
-        fixes.finish_second_run(module_globals, run_locals, cls.__name__)
+    if run_locals is not module_globals:  # None there: pythonfmu finds the class without
+        return fixes.finish_second_run(module_globals, run_locals, cls)  # leaking (issue 31)
     return cls
 
 
@@ -308,7 +309,14 @@ class SlaveBase(Fmi2Slave):
 
     def after_fmi_call(self):
         """Last thing in every FMI call the slave answers, whatever its outcome: a model with
-        a fast path hands it the instance here where the instance may step."""
+        a fast path hands it the instance here where the instance may step (after calling
+        this).  Here: a do_step that set ``_step_end`` (the time it reached) makes that the
+        FMU's time where the checks' currentCommunicationPoint + communicationStepSize lies
+        behind it (pythonfmu_fixes.fmi2_checked sets that sum: a matching communication
+        point behind the FMU's time with a tiny step would set time back)."""
+        end = self.__dict__.pop("_step_end", None)
+        if end is not None and self._fmi2_state == fixes.STEP_COMPLETE and end > self._fmi2_time:
+            self._fmi2_time = end
 
     # -- the status shim's fast path (fmu_src/status_shim/fast_path.c) ------------------------
     def may_arm_fast_path(self):

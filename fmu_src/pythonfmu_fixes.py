@@ -7,6 +7,7 @@ tests/fmu/test_fmu.py, tests/fmu/test_fmu_hostile.py):
   references to the instance, its class and its log queue once too often;
 * slave_class / finish_second_run: pythonfmu's library kept every instantiation's slave class
   (and through it the whole module) alive, and released the module's namespace once too often;
+  it also kept a list and ~12 strings per instantiation for the classes it found (issue 31);
 * fmi2_checked: FMI 2.0's Co-Simulation state machine, communication times and value
   references, which pythonfmu leaves to the slave (tests/fmu/test_fmu_hostile.py).
 
@@ -14,7 +15,7 @@ The workarounds that need the FMU's own library in the process (the crashes at e
 status shim's fmi2Error for a refused value) are fmu_library.py's.  fmu_base.SlaveBase
 (fmu_src/fmu_base.py) applies them all to every slave of fmu_src/models/: a slave file ends
 with ``fmu_base.end_of_slave_file``, i.e. ``slave_class(Cls, key)`` and, in pythonfmu's
-second run of the file, ``finish_second_run(globals(), locals(), "Cls")``.  The
+second run of the file, ``finish_second_run(globals(), locals(), Cls)``.  The
 reference-count guard does nothing where the instance was not created through the FMU's own
 library.
 """
@@ -315,28 +316,56 @@ def slave_class(cls, key):
     return registry[key]
 
 
-def finish_second_run(module_globals, run_locals, class_name):
-    """The end of pythonfmu 0.7's second run of a slave file (``locals() is not globals()``).
+def finish_second_run(module_globals, run_locals, cls):
+    """The end of pythonfmu 0.7's second run of a slave file (``locals() is not globals()``);
+    returns what the run's last statement binds in its locals (None: see below).  ``cls``:
+    the slave class (slave_class), or its name.
 
     * pythonfmu releases the module's namespace (from PyModule_GetDict, a borrowed reference)
       after the run: measured, one reference fewer after every fmi2Instantiate.  The missing
       one is taken here, so the namespace lives as long as its module (and its functions);
-    * only the slave class is left in the run's locals: pythonfmu leaks a list (and the
-      reprs) of the __mro__ of every class it finds there, imported ones too;
+    * pythonfmu's findClass lists the __mro__ of every class among the run's locals and
+      never releases the list, nor the repr of each class in it, nor that repr's UTF-8
+      bytes (measured, issue 31: ~14 objects, 1.0-1.2 kB, per fmi2Instantiate; 6 MB over
+      5,000 cycles).  So the run leaves no class in its locals at all: they are emptied, and
+      the slave file's last statement binds None there (fmu_base.end_of_slave_file returns
+      this function's result).  findClass then finds no class and asks the module for the
+      attribute named "" -- the module's ``__getattr__`` (PEP 562), set here, answers it
+      with the slave class; any other missing name stays an AttributeError;
     * pythonfmu inserts the resources folder at the front of sys.path on every
       fmi2Instantiate: a repeated entry is removed (it kept growing, one per instance);
     * the module leaves sys.modules: the next instance, typically a new extraction of the
       FMU with this folder already deleted, imports its own file (slave_class shares the class
-      where the content is the same).
+      where the content is the same).  Another thread importing the module meanwhile (another
+      extraction) then failed ("[ctor] findClass 'BistableAbsorber'", a KeyError): the status
+      shim runs every pythonfmu instantiation in the process under one lock
+      (fmu_src/status_shim/instantiate_lock.c).
     """
     import ctypes
     ctypes.pythonapi.Py_IncRef(ctypes.py_object(module_globals))
-    cls = run_locals[class_name]
-    run_locals.clear()
-    run_locals[class_name] = cls
+    if isinstance(cls, str):  # a slave file of before issue 31: its class stays in the locals
+        found = run_locals[cls]
+        run_locals.clear()
+        run_locals[cls] = found
+        result = found
+    else:
+        run_locals.clear()
+        module_globals["__getattr__"] = _slave_class_getattr(cls, module_globals.get("__name__"))
+        result = None
     if sys.path and sys.path.count(sys.path[0]) > 1:
         first = sys.path[0]
         sys.path[1:] = [p for p in sys.path[1:] if p != first]
     name = module_globals.get("__name__")
     if getattr(sys.modules.get(name), "__dict__", None) is module_globals:
         del sys.modules[name]
+    return result
+
+
+def _slave_class_getattr(cls, module_name):
+    """A slave module's ``__getattr__`` (PEP 562): ``cls`` for the name "", which pythonfmu's
+    findClass asks for when the second run left it no class (finish_second_run)."""
+    def __getattr__(name):
+        if name == "":
+            return cls
+        raise AttributeError(f"module {module_name!r} has no attribute {name!r}")
+    return __getattr__

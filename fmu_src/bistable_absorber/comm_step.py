@@ -70,8 +70,20 @@ _G = np.array(GROUP_OF_OUTPUT, dtype=np.int64)
 
 # -- dims: sizes and options -----------------------------------------------------------------
 (D_NS, D_N, D_LO, D_HI, D_N_OUT_TIMES, D_PORT, D_DRIVE, D_MAX_STEPS,
- D_STEPS_PER_CALL) = range(9)
+ D_STEPS_PER_CALL, D_CHECK_OUTPUTS) = range(10)
 N_DIMS = 16  # room to spare, as for live
+
+#: the status of a step whose outputs at its end are not finite (dop853's failures are -1..-3)
+OUTPUTS_NOT_FINITE = -10
+#: above this rtol every step checks that its outputs are finite (outputs_finite) and fails
+#: with OUTPUTS_NOT_FINITE where they are not.  Measured (N = 10, both materials, undamped and
+#: damped, with and without the kinematic port, one step of T_s/100 and 100 of them): at rtol
+#: <= 1e-3 KE_mid_max is within 1 % of rtol 1e-12's and every output finite; at 0.05 off by
+#: up to 70 %, at 0.1 by up to 140x, from 0.2 steps fail, from 0.3 an accepted step's dense
+#: output overflows (contact_force, E_kinetic, E_spring, E_contact inf or NaN).  The check
+#: costs about one communication step (~2.8 us at N = 100), so runs at the tolerances in use
+#: (1e-12 .. 1e-3) do not pay it.
+RTOL_CHECK_OUTPUTS = 1e-3
 
 
 @jit
@@ -185,6 +197,49 @@ def _state_at(ig, p, n, t, xq):
 
 
 @jit
+def outputs_finite(t, ig_fields, p, n, pk_fields, scratch, dims):
+    """Whether the outputs at run time t (in the last step) are finite: the state there (every
+    per-layer output is computed from it), the scalar outputs' expressions on it (_compute_group)
+    and the tracked KE maxima.  Writes only scratch, so a failing step's outputs stay those of
+    the last communication point."""
+    ig = Integrator(*ig_fields)
+    xq, dq = scratch[0], scratch[1]
+    _state_at(ig, p, n, t, xq)
+    for j in range(xq.size):
+        if not math.isfinite(xq[j]):
+            return False
+    nv = velocity_offset(n)
+    masses = pk_fields[4]
+    for b in range(n + 1):
+        v = xq[nv + b]
+        if not math.isfinite(0.5 * masses[b] * (v * v)):
+            return False
+    d = xq[n - 1] - xq[n]
+    if d > 0 and not math.isfinite(p[P_KC] * d ** 1.5):
+        return False
+    ek, es, ec, ed, ew = energy_terms(xq, p, n)
+    if not (math.isfinite(ek) and math.isfinite(es) and math.isfinite(ec) and math.isfinite(ed)
+            and math.isfinite(ew)):
+        return False
+    ke_max = pk_fields[0]
+    for b in range(ke_max.size):
+        if not math.isfinite(ke_max[b]):
+            return False
+    ke, t_ke = _mid_max(ig, p, n, pk_fields, t)
+    if not (math.isfinite(ke) and math.isfinite(t_ke)):
+        return False
+    if dims[D_DRIVE] != 0:
+        if t >= ig.sv[SV_T]:
+            rate = drive_force_rate(ig.x, ig.f, p, n)
+        else:
+            rhs(xq, p, n, dq)
+            rate = drive_force_rate(xq, dq, p, n)
+        if not (math.isfinite(drive_force(xq, p, n)) and math.isfinite(rate)):
+            return False
+    return True
+
+
+@jit
 def _compute_group(g, ig_fields, p, n, pk_fields, scratch, live, dims):
     """The outputs of group g at the communication point live[L_T_NOW] into live[L_OUT...]
     (the expressions the per-layer outputs use: layout.kinetic_energies, the Hertz law as
@@ -273,6 +328,7 @@ class CommStep:
         d[D_NS], d[D_N], d[D_LO], d[D_HI] = ns, n, lo.start, lo.stop
         d[D_PORT], d[D_DRIVE] = bool(port or drive), bool(drive)
         d[D_MAX_STEPS], d[D_STEPS_PER_CALL] = sim.max_steps, steps_per_call
+        d[D_CHECK_OUTPUTS] = sim.rtol > RTOL_CHECK_OUTPUTS
         self.scratch = np.zeros((2, ns))  # an interpolated state and its derivative
         self.at(0.0)
 
@@ -283,10 +339,15 @@ class CommStep:
             self.live[INPUT_SLOTS[name]] = value
 
     def advance(self, t_target: float) -> int:
-        """advance_comm to run time t_target; the status (negative: failed)."""
+        """advance_comm to run time t_target; the status (negative: failed; OUTPUTS_NOT_FINITE
+        where the outputs there are not finite, checked above RTOL_CHECK_OUTPUTS)."""
         ig, p, n, pk, out, drive_in = self.sim.compiled_arguments()
-        return int(advance_comm(float(t_target), ig, p, n, pk, out, drive_in, self.live,
-                                self.dims))
+        status = int(advance_comm(float(t_target), ig, p, n, pk, out, drive_in, self.live,
+                                  self.dims))
+        if status >= 0 and self.dims[D_CHECK_OUTPUTS] and not outputs_finite(
+                float(t_target), ig, p, n, pk, self.scratch, self.dims):
+            return OUTPUTS_NOT_FINITE
+        return status
 
     def at(self, t_now: float, fmi_time: float | None = None) -> None:
         """Outputs at run time t_now from now on (none known yet); the FMU's time with it."""

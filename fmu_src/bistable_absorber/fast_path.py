@@ -28,9 +28,10 @@ import math
 import numpy as np
 from numba import carray, cfunc, types
 
-from .comm_step import (D_HI, D_LO, D_N, D_N_OUT_TIMES, D_NS, L_FAILED, L_FAST_STEPS,
-                        L_FMI_TIME, L_SPAN, L_T_START, L_T_STOP, N_DIMS, N_LIVE, advance_comm,
-                        new_communication_point, scalar_output)
+from .comm_step import (D_CHECK_OUTPUTS, D_HI, D_LO, D_N, D_N_OUT_TIMES, D_NS, L_FAILED,
+                        L_FAST_STEPS, L_FMI_TIME, L_SPAN, L_T_START, L_T_STOP, N_DIMS, N_LIVE,
+                        OUTPUTS_NOT_FINITE, advance_comm, new_communication_point,
+                        outputs_finite, scalar_output)
 from .dop853_state import INTERPOLATOR_POWER, N_STAGES_EXTENDED, N_WORK, jit
 from .equations import N_PARAMS
 
@@ -72,18 +73,24 @@ def do_step(t, h, a, d, lv):
     now = live[L_FMI_TIME]
     if abs(t - now) > 1e-12 * max(1.0, abs(now)):  # pythonfmu_fixes.same_time
         return FALLBACK
-    t_target = t + h - live[L_T_START]
+    # the step ends at the master's t + h (FMI: one addition, no accumulated round-off), but
+    # never before the FMU's time (a matching t slightly behind it with a tiny h)
+    t_end = max(t + h, now)
+    t_target = t_end - live[L_T_START]
     t_stop = live[L_T_STOP]
     if t_target > t_stop * (1 + 1e-12) + 1e-300 or t_target > live[L_SPAN]:
         return FALLBACK
     t_run = min(t_target, t_stop)
     dims = carray(d, (N_DIMS,), np.int64)
-    ig, p, pk, out, drive_in, _ = _views(a, dims)
+    ig, p, pk, out, drive_in, scratch = _views(a, dims)
     status = advance_comm(t_run, ig, p, dims[D_N], pk, out, drive_in, live, dims)
+    if status >= 0 and dims[D_CHECK_OUTPUTS] != 0 and not outputs_finite(
+            t_run, ig, p, dims[D_N], pk, scratch, dims):
+        status = OUTPUTS_NOT_FINITE  # as CommStep.advance
     if status < 0:
         live[L_FAILED] = status
         return FALLBACK
-    live[L_FMI_TIME] = t + h
+    live[L_FMI_TIME] = t_end
     new_communication_point(live, t_run)
     live[L_FAST_STEPS] += 1.0
     return DONE

@@ -33,6 +33,9 @@ _STATUS_TEXT = {
     _dp.STEP_TOO_SMALL: "the step size fell below 10 ulp of t (the solution may be singular)",
     _dp.TOO_MANY_STEPS: "the step count exceeded max_steps",
     _dp.NOT_FINITE: "the state or its energy balance became non-finite (NaN or inf)",
+    # comm_step.OUTPUTS_NOT_FINITE (a literal here: comm_step imports this module's neighbours)
+    -10: ("the outputs at the communication point are not finite (the dense output of a step "
+          "that a far too loose tolerance accepted overflowed); use a tolerance <= 1e-3"),
 }
 
 class IntegrationError(RuntimeError):

@@ -138,10 +138,10 @@ def check_state(sim, state) -> dict:
     finite values, the integrator's scalars must be consistent (times in order within
     [0, t_stop], counters >= 0, positive step sizes), and the parameter vector must be this
     simulation's (the inputs held over a step aside: F_ext, a_d).  The last step's stages K
-    and interpolant F, and the running KE maxima taken on that interpolant, are the state's
-    own and may be non-finite: after a step the integrator could not complete (K), or one a
-    far too loose tolerance accepted (rtol 0.5: K, F and the maxima); a saved state restores
-    what was saved.  Raises ValueError naming the first problem."""
+    and interpolant F, the running KE maxima taken on that interpolant and the derivative f
+    are the state's own and may be non-finite: after a step the integrator could not complete
+    (K, f), or one a far too loose tolerance accepted (rtol 0.5: K, F and the maxima); a saved
+    state restores what was saved.  Raises ValueError naming the first problem."""
     names = sim.state_array_names
     if not isinstance(state, dict):
         raise ValueError(f"the integrator state is a {type(state).__name__}, not a dict")
@@ -170,8 +170,11 @@ def check_state(sim, state) -> dict:
             raise ValueError(f"integrator array {name} has shape {a.shape}: expected "
                              f"{shapes[name]} for N = {n} layers"
                              f"{' with the drive' if lay.drive else ''}")
-        if name not in _MAY_BE_NON_FINITE and not np.all(np.isfinite(a)):
-            raise ValueError(f"integrator array {name} holds non-finite values")
+        if name not in _MAY_BE_NON_FINITE and not np.all(np.isfinite(a)) and not (
+                name == "f" and _is_derivative(state, a, n)):
+            raise ValueError(f"integrator array {name} holds non-finite values"
+                             + (" (and is not the derivative at the state x)" if name == "f"
+                                else ""))
         out[name] = np.array(a, dtype=dtype, order="C", copy=True)
     for bad, what in _scalar_problems(sim, out, n_out):
         if bad:
@@ -179,10 +182,27 @@ def check_state(sim, state) -> dict:
     return out
 
 
+def _is_derivative(state, f, n) -> bool:
+    """Whether ``f`` is the derivative at the state's x (equations.rhs, bit for bit, NaN where
+    NaN): a non-finite f is the state's own where it is (after a fmi2Discard of the kinematic
+    build at rtol 0.5 the contact force at a finite x overflowed; GetFMUState returned that
+    state, so SetFMUState takes it back), and refused where it is not (a hostile state)."""
+    from .equations import rhs
+    x, p = state.get("x"), state.get("_p")
+    if not (isinstance(x, np.ndarray) and isinstance(p, np.ndarray) and x.dtype == np.float64
+            and p.dtype == np.float64 and x.shape == f.shape and p.shape == (N_PARAMS,)
+            and np.all(np.isfinite(x)) and np.all(np.isfinite(p))):
+        return False
+    at_x = np.empty_like(f)
+    with np.errstate(all="ignore"):
+        rhs(np.ascontiguousarray(x), np.ascontiguousarray(p), n, at_x)
+    return bool(np.array_equal(at_x, f, equal_nan=True))
+
+
 #: the arrays of a state that check_state lets hold non-finite values: the scalars (checked
 #: one by one in _scalar_problems), the recorded outputs, and what an accepted step of a run
-#: gone wild overflows -- the last step's stages and interpolant, and the running KE maxima
-#: taken on it
+#: gone wild overflows -- the last step's stages and interpolant, the running KE maxima
+#: taken on it (a non-finite derivative f only where it is the derivative at x: _is_derivative)
 _MAY_BE_NON_FINITE = ("sv", "_y_out", "_out_pos", "K", "F", "ke_max", "t_at_max",
                       "ke_max_prev", "t_at_max_prev")
 

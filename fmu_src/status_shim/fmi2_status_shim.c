@@ -27,7 +27,9 @@
  * NULL arrays and strings that are not UTF-8 are refused; each refusal is fmi2Error (NULL
  * from fmi2Instantiate) with a logged message.  fmi2Instantiate is serialised: pythonfmu
  * imports the slave file and edits sys.modules and sys.path while it instantiates, and two
- * threads doing that at once failed 6-15 % of the time ("findClass").
+ * threads doing that at once failed 6-15 % of the time ("findClass"); and pythonfmu's own
+ * instantiation is serialised across every extraction in the process (instantiate_lock.c:
+ * two extractions' libraries have two instantiate_locks, and 1.5-47 % failed).
  *
  * FMU states, as FMI 2.0 says: fmi2FreeFMUstate sets *FMUstate to NULL; fmi2GetFMUstate
  * with *FMUstate pointing to a live state overwrites it (that state is freed, the new one
@@ -122,6 +124,7 @@ EXPORT void fmi2_status_shim_invalid_state(const char *why)
 }
 
 #include "start_python.c"     /* start_python(): the Python pythonfmu's library needs */
+#include "instantiate_lock.c"  /* one lock for every instantiation in the process */
 #include "instantiate_args.c" /* check_instantiate_args(): what pythonfmu would crash on */
 #include "fast_path.c"        /* the every-step calls answered in C */
 #include "instances.c"        /* the live instances and FMU states */
@@ -291,7 +294,10 @@ static fmi2Component instantiate(fmi2String name, fmi2Type type, fmi2String guid
     w->host_logging = logging != 0;
     snprintf(w->name, sizeof w->name, "%s", name);
     refused = 0;
+    pthread_mutex_t *everyone = process_instantiate_lock(); /* every extraction's */
+    lock_instantiation(everyone);
     w->component = f(name, type, guid, location, &w->callbacks, visible, fmi2True);
+    pthread_mutex_unlock(everyone);
     refused = 0;
     free(location);
     if (!w->component) {

@@ -30,7 +30,15 @@
                 if (nv == nvr && (FAST)) return fmi3OK;                                        \
                 n_values = (long long)nv)
 #define VALUES3(NAME, TYPE) VALUES3_FAST(NAME, TYPE, 0)
+/* FMI 3.0's FMU-state functions belong to the states where the FMU state is settable, which
+ * Configuration Mode is not (the state machine of section 2.3) */
+#define NOT_CONFIGURING3(NAME)                                                                 \
+    if (w->configuring)                                                                        \
+        return refuse(w, NAME " is not allowed in Configuration Mode (FMI 3.0: the FMU-state "  \
+                      "functions belong to the states where the FMU state is settable; call "   \
+                      "fmi3ExitConfigurationMode first)")
 #define LIVE_STATE3(NAME)                                                                      \
+    NOT_CONFIGURING3(NAME);                                                                    \
     if (!state_is_live(s))                                                                     \
         return refuse(w, NAME ": FMU state %p is %s: refused (a state from fmi3GetFMUState "   \
                       "or fmi3DeserializeFMUState that fmi3FreeFMUState has not freed)", s,    \
@@ -42,17 +50,26 @@ EXPORT fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_t n,
     Instance *w = instance_of(c, "fmi3SetDebugLogging");
     if (!w)
         return fmi3Error;
-    if (on && n && !cat)
+    if (n && !cat)
         return refuse(w, "fmi3SetDebugLogging: categories is NULL for %zu categories", n);
-    for (size_t i = 0; on && i < n; i++)
+    int mask = n ? w->host_logging : LOG_ALL_CATEGORIES; /* nCategories = 0: all of them */
+    for (size_t i = 0; i < n; i++) {
         if (!cat[i] || !valid_utf8(cat[i]))
             return refuse(w, "fmi3SetDebugLogging: category %zu is %s", i,
                           cat[i] ? "not UTF-8" : "NULL");
+        int bit = log_category_bit(cat[i]);
+        if (!bit)
+            return refuse(w, "fmi3SetDebugLogging: category \"%.200s\" is not one of this FMU's "
+                          "LogCategories (%s); nothing changed", cat[i], LOG_CATEGORY_NAMES);
+        mask = on ? (mask | bit) : (mask & ~bit);
+    }
     typedef fmi3Status (*Fn)(fmi3Instance, fmi3Boolean, size_t, const fmi3String[]);
     Fn f = (Fn)real("fmi3SetDebugLogging");
     if (!f)
         return fmi3Fatal;
-    w->host_logging = on != 0;
+    /* the categories the host enabled (shim_logger: FMI 3.0 2.3.1, logMessage only for them;
+     * an error's message always) */
+    w->host_logging = n ? mask : (on ? LOG_ALL_CATEGORIES : 0);
     /* pythonfmu3 keeps logging on, for every category: its logger drops a message whose
      * category is not in the list, an fmi3Error's included (FMI 3.0 wants those logged) */
     return settle_forwarded(w, f(c, 1, 0, NULL));
@@ -82,20 +99,50 @@ EXPORT fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean tol_de
 }
 
 FORWARD3(fmi3ExitInitializationMode, (fmi3Instance c), (c))
-FORWARD3(fmi3EnterConfigurationMode, (fmi3Instance c), (c))
-FORWARD3(fmi3ExitConfigurationMode, (fmi3Instance c), (c))
+/* fmi3EnterConfigurationMode (1) and fmi3ExitConfigurationMode (2): pythonfmu3 answers them
+ * itself (fmi3OK in every state, the slave never told), so they are routed to the slave
+ * through pythonfmu3's fmi3SetInt64 (one reference; the slave asks which call it is,
+ * fmi3_status_shim_configuration: fmu3_base.Fmi3Face.set_int64), which keeps FMI 3.0's state
+ * machine (Instantiated -> Configuration Mode -> Instantiated) and refuses calls out of order. */
+static __thread int configuration_call;
+
+EXPORT int fmi3_status_shim_configuration(void) { return configuration_call; }
+
+static fmi3Status configuration_mode(fmi3Instance c, int call, const char *name)
+{
+    Instance *w = instance_of(c, name);
+    if (!w)
+        return fmi3Error;
+    typedef fmi3Status (*Fn)(fmi3Instance, const fmi3ValueReference[], size_t,
+                             const fmi3Int64[], size_t);
+    Fn f = (Fn)real("fmi3SetInt64");
+    if (!f)
+        return fmi3Fatal;
+    const fmi3ValueReference vr[1] = {0};
+    const fmi3Int64 v[1] = {0};
+    configuration_call = call;
+    n_values = 1;
+    fmi3Status status = settle_forwarded(w, f(c, vr, 1, v, 1));
+    configuration_call = 0;
+    if (status <= fmi3Warning)
+        w->configuring = call == 1;
+    return status;
+}
+
+EXPORT fmi3Status fmi3EnterConfigurationMode(fmi3Instance c)
+{
+    return configuration_mode(c, 1, "fmi3EnterConfigurationMode");
+}
+
+EXPORT fmi3Status fmi3ExitConfigurationMode(fmi3Instance c)
+{
+    return configuration_mode(c, 2, "fmi3ExitConfigurationMode");
+}
+
 FORWARD3(fmi3Terminate, (fmi3Instance c), (c))
-FORWARD3(fmi3Reset, (fmi3Instance c), (c))
-/* get/set the fast path may answer: every reference a scalar (nValues = nvr), FAST(w) 1 */
-#define VALUES3_FAST(NAME, TYPE, FAST)                                                         \
-    FORWARD3_TO(EXPORT, NAME, #NAME,                                                           \
-                (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, TYPE v[],          \
-                 size_t nv),                                                                   \
-                (c, vr, nvr, v, nv),                                                           \
-                if ((nvr && !vr) || (nv && !v)) return refuse(w, #NAME ": %s is NULL for %zu " \
-                    "values", nvr && !vr ? "valueReferences" : "values", nvr && !vr ? nvr : nv); \
-                if (nv == nvr && (FAST)) return fmi3OK;                                        \
-                n_values = (long long)nv)
+/* fmi3Reset: "the same state as if newly created", the log categories loggingOn enabled too */
+FORWARD3_TO(EXPORT, fmi3Reset, "fmi3Reset", (fmi3Instance c), (c),
+            w->host_logging = w->logging_on; w->configuring = 0)
 VALUES3_FAST(fmi3GetFloat64, fmi3Float64, fast_get_real(&w->fast, vr, nvr, v))
 VALUES3(fmi3GetInt32, fmi3Int32)
 VALUES3(fmi3GetInt64, fmi3Int64)
@@ -143,8 +190,12 @@ EXPORT fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h,
         return fmi3OK;
     }
     *last_time = t;
-    return settle_forwarded(w, f(c, t, h, no_set_prior, event_handling, terminate, early_return,
-                                 last_time));
+    discard_time_set = 0;
+    fmi3Status status = settle_forwarded(w, f(c, t, h, no_set_prior, event_handling, terminate,
+                                              early_return, last_time));
+    if (status == fmi3Discard && discard_time_set)
+        *last_time = discard_time; /* where the FMU stayed */
+    return status;
 }
 
 /* -- FMU states -------------------------------------------------------------------------- */
@@ -172,12 +223,18 @@ static const StateNames STATES3 = {"fmi3FreeFMUState", "fmi3SerializeFMUState",
 EXPORT fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *s)
 {
     Instance *w = instance_of(c, "fmi3FreeFMUState");
+    if (w && w->configuring) {
+        NOT_CONFIGURING3("fmi3FreeFMUState");
+    }
     return w ? (fmi3Status)states_free(w, c, s, (StateGetFn)real_free_state, &STATES3) : fmi3Error;
 }
 
 EXPORT fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *s)
 {
     Instance *w = instance_of(c, "fmi3GetFMUState");
+    if (w && w->configuring) {
+        NOT_CONFIGURING3("fmi3GetFMUState");
+    }
     return w ? (fmi3Status)states_get(w, c, s, (StateGetFn)real_get_state,
                                       (StateGetFn)real_free_state, "fmi3GetFMUState", &STATES3)
              : fmi3Error;
@@ -187,6 +244,9 @@ EXPORT fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[], si
                                           fmi3FMUState *s)
 {
     Instance *w = instance_of(c, "fmi3DeserializeFMUState");
+    if (w && w->configuring) {
+        NOT_CONFIGURING3("fmi3DeserializeFMUState");
+    }
     return w ? (fmi3Status)states_deserialize(w, c, b, size, s,
                                               (StateDeserializeFn)real_deserialize,
                                               (StateGetFn)real_free_state, &STATES3)
@@ -196,6 +256,9 @@ EXPORT fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[], si
 EXPORT fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState s, fmi3Byte b[], size_t size)
 {
     Instance *w = instance_of(c, "fmi3SerializeFMUState");
+    if (w && w->configuring) {
+        NOT_CONFIGURING3("fmi3SerializeFMUState");
+    }
     return w ? (fmi3Status)states_serialize(w, c, s, b, size,
                                             (StateSizeFn)fmi3SerializedFMUStateSize,
                                             (StateSerializeFn)real_serialize, &STATES3)

@@ -78,8 +78,10 @@ typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
 typedef fmi3ValueReference fmi2ValueReference;
 typedef fmi3Float64 fmi2Real;
 #define SHIM_HOST_FIELDS                                                                      \
+    int configuring; /* in Configuration Mode (fmi3EnterConfigurationMode .. its exit) */     \
     fmi3LogMessageCallback logger; /* the host's (may be NULL) */                            \
     fmi3InstanceEnvironment environment;                                                      \
+    int logging_on; /* the log categories loggingOn enabled (fmi3Reset goes back to them) */  \
     FastPath fast; /* the slave's compiled communication step (fast_path.c) */
 
 static __thread int refused, warned;
@@ -113,7 +115,20 @@ EXPORT int fmi3_status_shim_experiment(double out[5])
 /* The nValues of the get/set call running in this thread (-1: none). */
 EXPORT long long fmi3_status_shim_values(void) { return n_values; }
 
+/* The slave's time after the fmi3DoStep it answers with fmi3Discard, this thread's call:
+ * lastSuccessfulTime (pythonfmu3 has no field for it; the currentCommunicationPoint may lie a
+ * rounding behind the FMU's time). */
+static __thread int discard_time_set;
+static __thread double discard_time;
+
+EXPORT void fmi3_status_shim_discard_time(double t)
+{
+    discard_time = t;
+    discard_time_set = 1;
+}
+
 #include "start_python.c"
+#include "instantiate_lock.c" /* one lock for every instantiation in the process */
 #include "instantiate_args.c" /* valid_utf8, resource_directory, has_slave_files */
 #include "fast_path.c"        /* fmi3DoStep, scalar fmi3GetFloat64 / fmi3SetFloat64 in C */
 #include "instances.c"
@@ -189,13 +204,43 @@ static fmi3Status settle(fmi3Status status)
     return status;
 }
 
+/* The modelDescription's LogCategories (pythonfmu's, fmu3_base.Fmi3Face.log's categories):
+ * an instance's host_logging is the set the host enabled, one bit each (FMI 3.0 2.3.1:
+ * loggingOn = true enables all, false none; fmi3SetDebugLogging turns the listed ones, or
+ * with nCategories = 0 all, on or off).  logMessage is called only for an enabled category
+ * (logAll: every message), and always for fmi3Error and fmi3Fatal (this FMU's decision, as the
+ * FMI 2.0 build's: a refusal always says why). */
+static const char *const log_categories[] = {"logStatusWarning", "logStatusDiscard",
+                                             "logStatusError", "logStatusFatal", "logAll"};
+#define LOG_CATEGORY_NAMES "logStatusWarning, logStatusDiscard, logStatusError, logStatusFatal, logAll"
+#define LOG_ALL_CATEGORIES 0x1f
+#define LOG_ALL_BIT 0x10
+
+static int log_category_bit(const char *name)
+{
+    for (size_t i = 0; name && i < sizeof log_categories / sizeof *log_categories; i++)
+        if (!strcmp(name, log_categories[i]))
+            return 1 << i;
+    return 0;
+}
+
+static int log_enabled(const Instance *w, fmi3Status status, const char *category)
+{
+    if (status >= fmi3Error)
+        return 1;
+    int bit = log_category_bit(category);
+    if (!bit) /* a category of no name: by its status */
+        bit = status == fmi3Warning ? 1 : status == fmi3Discard ? 2 : LOG_ALL_BIT;
+    return (w->host_logging & (bit | LOG_ALL_BIT)) != 0;
+}
+
 static void shim_logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category,
                         fmi3String message)
 {
     Instance *w = (Instance *)env;
     if (status == fmi3Warning)
         warned = 1;
-    if (!w || (status < fmi3Warning && !w->host_logging))
+    if (!w || !log_enabled(w, status == fmi3Fatal && refused ? fmi3Error : status, category))
         return;
     const char *shown = message ? message : "";
     if (status == fmi3Fatal && refused) {
@@ -290,11 +335,15 @@ static fmi3Instance instantiate(fmi3String name, fmi3String token, fmi3String re
     sprintf(location, "%s/", directory); /* FMI 3.0's form: a path with a trailing separator */
     w->logger = log;
     w->environment = env;
-    w->host_logging = logging != 0;
+    w->host_logging = logging ? LOG_ALL_CATEGORIES : 0; /* the categories enabled */
+    w->logging_on = w->host_logging;
     snprintf(w->name, sizeof w->name, "%s", name);
     refused = 0;
+    pthread_mutex_t *everyone = process_instantiate_lock(); /* every extraction's */
+    lock_instantiation(everyone);
     w->component = f(name, token, location, visible, 1, 0, early_return, NULL, 0, w, shim_logger,
                      NULL);
+    pthread_mutex_unlock(everyone);
     refused = 0;
     free(location);
     if (!w->component) {

@@ -94,10 +94,12 @@ def test_a_state_of_a_run_gone_wild_restores_bit_for_bit(inst):
     T_s = float(inst.call("getr", 0, 1, inst.vr["T_s"]).values[0])
     assert inst.call("setr", 0, 1, inst.vr["eta"], 0.164).status == OK
     _start(inst, tol=0.5)
-    assert inst.call("step", 0, 0.0, 1e-3 * T_s).status == OK
+    # the step's KE_mid_max overflowed to inf: since an OK step never has non-finite outputs
+    # it is fmi2Discard (test_fmu_step_rules.py), its integrator arrays hold the inf
+    reply = inst.call("step", 0, 0.0, 1e-3 * T_s)
+    assert reply.status == DISCARD and DISCARD in reply.logged, reply
     assert inst.call("gets", 0, 0).status == OK
     saved = inst.call("getr", 0, len(vrs), *vrs).values
-    assert "inf" in saved  # the case itself: KE_mid_max overflowed
     assert inst.call("sets", 0, 0).status == OK
     assert inst.call("getr", 0, len(vrs), *vrs).values == saved
 

@@ -183,7 +183,7 @@ def test_cosim_checks_out_before_computing(tmp_path, monkeypatch, capsys):
 def test_cosim_removes_its_fmu_build_folder(tmp_path, monkeypatch, capsys):
     seen = []
 
-    def build_absorber(build_dir, n_layers=100, port_name="kinematic"):
+    def build_absorber(build_dir, n_layers=100, port_name="kinematic", self_contained=False):
         seen.append(Path(build_dir))
         assert Path(build_dir).is_dir()
         raise ValueError("stop here")

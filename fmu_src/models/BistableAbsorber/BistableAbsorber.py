@@ -333,7 +333,12 @@ class BistableAbsorber(_base.SlaveBase):
     def do_step(self, current_time, step_size):
         # the call order, the time and the step size are checked before (fmi2_checked)
         sim = self._sim
-        t_target = current_time + step_size - self._t_start
+        # The step ends at currentCommunicationPoint + communicationStepSize (the master's own
+        # sum: FMI 3.0 4.2.1, "computing of t_i+1 by one addition, avoiding accumulation of
+        # numerical errors"), but never before the FMU's time: a currentCommunicationPoint
+        # within the matching tolerance behind it with a tiny step must not set time back.
+        t_end = max(float(current_time) + float(step_size), self._fmi2_time)
+        t_target = t_end - self._t_start
         if t_target > sim.t_stop * (1 + 1e-12) + 1e-300:  # FMI 2.0 section 2.1.6: fmi2Error
             raise ValueError(f"fmi2DoStep: t = {current_time + step_size!r} is past stopTime "
                              f"({sim.t_stop + self._t_start!r}): refused, the instance is "
@@ -360,6 +365,7 @@ class BistableAbsorber(_base.SlaveBase):
                                                           STEPS_PER_DO_STEP, t_run)))
         comm.at(t_run)
         self._out = None
+        self._step_end = t_end  # the FMU's time now (SlaveBase.after_fmi_call)
         return True
 
     def _inputs(self):
@@ -517,6 +523,7 @@ class BistableAbsorber(_base.SlaveBase):
         self._fast_failure = failed
 
     def after_fmi_call(self):
+        super().after_fmi_call()
         if self._comm is None or not self.may_arm_fast_path():
             return
         if self._fast is None:
