@@ -470,7 +470,7 @@ def schematic_svg(model_description: bytes) -> str:
     out.append('<text x="650" y="170" text-anchor="middle">wall</text>')
     # the chain: layers as masses between springs, layer 1 at the wall
     x = 640
-    for i, label in enumerate(("1", "2", "…", f"N/2", "…", str(n))):
+    for label in ("1", "2", "…", "N/2", "…", str(n)):
         out.append(_spring(x - 40, x, 95))
         out.append(f'<rect x="{x - 64}" y="75" width="24" height="40" fill="#cde" stroke="black"/>')
         out.append(f'<text x="{x - 52}" y="130" text-anchor="middle">{esc(label)}</text>')

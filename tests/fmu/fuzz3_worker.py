@@ -27,12 +27,19 @@ One request a line: ``COMMAND INSTANCE ARGS...``; one reply a line: ``STATUS LOG
 """
 import sys
 import xml.etree.ElementTree as ET
-from ctypes import byref, c_bool, c_char_p, c_double, c_int32, c_size_t, c_uint8, c_uint32, \
-    c_uint64, c_void_p, create_string_buffer
+from ctypes import byref, c_bool, c_char_p, c_double, c_int32, c_uint8, c_uint32, c_uint64, \
+    c_void_p
 from pathlib import Path
 
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave, fmi3IntermediateUpdateCallback, fmi3LogMessageCallback
+
+from fuzz_worker import STATE_COMMANDS, state_command  # beside this file (its folder: sys.path[0])
+
+#: FMI 3.0's names of the FMU-state calls (fuzz_worker.state_command)
+STATE_CALLS3 = {"get": "fmi3GetFMUState", "set": "fmi3SetFMUState", "free": "fmi3FreeFMUState",
+                "size": "fmi3SerializedFMUStateSize", "serialize": "fmi3SerializeFMUState",
+                "deserialize": "fmi3DeserializeFMUState"}
 
 SLOTS = 4
 GUARD = 64
@@ -123,44 +130,9 @@ def main(unzipdir, model_identifier, token):
                          byref(term), byref(early), byref(last))
             values = [str(int(event.value)), str(int(term.value)), str(int(early.value)),
                       repr(last.value)]
-        elif cmd in ("gets", "sets", "frees"):
-            s = int(args[0])
-            if cmd == "sets":
-                status = raw("fmi3SetFMUState", c, slots[s])
-            else:
-                status = raw("fmi3GetFMUState" if cmd == "gets" else "fmi3FreeFMUState", c,
-                             byref(slots[s]))
-        elif cmd == "ser":
-            s, b = int(args[0]), int(args[1])
-            size = c_size_t()
-            status = raw("fmi3SerializedFMUStateSize", c, slots[s], byref(size))
-            if status <= 1:
-                data = (c_uint8 * max(size.value, 1))()
-                status = raw("fmi3SerializeFMUState", c, slots[s], data, size.value)
-                if status <= 1:
-                    buffers[b] = bytes(data[:size.value])
-            values = [str(size.value)]
-        elif cmd == "clear":
-            slots = [c_void_p() for _ in range(SLOTS)]
-            buffers.clear()
-            status = 0
-        elif cmd == "forget":
-            slots[int(args[0])] = c_void_p()
-            status = 0
-        elif cmd == "dump":
-            status, values = 0, [buffers[int(args[0])].hex()]
-        elif cmd == "load":
-            buffers[int(args[0])] = bytes.fromhex(args[1])
-            status = 0
-        elif cmd == "cut":
-            b = int(args[0])
-            buffers[b] = buffers[b][:len(buffers[b]) // 2]
-            status = 0
-        elif cmd == "deser":
-            b, s = int(args[0]), int(args[1])
-            data = buffers[b]
-            buf = (c_uint8 * max(len(data), 1)).from_buffer_copy(data or b"\0")
-            status = raw("fmi3DeserializeFMUState", c, buf, len(data), byref(slots[s]))
+        elif cmd in STATE_COMMANDS:
+            status, values = state_command(cmd, args, c, raw, STATE_CALLS3, c_uint8, slots,
+                                           buffers)
         else:
             status = -1
         logged = ",".join(str(x) for x in LOGGED) or "-"

@@ -26,7 +26,6 @@ logged during the call, comma-separated ("-": none), VALUES what a getter read.
                                 worker; this worker only)
     quit
 """
-import ctypes
 import sys
 from ctypes import byref, c_char, c_double, c_int, c_size_t, c_uint, c_void_p
 
@@ -42,6 +41,54 @@ LOGGED = []
 def _log(env, name, status, category, message):
     LOGGED.append(int(status))
 
+
+#: the commands on state slots and byte buffers (state_command), the same for both versions
+STATE_COMMANDS = ("gets", "sets", "frees", "ser", "clear", "forget", "dump", "load", "cut",
+                  "deser")
+#: FMI 2.0's names of the FMU-state calls (fuzz3_worker.py passes FMI 3.0's)
+STATE_CALLS2 = {"get": "fmi2GetFMUstate", "set": "fmi2SetFMUstate", "free": "fmi2FreeFMUstate",
+                "size": "fmi2SerializedFMUstateSize", "serialize": "fmi2SerializeFMUstate",
+                "deserialize": "fmi2DeSerializeFMUstate"}
+
+
+def state_command(cmd, args, c, raw, calls, byte, slots, buffers):
+    """(status, values) of a STATE_COMMANDS command on instance ``c``: ``raw(name, ...)`` calls
+    the FMU, ``calls`` names its FMU-state functions, ``byte`` is its byte type (fmi2Byte,
+    fmi3Byte); ``slots`` (a list, changed in place) and ``buffers`` (a dict) are the worker's."""
+    values = []
+    if cmd in ("gets", "sets", "frees"):
+        s = int(args[0])
+        if cmd == "sets":
+            return raw(calls["set"], c, slots[s]), values
+        return raw(calls["get"] if cmd == "gets" else calls["free"], c, byref(slots[s])), values
+    if cmd == "ser":
+        s, b = int(args[0]), int(args[1])
+        size = c_size_t()
+        status = raw(calls["size"], c, slots[s], byref(size))
+        if status <= 1:
+            data = (byte * max(size.value, 1))()
+            status = raw(calls["serialize"], c, slots[s], data, size.value)
+            if status <= 1:
+                buffers[b] = bytes(data[:size.value])
+        return status, [str(size.value)]
+    if cmd == "clear":
+        slots[:] = [c_void_p() for _ in slots]
+        buffers.clear()
+    elif cmd == "forget":
+        slots[int(args[0])] = c_void_p()
+    elif cmd == "dump":
+        values = [buffers[int(args[0])].hex()]
+    elif cmd == "load":
+        buffers[int(args[0])] = bytes.fromhex(args[1])
+    elif cmd == "cut":
+        b = int(args[0])
+        buffers[b] = buffers[b][:len(buffers[b]) // 2]
+    elif cmd == "deser":
+        b, s = int(args[0]), int(args[1])
+        data = buffers[b]
+        buf = (byte * max(len(data), 1)).from_buffer_copy(data or b"\0")
+        return raw(calls["deserialize"], c, buf, len(data), byref(slots[s])), values
+    return 0, values
 
 def main(unzipdir, model_identifier, guid):
     logger = fmi2CallbackLoggerTYPE(_log)
@@ -104,44 +151,9 @@ def main(unzipdir, model_identifier, guid):
                 values = [repr(float(x)) if cmd[3] == "r" else str(int(x)) for x in v]
         elif cmd == "step":
             status = raw("fmi2DoStep", c, float(args[0]), float(args[1]), 0)
-        elif cmd in ("gets", "sets", "frees"):
-            s = int(args[0])
-            if cmd == "sets":
-                status = raw("fmi2SetFMUstate", c, slots[s])
-            else:
-                status = raw("fmi2GetFMUstate" if cmd == "gets" else "fmi2FreeFMUstate", c,
-                             byref(slots[s]))
-        elif cmd == "ser":
-            s, b = int(args[0]), int(args[1])
-            size = c_size_t()
-            status = raw("fmi2SerializedFMUstateSize", c, slots[s], byref(size))
-            if status <= 1:
-                data = (c_char * max(size.value, 1))()
-                status = raw("fmi2SerializeFMUstate", c, slots[s], data, size.value)
-                if status <= 1:
-                    buffers[b] = bytes(data[:size.value])
-            values = [str(size.value)]
-        elif cmd == "clear":
-            slots = [c_void_p() for _ in range(SLOTS)]
-            buffers.clear()
-            status = 0
-        elif cmd == "forget":
-            slots[int(args[0])] = c_void_p()
-            status = 0
-        elif cmd == "dump":
-            status, values = 0, [buffers[int(args[0])].hex()]
-        elif cmd == "load":
-            buffers[int(args[0])] = bytes.fromhex(args[1])
-            status = 0
-        elif cmd == "cut":
-            b = int(args[0])
-            buffers[b] = buffers[b][:len(buffers[b]) // 2]
-            status = 0
-        elif cmd == "deser":
-            b, s = int(args[0]), int(args[1])
-            data = buffers[b]
-            status = raw("fmi2DeSerializeFMUstate", c, ctypes.create_string_buffer(data, len(data)),
-                         len(data), byref(slots[s]))
+        elif cmd in STATE_COMMANDS:
+            status, values = state_command(cmd, args, c, raw, STATE_CALLS2, c_char, slots,
+                                           buffers)
         else:
             status = -1
         logged = ",".join(str(x) for x in LOGGED) or "-"
