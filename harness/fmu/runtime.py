@@ -351,9 +351,9 @@ def fill_compile_cache(fmu_path: Path, package: str, fmi_version: int, output: s
     return found[0]
 
 
-def store_zip(folder: Path, out: Path, compress: bool) -> None:
-    """The folder's files as the zip ``out`` (an FMU), deflated or stored."""
-    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+def store_zip(folder: Path, out: Path) -> None:
+    """The folder's files as the deflated zip ``out`` (an FMU), read a MiB at a time."""
+    method = zipfile.ZIP_DEFLATED
     with zipfile.ZipFile(out, "w", method) as z:
         for f in sorted(folder.rglob("*")):
             if f.is_file() and not f.is_symlink():
@@ -410,7 +410,7 @@ def make_self_contained(fmu_path: Path, package: str, requires, fmi_version: int
             (tree / name).parent.mkdir(parents=True, exist_ok=True)
             (tree / name).write_bytes(data)
         say("writing the self-contained FMU (deflated)")
-        store_zip(tree, fmu_path, compress=True)
+        store_zip(tree, fmu_path)
     info["fmu_bytes"] = fmu_path.stat().st_size
     say(f"{fmu_path.name}: {info['fmu_bytes'] / 1e6:.1f} MB "
         f"({info['unpacked_bytes'] / 1e6:.0f} MB unpacked)")
