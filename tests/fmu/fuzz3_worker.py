@@ -31,10 +31,9 @@ from ctypes import byref, c_bool, c_char_p, c_double, c_int32, c_uint8, c_uint32
     c_void_p
 from pathlib import Path
 
-from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave, fmi3IntermediateUpdateCallback, fmi3LogMessageCallback
 
-from fuzz_worker import STATE_COMMANDS, state_command  # beside this file (its folder: sys.path[0])
+from fuzz_worker import STATE_COMMANDS, fmpy_caller, state_command  # beside this file (its folder: sys.path[0])
 
 #: FMI 3.0's names of the FMU-state calls (fuzz_worker.state_command)
 STATE_CALLS3 = {"get": "fmi3GetFMUState", "set": "fmi3SetFMUState", "free": "fmi3FreeFMUState",
@@ -69,13 +68,7 @@ def main(unzipdir, model_identifier, token):
     names = {"setf": "fmi3SetFloat64", "seti": "fmi3SetInt32", "setu": "fmi3SetUInt64",
              "getf": "fmi3GetFloat64", "geti": "fmi3GetInt32", "getu": "fmi3GetUInt64"}
 
-    def raw(name, *args):
-        """The FMI function ``name`` called through fmpy (which raises on a status > Warning)."""
-        try:
-            return int(getattr(fmu, name)(*args) or 0)
-        except FMICallException as exc:
-            return int(exc.status)
-
+    raw = fmpy_caller(fmu)
     for line in sys.stdin:
         words = line.split()
         if not words or words[0] == "quit":

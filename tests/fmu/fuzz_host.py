@@ -57,6 +57,10 @@ def compile_c_worker(build_dir) -> Path:
 class Worker:
     """One worker process for the FMU extracted in ``unzipdir``; ``kind`` "python" (fmpy, in
     this interpreter) or the path of the compiled C worker (run with a bare environment)."""
+    #: the calls a fresh worker makes first, with a generous timeout (a subclass for another
+    #: FMI version names its own)
+    warm_up = WARM_UP
+
 
     def __init__(self, kind, unzipdir, model_identifier: str, guid: str):
         if kind == "python":
@@ -76,7 +80,7 @@ class Worker:
                                      stderr=self._stderr, env=self.env, text=True, bufsize=1)
         self.requests = []
         self.starts += 1
-        for words in WARM_UP:  # so that no fuzzed call pays for compiling the core
+        for words in self.warm_up:  # so that no fuzzed call pays for compiling the core
             self.call(*words, timeout=WARM_UP_TIMEOUT_S)
 
     def call(self, *words, timeout: float = CALL_TIMEOUT_S) -> Reply:

@@ -42,6 +42,17 @@ def _log(env, name, status, category, message):
     LOGGED.append(int(status))
 
 
+def fmpy_caller(fmu):
+    """raw(name, *args): the FMI function ``name`` of fmpy's ``fmu`` called, its status an int
+    (fmpy raises on a status > Warning)."""
+    def raw(name, *args):
+        try:
+            return int(getattr(fmu, name)(*args) or 0)
+        except FMICallException as exc:
+            return int(exc.status)
+    return raw
+
+
 #: the commands on state slots and byte buffers (state_command), the same for both versions
 STATE_COMMANDS = ("gets", "sets", "frees", "ser", "clear", "forget", "dump", "load", "cut",
                   "deser")
@@ -106,13 +117,7 @@ def main(unzipdir, model_identifier, guid):
     slots = [c_void_p() for _ in range(SLOTS)]
     buffers = {}
 
-    def raw(name, *args):
-        """The FMI function ``name`` called through fmpy (which raises on a status > Warning)."""
-        try:
-            return int(getattr(fmu, name)(*args) or 0)
-        except FMICallException as exc:
-            return int(exc.status)
-
+    raw = fmpy_caller(fmu)
     for line in sys.stdin:
         words = line.split()
         if not words or words[0] == "quit":

@@ -33,7 +33,7 @@ from hypothesis.stateful import (RuleBasedStateMachine, initialize, precondition
 from fuzz3_oracle import (CATEGORIES, CONFIG, DISCARD, ERROR, FATAL, INIT, INSTANTIATED, OK,
                           STEP_COMPLETE, WARNING, Model3, allowed_message, finite,
                           warning_required)
-from fuzz_host import HERE, WARM_UP_TIMEOUT_S, Worker
+from fuzz_host import HERE, Worker
 from fuzz_oracle import DEFAULTS
 from test_fmu_fuzz import VALUES
 
@@ -63,22 +63,13 @@ KNOWN_SEEN = {}
 
 class Worker3(Worker):
     """fuzz_host.Worker for fuzz3_worker.py (or a compiled C worker, bare environment)."""
+    warm_up = WARM_UP3
 
     def __init__(self, kind, unzipdir, model_identifier, token):
         super().__init__(kind, unzipdir, model_identifier, token)
         if kind == "python":
             self.cmd[1] = str(HERE / "fuzz3_worker.py")
 
-    def start(self):
-        import subprocess
-        import tempfile
-        self._stderr = tempfile.TemporaryFile()
-        self.proc = subprocess.Popen(self.cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=self._stderr, env=self.env, text=True, bufsize=1)
-        self.requests = []
-        self.starts += 1
-        for words in WARM_UP3:
-            self.call(*words, timeout=WARM_UP_TIMEOUT_S)
 
 
 class FMI3Fuzzer(RuleBasedStateMachine):
