@@ -30,11 +30,11 @@ from pathlib import Path
 
 #: the exit status of a namespace in which Python was still found
 CHECK_FAILED = 97
-#: the folders the check scans for interpreters, libpython and numpy
-SCANNED = ("/usr", "/opt", "/root", "/home", "/srv", "/work", "/tmp", "/mnt")
+#: top-level folders that hold no files: kernel and device file systems
+PSEUDO = ("/proc", "/sys", "/dev", "/run")
 #: what the scan looks for (find's expression): interpreters, libpython, numpy
 FIND_PYTHON = (r"\( \( -type f \( -name python -o -name python3 -o -name 'python3.[0-9]*' \) "
-               r"-perm -u+x ! -name '*-config' -size +0 \) "
+               r"-perm -u+x ! -name '*-config' ! -name '*.*.*' -size +0 \) "
                r"-o \( -type f -name 'libpython*.so*' -size +0 \) "
                r"-o \( -type d -name numpy ! -empty \) \)")
 
@@ -63,13 +63,34 @@ def hidden(visible=()) -> tuple[list[str], list[str]]:
     # and whatever else the check would find (another tool's bundled Python, a stray venv)
     covered = [*folders, *files, *visible]
     # (/tmp is covered whole: nothing of it needs its own)
-    for hit in _scan([p for p in SCANNED if os.path.isdir(p) and p != "/tmp"], covered):
+    for hit in _scan([p for p in scanned() if p != "/tmp" and not p.startswith("/tmp/")],
+                     covered):
         if os.path.isdir(hit):
             folders.append(hit)
         else:
             files.add(hit)
     files = sorted(files)
     return folders, [f for f in files if not any(f.startswith(g + "/") for g in folders)]
+
+
+def scanned() -> list[str]:
+    """The folders the check scans for interpreters, libpython and numpy: every top-level
+    folder but the kernel's and the devices' (a checkout and its venv may sit anywhere, e.g.
+    ``/check/...``), and every other mount point outside those, which ``find -xdev`` would
+    not enter from its parent."""
+    def pseudo(path):
+        return any(path == p or path.startswith(p + "/") for p in PSEUDO)
+    roots = {entry.path for entry in os.scandir("/")
+             if entry.is_dir(follow_symlinks=False) and not pseudo(entry.path)}
+    try:
+        with open("/proc/self/mounts") as mounts:
+            for line in mounts:
+                point = line.split()[1].replace("\\040", " ")
+                if point != "/" and not pseudo(point) and os.path.isdir(point):
+                    roots.add(point)
+    except OSError:
+        pass
+    return sorted(roots)
 
 
 def _scan(roots, pruned) -> list[str]:
@@ -129,7 +150,7 @@ def script(command: list[str], visible: list[str], home: str, env=None) -> str:
         lines += [f"mkdir -p {q(v)}", f"mount --bind \"$keep/{i}\" {q(v)}",
                   f"umount \"$keep/{i}\""]
     lines += [f"mkdir -p {q(home)}", "set +e",
-              f"VISIBLE={q(':'.join(visible))}", f"SCANNED={q(' '.join(SCANNED))}",
+              f"VISIBLE={q(':'.join(visible))}", f"SCANNED={q(' '.join(map(q, scanned())))}",
               f"FIND_PYTHON={q(FIND_PYTHON)}", PROBE,
               "exec env -i PATH=/usr/bin:/bin HOME=" + q(home) + " "
               + "".join(f"{q(f'{k}={v}')} " for k, v in (env or {}).items())
