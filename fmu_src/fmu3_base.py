@@ -384,6 +384,10 @@ class Fmi3Face:
             return _STEP_OK
         if self._discard_time is not None:  # lastSuccessfulTime: where the FMU stayed
             self._discard_time(self._fmi2_time)
+        # FMI 3.0 has no stepFailed state: the FMU is as before the call (a failed step puts
+        # everything back, comm_step.step_or_keep) and "the computation may continue", so it
+        # stays in Step Mode and a master may retry, e.g. with a shorter step
+        self._fmi2_state = self._fmu_fixes().STEP_COMPLETE
         return _STEP_DISCARD
 
     @_entry

@@ -24,8 +24,8 @@ import numpy as np
 
 from . import dop853 as _dp
 from .dop853_dense import build_dense, interval_peak
-from .dop853_state import (REACHED_TARGET, SV_EERR_MAX, SV_H_LAST, SV_NACC, SV_NFEV, SV_T,
-                           SV_T_OLD, Integrator, jit, workspace)
+from .dop853_state import (REACHED_TARGET, SV_EERR_MAX, SV_H_LAST, SV_NACC, SV_NFEV, SV_NREJ,
+                           SV_T, SV_T_OLD, Integrator, jit, workspace)
 from .equations import (P_ADRIVE, P_FEXT, P_KC, contact_force, drive_force, drive_force_rate,
                         energy_terms, rhs)
 from .layout import drive_position_index, drive_velocity_index, velocity_offset
@@ -63,14 +63,19 @@ GROUP_OF_OUTPUT = (G_STATE, G_MID, G_MID, G_STATE, G_STATE, G_STATE, G_CONTACT, 
 N_GROUPS = 7
 L_KNOWN = 16
 L_OUT = L_KNOWN + N_GROUPS
+# where the last failed step got to, for its message (the instance itself is put back)
+(L_FAIL_T,       # the run time it reached [s]
+ L_FAIL_T_OLD,   # the run time its last accepted step started from [s]
+ L_FAIL_STEPS,   # the run's steps (accepted + rejected) counted when it failed
+ ) = range(L_OUT + len(OUTPUTS), L_OUT + len(OUTPUTS) + 3)
 #: the live vector's length (room to spare: the C callbacks of fast_path.py take it as is)
 N_LIVE = 64
-assert L_OUT + len(OUTPUTS) <= N_LIVE
+assert L_FAIL_STEPS < N_LIVE
 _G = np.array(GROUP_OF_OUTPUT, dtype=np.int64)
 
 # -- dims: sizes and options -----------------------------------------------------------------
 (D_NS, D_N, D_LO, D_HI, D_N_OUT_TIMES, D_PORT, D_DRIVE, D_MAX_STEPS,
- D_STEPS_PER_CALL, D_CHECK_OUTPUTS) = range(10)
+ D_STEPS_PER_CALL, D_CHECK_OUTPUTS, D_N_KEEP) = range(11)
 N_DIMS = 16  # room to spare, as for live
 
 #: the status of a step whose outputs at its end are not finite (dop853's failures are -1..-3)
@@ -164,6 +169,73 @@ def advance_comm(t_target, ig_fields, p, n, pk_fields, out_fields, drive_in, liv
     else:
         status = _dp.advance(t_target, ig_fields, p, n, pk_fields, out_fields)
     return _dp.end_call(sv, t_stop, max_steps, status)
+
+
+# -- a failed step leaves the instance as before the call -------------------------------------
+# FMI 3.0 section 2.2.3: fmi3Discard means "the call was not successful and the FMU is in the
+# same state as before the call" (and "the computation may continue").  So a step that may
+# move the integrator first copies everything it can change into one float64 vector ``keep``
+# (CommStep.keep), and a failure copies it back: the Integrator's arrays but the tolerances and
+# the scratch rows, the tracked KE maxima, the parameters (the port's inputs go into them),
+# the drive as last applied, the contact peak and the output position.
+
+@jit
+def _keep_array(a, keep, o, save):
+    """a (any shape, C-contiguous) into keep[o:] (save) or back; the offset after it."""
+    flat = a.reshape(a.size)
+    m = flat.size
+    if save:
+        keep[o:o + m] = flat
+    else:
+        flat[:] = keep[o:o + m]
+    return o + m
+
+
+@jit
+def _keep_all(ig_fields, p, pk_fields, out_fields, drive_in, live, keep, save):
+    """Everything a step can change into keep (save) or back from it."""
+    ig = Integrator(*ig_fields)  # (atol never changes, W is scratch)
+    o = _keep_array(ig.x, keep, 0, save)
+    o = _keep_array(ig.xc, keep, o, save)
+    o = _keep_array(ig.x_old, keep, o, save)
+    o = _keep_array(ig.f, keep, o, save)
+    o = _keep_array(ig.K, keep, o, save)
+    o = _keep_array(ig.F, keep, o, save)
+    o = _keep_array(ig.sv, keep, o, save)
+    o = _keep_array(pk_fields[0], keep, o, save)  # ke_max
+    o = _keep_array(pk_fields[1], keep, o, save)  # t_at_max
+    o = _keep_array(pk_fields[2], keep, o, save)  # ke_max_prev
+    o = _keep_array(pk_fields[3], keep, o, save)  # t_at_max_prev
+    o = _keep_array(p, keep, o, save)
+    o = _keep_array(drive_in, keep, o, save)
+    pos = out_fields[2]
+    if save:
+        keep[o], keep[o + 1], keep[o + 2] = live[L_PEAK], live[L_T_PEAK], float(pos[0])
+    else:
+        live[L_PEAK], live[L_T_PEAK], pos[0] = keep[o], keep[o + 1], int(keep[o + 2])
+
+
+@jit
+def step_or_keep(t_run, ig_fields, p, n, pk_fields, out_fields, drive_in, live, dims, scratch,
+                 keep):
+    """advance_comm to run time t_run, with the outputs there checked where dims asks
+    (D_CHECK_OUTPUTS: OUTPUTS_NOT_FINITE where they are not finite); a failed step puts back
+    everything it changed (``keep``: the instance is as before the call) and leaves where it
+    got to in live[L_FAIL_*].  Returns the status (negative: failed)."""
+    sv = ig_fields[7]
+    moves = dims[D_PORT] != 0 or t_run > sv[SV_T]  # else only dense output: nothing changes
+    if moves:
+        _keep_all(ig_fields, p, pk_fields, out_fields, drive_in, live, keep, True)
+    status = advance_comm(t_run, ig_fields, p, n, pk_fields, out_fields, drive_in, live, dims)
+    if status >= 0 and dims[D_CHECK_OUTPUTS] != 0 and not outputs_finite(
+            t_run, ig_fields, p, n, pk_fields, scratch, dims):
+        status = OUTPUTS_NOT_FINITE
+    if status < 0:
+        live[L_FAIL_T], live[L_FAIL_T_OLD] = sv[SV_T], sv[SV_T_OLD]
+        live[L_FAIL_STEPS] = sv[SV_NACC] + sv[SV_NREJ]
+        if moves:
+            _keep_all(ig_fields, p, pk_fields, out_fields, drive_in, live, keep, False)
+    return status
 
 
 @jit
@@ -330,6 +402,9 @@ class CommStep:
         d[D_MAX_STEPS], d[D_STEPS_PER_CALL] = sim.max_steps, steps_per_call
         d[D_CHECK_OUTPUTS] = sim.rtol > RTOL_CHECK_OUTPUTS
         self.scratch = np.zeros((2, ns))  # an interpolated state and its derivative
+        ig, p, _, pk, _, drive_in = sim.compiled_arguments()
+        kept = (*ig[:6], ig[7], *pk[:4], p, drive_in)  # _keep_all's arrays
+        self.keep = np.zeros(sum(a.size for a in kept) + 3)  # step_or_keep's copy
         self.at(0.0)
 
     # -- the step ------------------------------------------------------------------------
@@ -339,15 +414,18 @@ class CommStep:
             self.live[INPUT_SLOTS[name]] = value
 
     def advance(self, t_target: float) -> int:
-        """advance_comm to run time t_target; the status (negative: failed; OUTPUTS_NOT_FINITE
-        where the outputs there are not finite, checked above RTOL_CHECK_OUTPUTS)."""
+        """step_or_keep to run time t_target; the status (negative: failed, and the instance
+        as before; OUTPUTS_NOT_FINITE where the outputs there are not finite, checked above
+        RTOL_CHECK_OUTPUTS)."""
         ig, p, n, pk, out, drive_in = self.sim.compiled_arguments()
-        status = int(advance_comm(float(t_target), ig, p, n, pk, out, drive_in, self.live,
-                                  self.dims))
-        if status >= 0 and self.dims[D_CHECK_OUTPUTS] and not outputs_finite(
-                float(t_target), ig, p, n, pk, self.scratch, self.dims):
-            return OUTPUTS_NOT_FINITE
-        return status
+        return int(step_or_keep(float(t_target), ig, p, n, pk, out, drive_in, self.live,
+                                self.dims, self.scratch, self.keep))
+
+    def failure(self) -> tuple[float, float, float]:
+        """Where the last failed step got to: (run time, the start of its last accepted
+        step, the run's steps counted then), for its message."""
+        live = self.live
+        return float(live[L_FAIL_T]), float(live[L_FAIL_T_OLD]), float(live[L_FAIL_STEPS])
 
     def at(self, t_now: float, fmi_time: float | None = None) -> None:
         """Outputs at run time t_now from now on (none known yet); the FMU's time with it."""
@@ -409,14 +487,3 @@ class CommStep:
             if name in values:
                 self.live[L_OUT + k] = values[name]
                 self.live[L_KNOWN + GROUP_OF_OUTPUT[k]] = 1.0
-
-    def forget_unknown(self) -> None:
-        """After a failed step: the outputs not known at the last communication point become
-        NaN (nothing can compute them now: the integrator has moved on)."""
-        live = self.live
-        for k, g in enumerate(GROUP_OF_OUTPUT):
-            if g != G_PEAK and not live[L_KNOWN + g]:
-                live[L_OUT + k] = math.nan
-        for g in range(N_GROUPS):
-            if g != G_PEAK:
-                live[L_KNOWN + g] = 1.0

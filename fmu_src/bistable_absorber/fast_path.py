@@ -28,10 +28,9 @@ import math
 import numpy as np
 from numba import carray, cfunc, types
 
-from .comm_step import (D_CHECK_OUTPUTS, D_HI, D_LO, D_N, D_N_OUT_TIMES, D_NS, L_FAILED,
+from .comm_step import (D_HI, D_LO, D_N, D_N_KEEP, D_N_OUT_TIMES, D_NS, L_FAILED,
                         L_FAST_STEPS, L_FMI_TIME, L_SPAN, L_T_START, L_T_STOP, N_DIMS, N_LIVE,
-                        OUTPUTS_NOT_FINITE, advance_comm, new_communication_point,
-                        outputs_finite, scalar_output)
+                        new_communication_point, scalar_output, step_or_keep)
 from .dop853_state import INTERPOLATOR_POWER, N_STAGES_EXTENDED, N_WORK, jit
 from .equations import N_PARAMS
 
@@ -39,7 +38,7 @@ DONE, FALLBACK = 0, 1
 #: the arrays, by position in ``arrays``
 ARRAYS = ("x", "xc", "x_old", "f", "K", "F", "atol", "sv", "W", "p", "ke_max", "t_at_max",
           "ke_max_prev", "t_at_max_prev", "masses", "t_out", "y_out", "out_pos", "drive_in",
-          "scratch")
+          "scratch", "keep")
 _N_SV = 15
 
 _STEP = types.int64(types.float64, types.float64, types.CPointer(types.voidptr),
@@ -62,7 +61,8 @@ def _views(a, d):
           carray(a[13], (nb,), f8), carray(a[14], (nb,), f8), d[D_LO], d[D_HI])
     out = (carray(a[15], (n_out,), f8), carray(a[16], (n_out, ns), f8),
            carray(a[17], (1,), np.int64))
-    return ig, p, pk, out, carray(a[18], (3,), f8), carray(a[19], (2, ns), f8)
+    keep = carray(a[20], (d[D_N_KEEP],), f8)
+    return ig, p, pk, out, carray(a[18], (3,), f8), carray(a[19], (2, ns), f8), keep
 
 
 @cfunc(_STEP, cache=True)
@@ -82,12 +82,9 @@ def do_step(t, h, a, d, lv):
         return FALLBACK
     t_run = min(t_target, t_stop)
     dims = carray(d, (N_DIMS,), np.int64)
-    ig, p, pk, out, drive_in, scratch = _views(a, dims)
-    status = advance_comm(t_run, ig, p, dims[D_N], pk, out, drive_in, live, dims)
-    if status >= 0 and dims[D_CHECK_OUTPUTS] != 0 and not outputs_finite(
-            t_run, ig, p, dims[D_N], pk, scratch, dims):
-        status = OUTPUTS_NOT_FINITE  # as CommStep.advance
-    if status < 0:
+    ig, p, pk, out, drive_in, scratch, keep = _views(a, dims)
+    status = step_or_keep(t_run, ig, p, dims[D_N], pk, out, drive_in, live, dims, scratch, keep)
+    if status < 0:  # the instance is as before: the slave answers with the Discard
         live[L_FAILED] = status
         return FALLBACK
     live[L_FMI_TIME] = t_end
@@ -100,7 +97,7 @@ def do_step(t, h, a, d, lv):
 def output(k, a, d, lv):
     live = carray(lv, (N_LIVE,), np.float64)
     dims = carray(d, (N_DIMS,), np.int64)
-    ig, p, pk, _, _, scratch = _views(a, dims)
+    ig, p, pk, _, _, scratch, _ = _views(a, dims)
     return scalar_output(k, ig, p, dims[D_N], pk, scratch, live, dims)
 
 
@@ -117,7 +114,7 @@ class Handles:
         """Point ``arrays`` at the simulation's arrays as they are now; True if they moved."""
         comm = self.comm
         ig, p, _, pk, out, drive_in = comm.sim.compiled_arguments()
-        held = (*ig, p, *pk[:5], *out, drive_in, comm.scratch)
+        held = (*ig, p, *pk[:5], *out, drive_in, comm.scratch, comm.keep)
         if len(held) == len(self._held) and all(x is y for x, y in zip(held, self._held)):
             return False
         for i, arr in enumerate(held):
@@ -126,6 +123,7 @@ class Handles:
                                  "float64/int64 array")
             self.arrays[i] = arr.ctypes.data
         comm.dims[D_N_OUT_TIMES] = out[0].size
+        comm.dims[D_N_KEEP] = comm.keep.size
         self._held = held
         return True
 

@@ -29,12 +29,20 @@ def _cmd_bench(args) -> int:
         from .fmu_profile import profile_fmu
         profile_fmu(args.out, baseline=args.baseline)
         return 0
-    if args.comm_step and args.self_contained:
-        from . import self_contained
-        rows = self_contained.measure(args.self_contained, args.fmu or _sweep_fmu(args.out))
-        table = self_contained.format_rows(rows)
+    if args.comm_step and (args.self_contained or args.fmi3_in_c):
+        from . import c_hosts
+        fmu = args.fmu or _sweep_fmu(args.out)
+        if args.self_contained:
+            rows = c_hosts.self_contained(args.self_contained, fmu)
+            titles, name = {"default": "default build", "self_contained": "self-contained"}, \
+                "comm_step_self_contained.md"
+        else:
+            rows = c_hosts.fmi3_against_fmi2(args.fmi3_in_c, fmu)
+            titles, name = {"fmi2": "FMI 2.0 build", "fmi3": "FMI 3.0 build"}, \
+                "comm_step_fmi3_in_c.md"
+        table = c_hosts.format_rows(rows, titles)
         Path(args.out).mkdir(parents=True, exist_ok=True)
-        (Path(args.out) / "comm_step_self_contained.md").write_text(table + "\n")
+        (Path(args.out) / name).write_text(table + "\n")
         print(table)
         return 0
     if args.comm_step:
@@ -98,5 +106,9 @@ def register(sub) -> None:
                    help="with --comm-step: time this self-contained build in the C host on a "
                         "machine without Python (a mount namespace) against --fmu (default: the "
                         "sweep build) in the same host outside it, alternated "
-                        "(harness/bench/self_contained.py)")
+                        "(harness/bench/c_hosts.py)")
+    p.add_argument("--fmi3-in-c", default=None, metavar="FMU3",
+                   help="with --comm-step: time this FMI 3.0 build in the FMI 3.0 C host against "
+                        "--fmu (an FMI 2.0 build; default: the sweep build) in the FMI 2.0 C "
+                        "host, alternated: the FMU's own cost, no fmpy (harness/bench/c_hosts.py)")
     p.set_defaults(func=_cmd_bench)

@@ -76,7 +76,16 @@ def run_fmi3_host(fmu, start_values: dict, outputs, stop_time: float, step_size:
     if proc.returncode != 0:
         raise CHostError(f"the FMI 3.0 C host failed (exit status {proc.returncode}): "
                          f"{' '.join(cmd)}\n{proc.stderr[-4000:]}")
-    return _parse(proc.stdout, list(outputs), sizes)
+    return Runs(_parse(proc.stdout, list(outputs), sizes), stderr=proc.stderr)
+
+
+class Runs(dict):
+    """{run name: {"time": ..., output: ...}} as the host printed them; ``stderr``: what it
+    wrote there (its "# timing:" lines)."""
+
+    def __init__(self, runs: dict, stderr: str = ""):
+        super().__init__(runs)
+        self.stderr = stderr
 
 
 def _parse(text: str, outputs: list, sizes: dict) -> dict:

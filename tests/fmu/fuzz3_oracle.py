@@ -23,15 +23,13 @@ FMI 3.0's differences, as modelled here:
   value is fmi3Error wherever it is set (docs/fmu.md).  Its own value changes nothing; it is
   allowed where the standard lets a fixed parameter with initial = exact be set --
   Instantiated, ConfigurationMode and InitializationMode -- and fmi3Error in Step Mode (only
-  inputs and tunable parameters there, section 4.2.1), after a Discard and in Terminated
-  (only getters).
+  inputs and tunable parameters there, section 4.2.1) and in Terminated (only getters).
 * fmi3Discard from fmi3DoStep: "the FMU is in the same state as before the call" (section
   2.2.3): every variable and output reads back as before the step, ``time`` too, and
-  lastSuccessfulTime is the communication point it started from (docs/fmu.md).  What may follow
-  is docs/fmu.md's rule, kept in the life ``stepFailed``: fmi3SetFMUState, fmi3Terminate,
-  fmi3Reset, the getters and the FMU-state functions; a step or a setter is fmi3Error.
-  (FMI 3.0.2 has no such state: it lets an "advanced importer" call the function again with
-  other arguments; the FMU documents the FMI 2.0 restriction instead.)
+  lastSuccessfulTime is the communication point it started from (docs/fmu.md).  FMI 3.0 has
+  no stepFailed state: "the computation may continue" and an "advanced importer" may call the
+  function again with other arguments, so the instance stays in Step Mode (FMI 2.0's oracle
+  goes to stepFailed).
 * No event mode, no intermediate update: eventModeUsed = true is refused at instantiation
   (NULL), and a step never asks for event handling, early return or termination.
 * Arrays: a getter or setter's nValues must be the number of values its references hold (an
@@ -106,6 +104,10 @@ class Model3(Model):
     # -- stepping ----------------------------------------------------------------------------
     def expect_step3(self, t, h, T_s):
         return self.expect_step(t, h, T_s)
+
+    def after_step(self, status, t, h):
+        if status != DISCARD:  # a Discard: as before the call, still in Step Mode
+            Model.after_step(self, status, t, h)
 
 
 def allowed_message(status, category, enabled):

@@ -42,15 +42,16 @@ class Reply:
     values: list  # what a getter read (as text: bit-exact comparisons)
 
 
-def compile_c_worker(build_dir) -> Path:
-    """fuzz_worker.c compiled into ``build_dir``; pytest.skip where there is no compiler."""
+def compile_c_worker(build_dir, name: str = "fuzz_worker") -> Path:
+    """The C worker ``name``.c of this folder (fuzz_worker: FMI 2.0, fuzz3_worker: FMI 3.0)
+    compiled into ``build_dir``; pytest.skip where there is no compiler."""
     import pytest
     cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         pytest.skip("no C compiler for the C fuzz worker")
-    exe = Path(build_dir) / "fuzz_worker"
-    subprocess.run([cc, "-std=c99", "-O1", "-Wall", "-o", str(exe), str(HERE / "fuzz_worker.c"),
-                    "-ldl"], check=True, capture_output=True, text=True)
+    exe = Path(build_dir) / name
+    subprocess.run([cc, "-std=c99", "-O1", "-Wall", "-Werror", "-o", str(exe),
+                    str(HERE / f"{name}.c"), "-ldl"], check=True, capture_output=True, text=True)
     return exe
 
 
@@ -60,7 +61,6 @@ class Worker:
     #: the calls a fresh worker makes first, with a generous timeout (a subclass for another
     #: FMI version names its own)
     warm_up = WARM_UP
-
 
     def __init__(self, kind, unzipdir, model_identifier: str, guid: str):
         if kind == "python":

@@ -1,7 +1,8 @@
 """A stateful fuzzer for the FMI 3.0 build: random call sequences against fuzz3_oracle.py.
 
-test_fmu_fuzz.py's machine for FMI 3.0, through fmpy's FMU3Slave in a worker process
-(fuzz3_worker.py; a crash or a call over 10 s fails the sequence): two instances of the N = 10
+test_fmu_fuzz.py's machine for FMI 3.0, in a worker process (a crash or a call over 10 s fails
+the sequence): through fmpy's FMU3Slave (fuzz3_worker.py) and through a C host with no Python
+in it (fuzz3_worker.c, bare environment: the FMU starts its own Python); two instances of the N = 10
 build with every per-layer output as arrays (``small_fmu3``) and of the kinematic-port build
 (``small_drive_fmu3``); instantiate with loggingOn on and off (and eventModeUsed = true,
 refused), free, fmi3SetDebugLogging with and without categories, enter/exit initialisation
@@ -17,9 +18,9 @@ changes nothing), outputs that a restored state gives back bit for bit, outputs 
 leaves as they were, finite outputs after a completed step, and a getter that writes no more
 than nValues values.
 
-Seeded (derandomised): the same sequences every run.  The default run draws 500 sequences
-(300 on the N = 10 build, 200 on the kinematic port); ``-m slow`` 3,600
-(2,400 and 1,200).
+Seeded (derandomised): the same sequences every run.  The default run draws 660 sequences
+(through fmpy 300 on the N = 10 build and 200 on the kinematic port, through C 100 and 60);
+``-m slow`` 5,400 (fmpy 2,400 and 1,200, C 1,200 and 600).
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ from hypothesis.stateful import (RuleBasedStateMachine, initialize, precondition
 from fuzz3_oracle import (CATEGORIES, CONFIG, DISCARD, ERROR, FATAL, INIT, INSTANTIATED, OK,
                           STEP_COMPLETE, WARNING, Model3, allowed_message, finite,
                           warning_required)
-from fuzz_host import HERE, Worker
+from fuzz_host import HERE, Worker, compile_c_worker
 from fuzz_oracle import DEFAULTS
 from test_fmu_fuzz import VALUES
 
@@ -54,13 +55,6 @@ WARM_UP3 = (("new", 3, 0, 0), ("enter", 3, 0, 0.0, 0.0, 0, 0.0), ("exit", 3),
             ("sets", 3, 3), ("frees", 3, 3), ("free", 3), ("clear", 0))
 
 
-#: what a Discard still changes, issue 31's open defect 4 (docs/fmu.md, "Rules of FMI 3.0 this
-#: build follows": the failed attempt counts in solver_steps; where steps end at every
-#: communication point the contact's running maximum may hold the discarded part's)
-KNOWN_OPEN_DISCARD = {"solver_steps", "contact_force_max", "t_contact_force_max"}
-#: how often the fuzzer met it (reported, not asserted)
-KNOWN_SEEN = {}
-
 class Worker3(Worker):
     """fuzz_host.Worker for fuzz3_worker.py (or a compiled C worker, bare environment)."""
     warm_up = WARM_UP3
@@ -69,7 +63,6 @@ class Worker3(Worker):
         super().__init__(kind, unzipdir, model_identifier, token)
         if kind == "python":
             self.cmd[1] = str(HERE / "fuzz3_worker.py")
-
 
 
 class FMI3Fuzzer(RuleBasedStateMachine):
@@ -351,12 +344,6 @@ class FMI3Fuzzer(RuleBasedStateMachine):
         elif reply.status == DISCARD:
             after = self.snapshot(i)
             changed = {k: (before[k], after[k]) for k in before if after[k] != before[k]}
-            # an open defect, named and counted, not passed over: what else a Discard changes
-            # still fails (test_a_discard_leaves_the_instance_as_before_the_call, strict xfail,
-            # says when it is fixed)
-            for name in KNOWN_OPEN_DISCARD.intersection(changed):
-                KNOWN_SEEN[name] = KNOWN_SEEN.get(name, 0) + 1
-                del changed[name]
             self.check("discard_outputs", not changed, f"a Discard changed (before, after) {changed}")
         self.check_values(i)
 
@@ -461,10 +448,11 @@ class FMI3Fuzzer(RuleBasedStateMachine):
                 self.worker.call("free", i)
 
 
-def _run(worker_kind, fmu_path, tmp_path, examples, steps=50):
+def _run(kind, fmu_path, tmp_path, examples, steps=50):
+    """``examples`` sequences on the FMU in a worker of ``kind`` ("python", or a compiled C
+    worker's path)."""
     md = read_model_description(str(fmu_path))
     unzipdir = extract(str(fmu_path), unzipdir=str(tmp_path / "fmu"))
-    kind = "python" if worker_kind == "python" else worker_kind
     worker = Worker3(kind, unzipdir, md.coSimulation.modelIdentifier, md.guid)
     F = FMI3Fuzzer
     F.worker = worker
@@ -485,46 +473,27 @@ def _run(worker_kind, fmu_path, tmp_path, examples, steps=50):
         worker.close()
 
 
-def test_fuzzed_fmi3_call_sequences_get_the_statuses_the_standard_asks_for(small_fmu3, tmp_path):
-    _run("python", small_fmu3, tmp_path, 300)
+def _kind(worker_kind, tmp_path):
+    """"python" (fmpy's FMU3Slave), or the C worker compiled (a host with no Python in it)."""
+    return "python" if worker_kind == "python" else compile_c_worker(tmp_path, "fuzz3_worker")
 
 
-def test_fuzzed_fmi3_call_sequences_on_the_kinematic_port(small_drive_fmu3, tmp_path):
-    _run("python", small_drive_fmu3, tmp_path, 200)
+@pytest.mark.parametrize("worker_kind, examples", [("python", 300), ("c", 100)])
+def test_fuzzed_fmi3_call_sequences_get_the_statuses_the_standard_asks_for(
+        small_fmu3, tmp_path, worker_kind, examples):
+    _run(_kind(worker_kind, tmp_path), small_fmu3, tmp_path, examples)
+
+
+@pytest.mark.parametrize("worker_kind, examples", [("python", 200), ("c", 60)])
+def test_fuzzed_fmi3_call_sequences_on_the_kinematic_port(small_drive_fmu3, tmp_path,
+                                                          worker_kind, examples):
+    _run(_kind(worker_kind, tmp_path), small_drive_fmu3, tmp_path, examples)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("which, examples", [("small_fmu3", 2400), ("small_drive_fmu3", 1200)])
-def test_three_thousand_fuzzed_fmi3_call_sequences(request, which, examples, tmp_path):
-    _run("python", request.getfixturevalue(which), tmp_path, examples)
-
-
-@pytest.mark.xfail(strict=True, reason="issue 31, defect 4 (open): a Discard counts its attempt "
-                   "in solver_steps (docs/fmu.md); when it passes, drop KNOWN_OPEN_DISCARD")
-def test_a_discard_leaves_the_instance_as_before_the_call(small_fmu3):
-    """FMI 3.0 section 4.2: fmi3DoStep "can return with fmi3Discard, if the FMU is in the same
-    state as before the call" (the fuzzer's shortest case: rtol 0.5, one step of T_s/1000)."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi3 import FMU3Slave
-    md = read_model_description(str(small_fmu3))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    slave = FMU3Slave(guid=md.guid, unzipDirectory=extract(str(small_fmu3)),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="discard")
-    slave.instantiate()
-    try:
-        slave.enterInitializationMode(tolerance=0.5, startTime=0.0)
-        slave.exitInitializationMode()
-        from fmpy.fmi1 import FMICallException
-        h, t, discarded, steps_before = 1e-3 * 0.0838, 0.0, False, None
-        for _ in range(2000):
-            steps_before = slave.getInt32([vr["solver_steps"]])
-            try:
-                slave.doStep(t, h)
-            except FMICallException as exc:
-                discarded = exc.status == 2  # fmi3Discard
-                break
-            t += h
-        assert discarded, "no step was discarded"
-        assert slave.getInt32([vr["solver_steps"]]) == steps_before
-    finally:
-        slave.freeInstance()
+@pytest.mark.parametrize("which, worker_kind, examples",
+                         [("small_fmu3", "python", 2400), ("small_drive_fmu3", "python", 1200),
+                          ("small_fmu3", "c", 1200), ("small_drive_fmu3", "c", 600)])
+def test_thousands_of_fuzzed_fmi3_call_sequences(request, which, worker_kind, examples,
+                                                 tmp_path):
+    _run(_kind(worker_kind, tmp_path), request.getfixturevalue(which), tmp_path, examples)

@@ -148,6 +148,9 @@ def test_calls_out_of_order_are_refused_and_reset_starts_over(small):
 
 
 def test_after_a_discard_only_a_restored_state_steps_on(small):
+    """FMI 2.0: after fmi2Discard a step is refused ('stepFailed') until a state is restored.
+    FMI 3.0 has no such state: the instance is as before the call, so the same step is
+    discarded again (and one from elsewhere refused as at the wrong time)."""
     f = small.fmu
     f.reset()
     _start(small, stop=0.01)
@@ -164,8 +167,15 @@ def test_after_a_discard_only_a_restored_state_steps_on(small):
         f.doStep(currentCommunicationPoint=0.0, communicationStepSize=5e-3)
     assert err.value.status == 2  # fmi2Discard, its message logged as a discard (not an error)
     assert [s for s, m in _messages(small) if "integration failed" in m] == [2], _messages(small)
-    _refused(small, f.doStep, currentCommunicationPoint=5e-3, communicationStepSize=1e-3,
-             match="'stepFailed'")
+    if version_of(small) == 2:
+        _refused(small, f.doStep, currentCommunicationPoint=5e-3, communicationStepSize=1e-3,
+                 match="'stepFailed'")
+    else:
+        _refused(small, f.doStep, currentCommunicationPoint=5e-3, communicationStepSize=1e-3,
+                 match="is not the FMU's current time")
+        with pytest.raises(FMICallException) as err:
+            f.doStep(currentCommunicationPoint=0.0, communicationStepSize=5e-3)
+        assert err.value.status == 2
     f.setFMUstate(saved)  # back to the healthy run, across the reset
     f.doStep(currentCommunicationPoint=5e-3, communicationStepSize=5e-3)
     f.freeFMUstate(saved)

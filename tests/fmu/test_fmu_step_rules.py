@@ -1,6 +1,6 @@
 """Regression tests of seven defects (a loose tolerance, time going back, states after a step
 gone non-finite, FMI 3.0's Discard, logging, configuration mode and the structural parameter),
-each failing before its fix.  Defects 1-3 run against the FMI 2.0 and the FMI 3.0 build
+each failing before its fix.  Defects 1-4 run against the FMI 2.0 and the FMI 3.0 build
 (tests/fmi_versions.py); the others are FMI 3.0's own (fmpy's FMU3Slave, directly).
 """
 import math
@@ -99,6 +99,78 @@ def test_a_state_saved_after_a_non_finite_discard_restores(drive):
     state = drive.get_state()
     drive.set_state(state)  # was refused: "integrator array f holds non-finite values"
     drive.free_state(state)
+
+
+# -- 4. a Discard leaves the instance as before the call ----------------------------------------
+def _step_until_discard(f, h):
+    """Steps of h from the FMU's start until one is discarded: (its t, every output and
+    solver_steps read just before it, then just after it)."""
+    names = [*OUTPUTS, "contact_force_max", "t_contact_force_max", "KE_mid", "F_drive"]
+    names = [k for k in names if k in f.vr]
+    t = 0.0
+    for _ in range(400):
+        before = (f.get(*names), f.get_integers("solver_steps"))
+        status = f.do_step(t, h)
+        if status == Fmi2Status.Discard:
+            return t, before, (f.get(*names), f.get_integers("solver_steps"))
+        assert status == Fmi2Status.OK
+        t += h
+    raise AssertionError("no step was discarded")
+
+
+def test_a_discard_leaves_the_instance_as_before_the_call(small):
+    """FMI 3.0 section 2.2.3: fmi3Discard, "the call was not successful and the FMU is in the
+    same state as before the call".  Every output and solver_steps (it counted the failed
+    attempt) read the same after the Discard as before it; both versions (FMI 2.0 asks less,
+    but the same code answers)."""
+    _discard_changes_nothing(small, 1e-3)
+
+
+def test_a_discard_leaves_the_contact_peak_as_before_the_call(drive):
+    """Where steps end at every communication point (the kinematic port), the contact's
+    running maximum took the discarded part's before."""
+    _discard_changes_nothing(drive, 0.05)
+
+
+def _discard_changes_nothing(f, h_per_t_s):
+    f.start(0.0, None, tolerance=0.5)
+    h = h_per_t_s * _t_s(f)
+    t, before, after = _step_until_discard(f, h)
+    assert after == before
+    if version_of(f) == 3:  # FMI 3.0: "the computation may continue"
+        # ... from where it was: a retry of the same step fails the same way, and a state
+        # saved now is the state saved before the call (restoring it gives the same steps)
+        state = f.get_state()
+        assert f.do_step(t, h) == Fmi2Status.Discard
+        assert (f.get(*OUTPUTS), f.get_integers("solver_steps")) == (before[0][:len(OUTPUTS)],
+                                                                     before[1])
+        f.set_state(state)
+        assert f.do_step(t, h) == Fmi2Status.Discard
+        f.free_state(state)
+
+
+def test_after_a_discard_an_fmi3_master_may_retry_a_shorter_step(small_fmu3):
+    """The retry a Discard invites (FMI 3.0: "the computation may continue ... calling the
+    function with different arguments"): after the Discard, a step of a tenth the size gives
+    the status and outputs, to the bit, of an instance that never tried the long step."""
+    runs = []
+    for tried in (True, False):
+        f = AbsorberFMU(small_fmu3, instance_name=f"retry_{tried}")
+        try:
+            f.start(0.0, None, tolerance=0.5)
+            h = 1e-3 * _t_s(f)
+            if tried:
+                t, _, _ = _step_until_discard(f, h)
+            else:  # the same steps (the same sums of h), the long one left out
+                t_here = 0.0
+                while t_here < t:
+                    assert f.do_step(t_here, h) == Fmi2Status.OK
+                    t_here += h
+            status = f.do_step(t, h / 10)
+            runs.append((status, f.get(*OUTPUTS), f.get_integers("solver_steps")))
+        finally:
+            f.close()
+    assert runs[0] == runs[1]
 
 
 # -- FMI 3.0's own -------------------------------------------------------------------------------
@@ -250,5 +322,9 @@ def test_setting_n_follows_the_rules_of_every_other_set(host3):
         assert any(m_s == 3 and "terminated" in m for m_s, _, m in h.messages), h.messages
     s.reset()
     assert _discard_soon(h) == 2
-    for call, args in ((s.setFloat64, ([vr["eta"]], [0.0])), (s.setUInt64, ([vr["N"]], [10]))):
-        assert h.status(call, *args) == 3, call
+    # after a Discard the instance is in Step Mode, as before the call (FMI 3.0 has no
+    # stepFailed): a parameter may be set only to the value in use, N not at all
+    h.messages.clear()
+    assert h.status(s.setFloat64, [vr["eta"]], [0.5]) == 3
+    assert h.status(s.setUInt64, [vr["N"]], [10]) == 3
+    assert any(m_s == 3 and "N" in m for m_s, _, m in h.messages), h.messages

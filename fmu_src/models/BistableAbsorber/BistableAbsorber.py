@@ -355,14 +355,10 @@ class BistableAbsorber(_base.SlaveBase):
             if self._port():
                 comm.set_inputs(self._input_values())
             status = comm.advance(t_run)
-        if status < 0:
-            # the outputs stay those of the last communication point; those not read there
-            # nothing can compute now: NaN (a saved state keeps them)
-            comm.forget_unknown()
-            self._out = {**_outputs.arrays_unknown(self.n_layers, len(sim.x), self.scene),
-                         **(self._out or {})}
+        if status < 0:  # the instance is as before the call (comm_step.step_or_keep)
             return self.discard(str(sim.integration_error(status, comm.budget,
-                                                          STEPS_PER_DO_STEP, t_run)))
+                                                          STEPS_PER_DO_STEP, t_run,
+                                                          comm.failure())))
         comm.at(t_run)
         self._out = None
         self._step_end = t_end  # the FMU's time now (SlaveBase.after_fmi_call)

@@ -108,12 +108,6 @@ def shape(key, n, state_size):
     return {"x": (state_size,), "ke": (n + 1,), "strain": (n,), "ke_max": (n,)}.get(key, ())
 
 
-def arrays_unknown(n, state_size, scene):
-    """NaN for every per-layer array: what a failed step left no way to compute (they were
-    not read before it; the integrator has moved on)."""
-    return {k: np.full(shape(k, n, state_size), np.nan) for k in array_keys(scene)}
-
-
 def values_before_start(n, state_size, M, V, drive=None):
     """The output values before initialisation, arrays by key and scalars by name: the
     instant of impact (the layers at rest, the impactor at y = 0 moving at -V); ``drive``: (F_ext, k_drive, c_drive, y_drive,

@@ -72,8 +72,9 @@ typedef fmi3Status (*SetFloat64s)(fmi3Instance, const fmi3ValueReference[], size
                                   const double[], size_t);
 typedef fmi3Status (*DoStep)(fmi3Instance, double, double, bool, bool *, bool *, bool *, double *);
 
-/* Seconds since the host started fmi3InstantiateCoSimulation (stderr: "# timing: ..."). */
-static double started_at = -1;
+/* Seconds since the host started fmi3InstantiateCoSimulation (stderr: "# timing: ..."), and
+ * the time the first step ended (the cost of the steps after it: the main run's). */
+static double started_at = -1, first_step_done = -1;
 
 static double seconds(void)
 {
@@ -120,8 +121,9 @@ static void steps(double t0, double h, long k0, long n)
         double last = 0.0, t = t0 + k * h;
         CALL(DoStep, "fmi3DoStep", instance, t, h, false, &event, &terminate, &early, &last);
         if (started_at >= 0) {
+            first_step_done = seconds();
             fprintf(stderr, "# timing: first fmi3DoStep done %.3f s after "
-                    "fmi3InstantiateCoSimulation began\n", seconds() - started_at);
+                    "fmi3InstantiateCoSimulation began\n", first_step_done - started_at);
             started_at = -1;
         }
         print_row(t0 + (k + 1) * h);
@@ -204,6 +206,9 @@ int main(int argc, char **argv)
         CALL(Deserialize, "fmi3DeserializeFMUState", instance, bytes, size, &decoded);
     }
     steps(t0, h, half, n);
+    if (!state) /* (a saved state in the middle would count) */
+        fprintf(stderr, "# timing: main run after its first step %.6f s\n",
+                seconds() - first_step_done);
     if (state) {
         for (int which = 0; which < 2; which++) {
             CALL(SetState, "fmi3SetFMUState", instance, which ? decoded : saved);
