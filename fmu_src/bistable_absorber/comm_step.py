@@ -24,8 +24,9 @@ import numpy as np
 
 from . import dop853 as _dp
 from .dop853_dense import build_dense, interval_peak
-from .dop853_state import (REACHED_TARGET, SV_EERR_MAX, SV_H_LAST, SV_NACC, SV_NFEV, SV_NREJ,
-                           SV_T, SV_T_OLD, Integrator, jit, workspace)
+from .dop853_state import (N_STAGES, REACHED_TARGET, SV_DENSE_OK, SV_EERR_MAX, SV_H_LAST,
+                           SV_NACC, SV_NFEV, SV_NREJ, SV_T, SV_T_OLD, Integrator, jit,
+                           workspace)
 from .equations import (P_ADRIVE, P_FEXT, P_KC, contact_force, drive_force, drive_force_rate,
                         energy_terms, rhs)
 from .layout import drive_position_index, drive_velocity_index, velocity_offset
@@ -174,10 +175,16 @@ def advance_comm(t_target, ig_fields, p, n, pk_fields, out_fields, drive_in, liv
 # -- a failed step leaves the instance as before the call -------------------------------------
 # FMI 3.0 section 2.2.3: fmi3Discard means "the call was not successful and the FMU is in the
 # same state as before the call" (and "the computation may continue").  So a step that may
-# move the integrator first copies everything it can change into one float64 vector ``keep``
-# (CommStep.keep), and a failure copies it back: the Integrator's arrays but the tolerances and
-# the scratch rows, the tracked KE maxima, the parameters (the port's inputs go into them),
-# the drive as last applied, the contact peak and the output position.
+# move the integrator first copies what it can change and what is still to be read into one
+# float64 vector ``keep`` (CommStep.keep), and a failure copies it back: the integrator's
+# scalars, x, xc and f, the tracked KE maxima, the parameters (the port's inputs go into
+# them), the drive as last applied, the contact peak and the output position; and where the
+# communication point lies inside the last step (its outputs are read off that step's dense
+# output: the impactor build, between integrator steps), x_old, the maxima before that step
+# and its dense output -- F once built, else the stages K[:N_STAGES + 1] it is built from.
+# What is left out is dead: nothing reads it before the next step overwrites it (the
+# tolerances never change, W is scratch; where the communication point is the last step's
+# end, as with a port, no output reads the step's interior).  The copy is 15-45 KB at N = 100.
 
 @jit
 def _keep_array(a, keep, o, save):
@@ -193,19 +200,16 @@ def _keep_array(a, keep, o, save):
 
 @jit
 def _keep_all(ig_fields, p, pk_fields, out_fields, drive_in, live, keep, save):
-    """Everything a step can change into keep (save) or back from it."""
-    ig = Integrator(*ig_fields)  # (atol never changes, W is scratch)
-    o = _keep_array(ig.x, keep, 0, save)
+    """What a step can change and is still to be read into keep (save) or back from it."""
+    ig = Integrator(*ig_fields)
+    if save:  # whether the last step's interior is still to be read
+        keep[0] = 1.0 if live[L_T_NOW] < ig.sv[SV_T] else 0.0
+    o = _keep_array(ig.sv, keep, 1, save)  # (restored first: its dense flag, below)
+    o = _keep_array(ig.x, keep, o, save)
     o = _keep_array(ig.xc, keep, o, save)
-    o = _keep_array(ig.x_old, keep, o, save)
     o = _keep_array(ig.f, keep, o, save)
-    o = _keep_array(ig.K, keep, o, save)
-    o = _keep_array(ig.F, keep, o, save)
-    o = _keep_array(ig.sv, keep, o, save)
     o = _keep_array(pk_fields[0], keep, o, save)  # ke_max
     o = _keep_array(pk_fields[1], keep, o, save)  # t_at_max
-    o = _keep_array(pk_fields[2], keep, o, save)  # ke_max_prev
-    o = _keep_array(pk_fields[3], keep, o, save)  # t_at_max_prev
     o = _keep_array(p, keep, o, save)
     o = _keep_array(drive_in, keep, o, save)
     pos = out_fields[2]
@@ -213,6 +217,14 @@ def _keep_all(ig_fields, p, pk_fields, out_fields, drive_in, live, keep, save):
         keep[o], keep[o + 1], keep[o + 2] = live[L_PEAK], live[L_T_PEAK], float(pos[0])
     else:
         live[L_PEAK], live[L_T_PEAK], pos[0] = keep[o], keep[o + 1], int(keep[o + 2])
+    if keep[0] != 0.0:
+        o = _keep_array(ig.x_old, keep, o + 3, save)
+        o = _keep_array(pk_fields[2], keep, o, save)  # ke_max_prev
+        o = _keep_array(pk_fields[3], keep, o, save)  # t_at_max_prev
+        if ig.sv[SV_DENSE_OK] != 0.0:
+            _keep_array(ig.F, keep, o, save)
+        else:
+            _keep_array(ig.K[:N_STAGES + 1], keep, o, save)
 
 
 @jit
@@ -220,8 +232,8 @@ def step_or_keep(t_run, ig_fields, p, n, pk_fields, out_fields, drive_in, live, 
                  keep):
     """advance_comm to run time t_run, with the outputs there checked where dims asks
     (D_CHECK_OUTPUTS: OUTPUTS_NOT_FINITE where they are not finite); a failed step puts back
-    everything it changed (``keep``: the instance is as before the call) and leaves where it
-    got to in live[L_FAIL_*].  Returns the status (negative: failed)."""
+    what it changed that is still to be read (``keep``: the instance is as before the call)
+    and leaves where it got to in live[L_FAIL_*].  Returns the status (negative: failed)."""
     sv = ig_fields[7]
     moves = dims[D_PORT] != 0 or t_run > sv[SV_T]  # else only dense output: nothing changes
     if moves:
@@ -403,8 +415,8 @@ class CommStep:
         d[D_CHECK_OUTPUTS] = sim.rtol > RTOL_CHECK_OUTPUTS
         self.scratch = np.zeros((2, ns))  # an interpolated state and its derivative
         ig, p, _, pk, _, drive_in = sim.compiled_arguments()
-        kept = (*ig[:6], ig[7], *pk[:4], p, drive_in)  # _keep_all's arrays
-        self.keep = np.zeros(sum(a.size for a in kept) + 3)  # step_or_keep's copy
+        kept = (*ig[:5], ig[7], *pk[:4], p, drive_in)  # _keep_all's, at the most (all of K)
+        self.keep = np.zeros(sum(a.size for a in kept) + 4)  # step_or_keep's copy
         self.at(0.0)
 
     # -- the step ------------------------------------------------------------------------

@@ -149,16 +149,41 @@ def _discard_changes_nothing(f, h_per_t_s):
         f.free_state(state)
 
 
-def test_after_a_discard_an_fmi3_master_may_retry_a_shorter_step(small_fmu3):
+def test_a_discard_after_a_million_steps_puts_back_the_step_it_started_in(small):
+    """The hardest case for putting things back: a call that accepts its budget of 10^6
+    integrator steps and then fails (fmi2Discard, "this call's budget"), from a communication
+    point inside an integrator step, whose outputs are read off that step's dense output.
+    Outputs first read after the Discard (computed then, on what was put back) equal those of
+    the state saved before the call, and so does the next step."""
+    names = [*OUTPUTS, "KE_mid", "t_KE_mid_max", "E_dissipated"]
+    small.start(0.0, None)
+    t_s, t, h = _t_s(small), 0.0, 0.013 * _t_s(small)
+    for _ in range(5):
+        assert small.do_step(t, h) == Fmi2Status.OK
+        t += h
+    saved = small.get_state()  # nothing read at this communication point before the call
+    small.messages.clear()
+    assert small.do_step(t, 9500 * t_s) == Fmi2Status.Discard  # ~113 steps a T_s
+    assert any("budget of 1000000 steps" in m for _, m in small.messages), small.messages
+    after = (small.get(*names), small.get_integers("solver_steps"))
+    small.set_state(saved)
+    assert (small.get(*names), small.get_integers("solver_steps")) == after
+    small.free_state(saved)
+
+
+@pytest.mark.parametrize("which, h_per_t_s", [("small_fmu3", 1e-3), ("small_drive_fmu3", 0.05)])
+def test_after_a_discard_an_fmi3_master_may_retry_a_shorter_step(request, which, h_per_t_s):
     """The retry a Discard invites (FMI 3.0: "the computation may continue ... calling the
     function with different arguments"): after the Discard, a step of a tenth the size gives
-    the status and outputs, to the bit, of an instance that never tried the long step."""
+    the status and outputs, to the bit, of an instance that never tried the long step (the
+    impactor build, whose communication points lie inside integrator steps, and the kinematic
+    port, whose steps end at every one: what a failure puts back differs)."""
     runs = []
     for tried in (True, False):
-        f = AbsorberFMU(small_fmu3, instance_name=f"retry_{tried}")
+        f = AbsorberFMU(request.getfixturevalue(which), instance_name=f"retry_{tried}")
         try:
             f.start(0.0, None, tolerance=0.5)
-            h = 1e-3 * _t_s(f)
+            h = h_per_t_s * _t_s(f)
             if tried:
                 t, _, _ = _step_until_discard(f, h)
             else:  # the same steps (the same sums of h), the long one left out
@@ -167,7 +192,8 @@ def test_after_a_discard_an_fmi3_master_may_retry_a_shorter_step(small_fmu3):
                     assert f.do_step(t_here, h) == Fmi2Status.OK
                     t_here += h
             status = f.do_step(t, h / 10)
-            runs.append((status, f.get(*OUTPUTS), f.get_integers("solver_steps")))
+            names = [k for k in (*OUTPUTS, "contact_force_max", "F_drive") if k in f.vr]
+            runs.append((status, f.get(*names), f.get_integers("solver_steps")))
         finally:
             f.close()
     assert runs[0] == runs[1]
