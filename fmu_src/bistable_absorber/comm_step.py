@@ -25,8 +25,8 @@ import numpy as np
 from . import dop853 as _dp
 from .dop853_dense import build_dense, interval_peak
 from .dop853_state import (N_STAGES, REACHED_TARGET, SV_DENSE_OK, SV_EERR_MAX, SV_H_LAST,
-                           SV_NACC, SV_NFEV, SV_NREJ, SV_T, SV_T_OLD, Integrator, jit,
-                           workspace)
+                           SV_NACC, SV_NFEV, SV_NREJ, SV_T, SV_T_OLD, Integrator, inline,
+                           jit, workspace)
 from .equations import (P_ADRIVE, P_FEXT, P_KC, contact_force, drive_force, drive_force_rate,
                         energy_terms, rhs)
 from .layout import drive_position_index, drive_velocity_index, velocity_offset
@@ -184,9 +184,9 @@ def advance_comm(t_target, ig_fields, p, n, pk_fields, out_fields, drive_in, liv
 # and its dense output -- F once built, else the stages K[:N_STAGES + 1] it is built from.
 # What is left out is dead: nothing reads it before the next step overwrites it (the
 # tolerances never change, W is scratch; where the communication point is the last step's
-# end, as with a port, no output reads the step's interior).  The copy is 15-45 KB at N = 100.
+# end, as with a port, no output reads the step's interior).  The copy is 7-31 KB at N = 100.
 
-@jit
+@inline
 def _keep_array(a, keep, o, save):
     """a (any shape, C-contiguous) into keep[o:] (save) or back; the offset after it."""
     flat = a.reshape(a.size)
