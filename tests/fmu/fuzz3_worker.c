@@ -6,40 +6,30 @@
  *
  *   fuzz3_worker UNZIPDIR MODELIDENTIFIER INSTANTIATIONTOKEN
  *
- * Build: gcc -std=c99 -O1 -Wall -o fuzz3_worker fuzz3_worker.c -ldl
+ * Build (beside fuzz_worker_common.h): gcc -std=c99 -O1 -Wall -o fuzz3_worker fuzz3_worker.c -ldl
  */
-#define _GNU_SOURCE
-#include <dlfcn.h>
-#include <limits.h>
-#include <stdarg.h>
+#include "fuzz_worker_common.h" /* first: it sets _GNU_SOURCE */
+
 #include <stdbool.h>
 #include <stdint.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
 
 typedef void *fmi3Instance;
-typedef void *fmi3FMUState;
 typedef uint32_t fmi3ValueReference;
 typedef int fmi3Status;
 typedef void (*LogMessage)(void *, fmi3Status, const char *, const char *);
 
-#define MAX_INSTANCES 4
-#define MAX_SLOTS 4
 #define MAX_VALUES 256
 #define GUARD 64 /* elements past nValues a getter must not write */
 #define MAX_CATEGORIES 16
 
-static void *lib;
 static fmi3Instance inst[MAX_INSTANCES];
-static fmi3FMUState slot[MAX_SLOTS];
-static unsigned char *buf[MAX_SLOTS];
-static size_t buf_size[MAX_SLOTS];
-static char logged[4096]; /* 10 * status + category of each message logged in this call */
 static char resources[PATH_MAX + 2];
 static const char *token;
 static char *categories[MAX_CATEGORIES]; /* the modelDescription's <LogCategories>, in order */
 static int n_categories;
+static const StateCalls state_calls = {"fmi3GetFMUState", "fmi3SetFMUState", "fmi3FreeFMUState",
+                                       "fmi3SerializedFMUStateSize", "fmi3SerializeFMUState",
+                                       "fmi3DeserializeFMUState"};
 
 static int category_index(const char *name)
 {
@@ -83,42 +73,10 @@ static void read_categories(const char *unzipdir)
     }
 }
 
-static void *fn(const char *name)
-{
-    void *f = dlsym(lib, name);
-    if (!f) {
-        fprintf(stderr, "fuzz3_worker: %s is missing\n", name);
-        exit(2);
-    }
-    return f;
-}
-
-/* the next token of the request: as a number (strtod reads nan, inf), or as text */
-static char *word(void) { return strtok(NULL, " \n"); }
-static double num(void) { char *t = word(); return t ? strtod(t, NULL) : 0.0; }
-static long whole(void) { return (long)num(); }
 /* a number as fuzz3_worker.py converts it: int(float(s)), wrapped as ctypes wraps it */
 static int64_t integer(double d)
 {
     return d == d && d > -9223372036854775808.0 && d < 9223372036854775808.0 ? (int64_t)d : 0;
-}
-
-static void reply(fmi3Status status, const char *values)
-{
-    printf("%d %s%s%s\n", status, logged[0] ? logged : "-", values[0] ? " " : "", values);
-    fflush(stdout);
-}
-
-/* one more value, space-separated, at the end of `values` */
-static void append(char *values, size_t size, const char *fmt, ...)
-{
-    size_t len = strlen(values);
-    if (len)
-        values[len++] = ' ', values[len] = 0;
-    va_list ap;
-    va_start(ap, fmt);
-    vsnprintf(values + len, size - len, fmt, ap);
-    va_end(ap);
 }
 
 /* setf|seti|setu|getf|geti|getu I NVR VR.. NV [V..]: values of type f (fmi3Float64),
@@ -166,83 +124,14 @@ static fmi3Status values_call(fmi3Instance c, const char *cmd, char *values, siz
     return st;
 }
 
-/* gets|sets|frees I S, ser I S B, cut I B, deser I B S, forget I S, clear I; -1: a bad slot */
-static fmi3Status state_call(fmi3Instance c, const char *cmd, char *values, size_t size)
-{
-    if (!strcmp(cmd, "clear")) {
-        for (int j = 0; j < MAX_SLOTS; j++) {
-            slot[j] = NULL;
-            free(buf[j]);
-            buf[j] = NULL;
-            buf_size[j] = 0;
-        }
-        return 0;
-    }
-    long s = whole(); /* a state slot; cut and deser: a buffer */
-    if (s < 0 || s >= MAX_SLOTS)
-        return -1;
-    if (!strcmp(cmd, "gets")) {
-        fmi3Status (*f)(fmi3Instance, fmi3FMUState *) = fn("fmi3GetFMUState");
-        return f(c, &slot[s]);
-    }
-    if (!strcmp(cmd, "sets")) {
-        fmi3Status (*f)(fmi3Instance, fmi3FMUState) = fn("fmi3SetFMUState");
-        return f(c, slot[s]);
-    }
-    if (!strcmp(cmd, "frees")) {
-        fmi3Status (*f)(fmi3Instance, fmi3FMUState *) = fn("fmi3FreeFMUState");
-        return f(c, &slot[s]);
-    }
-    if (!strcmp(cmd, "forget")) { /* its state died with its instance */
-        slot[s] = NULL;
-        return 0;
-    }
-    if (!strcmp(cmd, "cut")) { /* buffer s to half: a corrupt state */
-        buf_size[s] /= 2;
-        return 0;
-    }
-    long other = whole();
-    if (other < 0 || other >= MAX_SLOTS)
-        return -1;
-    if (!strcmp(cmd, "ser")) { /* slot s into buffer `other` */
-        fmi3Status (*size_of)(fmi3Instance, fmi3FMUState, size_t *) =
-            fn("fmi3SerializedFMUStateSize");
-        fmi3Status (*f)(fmi3Instance, fmi3FMUState, unsigned char *, size_t) =
-            fn("fmi3SerializeFMUState");
-        size_t n = 0;
-        fmi3Status st = size_of(c, slot[s], &n);
-        if (st <= 1) {
-            unsigned char *data = malloc(n ? n : 1);
-            st = f(c, slot[s], data, n);
-            if (st <= 1) { free(buf[other]); buf[other] = data; buf_size[other] = n; }
-            else free(data);
-        }
-        append(values, size, "%zu", n);
-        return st;
-    }
-    if (!strcmp(cmd, "deser")) { /* buffer s into slot `other` */
-        if (!buf[s])
-            return -1;
-        fmi3Status (*f)(fmi3Instance, const unsigned char *, size_t, fmi3FMUState *) =
-            fn("fmi3DeserializeFMUState");
-        return f(c, buf[s], buf_size[s], &slot[other]);
-    }
-    return -1;
-}
-
 int main(int argc, char **argv)
 {
     if (argc != 4) {
         fprintf(stderr, "usage: fuzz3_worker UNZIPDIR MODELIDENTIFIER INSTANTIATIONTOKEN\n");
         return 2;
     }
-    char path[PATH_MAX];
-    snprintf(path, sizeof path, "%s/binaries/x86_64-linux/%s.so", argv[1], argv[2]);
-    lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!lib) {
-        fprintf(stderr, "fuzz3_worker: dlopen(%s): %s\n", path, dlerror());
-        return 2;
-    }
+    program = "fuzz3_worker";
+    open_library(argv[1], "x86_64-linux", argv[2]);
     snprintf(resources, sizeof resources, "%s/resources/", argv[1]);
     token = argv[3];
     read_categories(argv[1]);
@@ -309,7 +198,7 @@ int main(int argc, char **argv)
             st = f(c, t, h, false, &event, &term, &early, &last);
             snprintf(values, sizeof values, "%d %d %d %.17g", event, term, early, last);
         } else {
-            st = state_call(c, cmd, values, sizeof values);
+            st = state_call(c, cmd, values, sizeof values, &state_calls);
             if (st == -1) {
                 reply(-1, "bad-request");
                 continue;

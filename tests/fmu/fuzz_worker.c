@@ -5,18 +5,11 @@
  *
  *   fuzz_worker UNZIPDIR MODELIDENTIFIER GUID
  *
- * Build: gcc -std=c99 -O1 -Wall -o fuzz_worker fuzz_worker.c -ldl
+ * Build (beside fuzz_worker_common.h): gcc -std=c99 -O1 -Wall -o fuzz_worker fuzz_worker.c -ldl
  */
-#define _GNU_SOURCE
-#include <dlfcn.h>
-#include <limits.h>
-#include <stdarg.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
+#include "fuzz_worker_common.h"
 
 typedef void *fmi2Component;
-typedef void *fmi2FMUstate;
 typedef unsigned int fmi2ValueReference;
 typedef int fmi2Status;
 typedef void (*Logger)(void *, const char *, fmi2Status, const char *, const char *, ...);
@@ -28,18 +21,14 @@ typedef struct {
     void *env;
 } Callbacks;
 
-#define MAX_INSTANCES 4
-#define MAX_SLOTS 4
 #define MAX_VALUES 64
 
-static void *lib;
 static fmi2Component inst[MAX_INSTANCES];
-static fmi2FMUstate slot[MAX_SLOTS];
-static char *buf[MAX_SLOTS];
-static size_t buf_size[MAX_SLOTS];
-static char logged[4096]; /* the statuses logged during the current call: "3,1" */
 static char resource_uri[PATH_MAX + 16];
 static const char *guid;
+static const StateCalls state_calls = {"fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate",
+                                       "fmi2SerializedFMUstateSize", "fmi2SerializeFMUstate",
+                                       "fmi2DeSerializeFMUstate"};
 
 static void logger(void *env, const char *name, fmi2Status status, const char *category,
                    const char *message, ...)
@@ -52,39 +41,14 @@ static void logger(void *env, const char *name, fmi2Status status, const char *c
 
 static Callbacks callbacks = {logger, calloc, free, NULL, NULL};
 
-static void *fn(const char *name)
-{
-    void *f = dlsym(lib, name);
-    if (!f) {
-        fprintf(stderr, "fuzz_worker: %s is missing\n", name);
-        exit(2);
-    }
-    return f;
-}
-
-/* the next token of the request as a number (strtod reads nan, inf) */
-static double num(void) { char *t = strtok(NULL, " \n"); return t ? strtod(t, NULL) : 0.0; }
-static long whole(void) { return (long)num(); }
-
-static void reply(fmi2Status status, const char *values)
-{
-    printf("%d %s%s%s\n", status, logged[0] ? logged : "-", values[0] ? " " : "", values);
-    fflush(stdout);
-}
-
 int main(int argc, char **argv)
 {
     if (argc != 4) {
         fprintf(stderr, "usage: fuzz_worker UNZIPDIR MODELIDENTIFIER GUID\n");
         return 2;
     }
-    char path[PATH_MAX];
-    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", argv[1], argv[2]);
-    lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!lib) {
-        fprintf(stderr, "fuzz_worker: dlopen(%s): %s\n", path, dlerror());
-        return 2;
-    }
+    program = "fuzz_worker";
+    open_library(argv[1], "linux64", argv[2]);
     snprintf(resource_uri, sizeof resource_uri, "file://%s/resources", argv[1]);
     guid = argv[3];
     char line[65536], values[MAX_VALUES * 32];
@@ -148,57 +112,14 @@ int main(int argc, char **argv)
                 if (real) snprintf(values + len, sizeof values - len, "%s%.17g", j ? " " : "", r[j]);
                 else snprintf(values + len, sizeof values - len, "%s%d", j ? " " : "", k[j]);
             }
-        } else if (!strcmp(cmd, "clear")) {
-            for (int j = 0; j < MAX_SLOTS; j++) {
-                slot[j] = NULL;
-                free(buf[j]);
-                buf[j] = NULL;
-                buf_size[j] = 0;
-            }
         } else if (!strcmp(cmd, "step")) {
             fmi2Status (*f)(fmi2Component, double, double, int) = fn("fmi2DoStep");
             double t = num();
             st = f(c, t, num(), 0);
         } else {
-            long s = whole(); /* a state slot; deser: the buffer, then the slot */
-            if (s < 0 || s >= MAX_SLOTS) { reply(-1, "bad-slot"); continue; }
-            if (!strcmp(cmd, "gets")) {
-                fmi2Status (*f)(fmi2Component, fmi2FMUstate *) = fn("fmi2GetFMUstate");
-                st = f(c, &slot[s]);
-            } else if (!strcmp(cmd, "sets")) {
-                fmi2Status (*f)(fmi2Component, fmi2FMUstate) = fn("fmi2SetFMUstate");
-                st = f(c, slot[s]);
-            } else if (!strcmp(cmd, "frees")) {
-                fmi2Status (*f)(fmi2Component, fmi2FMUstate *) = fn("fmi2FreeFMUstate");
-                st = f(c, &slot[s]);
-            } else if (!strcmp(cmd, "ser")) {
-                long b = whole();
-                if (b < 0 || b >= MAX_SLOTS) { reply(-1, "bad-buffer"); continue; }
-                fmi2Status (*size)(fmi2Component, fmi2FMUstate, size_t *) =
-                    fn("fmi2SerializedFMUstateSize");
-                fmi2Status (*f)(fmi2Component, fmi2FMUstate, char *, size_t) =
-                    fn("fmi2SerializeFMUstate");
-                size_t n = 0;
-                st = size(c, slot[s], &n);
-                if (st <= 1) {
-                    char *data = malloc(n ? n : 1);
-                    st = f(c, slot[s], data, n);
-                    if (st <= 1) { free(buf[b]); buf[b] = data; buf_size[b] = n; }
-                    else free(data);
-                }
-                snprintf(values, sizeof values, "%zu", n);
-            } else if (!strcmp(cmd, "forget")) { /* its state died with its instance */
-                slot[s] = NULL;
-            } else if (!strcmp(cmd, "cut")) { /* truncate buffer s to half: a corrupt state */
-                buf_size[s] /= 2;
-            } else if (!strcmp(cmd, "deser")) {
-                long into = whole();
-                if (into < 0 || into >= MAX_SLOTS || !buf[s]) { reply(-1, "bad-slot"); continue; }
-                fmi2Status (*f)(fmi2Component, const char *, size_t, fmi2FMUstate *) =
-                    fn("fmi2DeSerializeFMUstate");
-                st = f(c, buf[s], buf_size[s], &slot[into]);
-            } else {
-                reply(-1, "unknown-command");
+            st = state_call(c, cmd, values, sizeof values, &state_calls);
+            if (st == -1) {
+                reply(-1, "bad-request");
                 continue;
             }
         }
