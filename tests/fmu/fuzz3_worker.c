@@ -126,26 +126,14 @@ static fmi3Status values_call(fmi3Instance c, const char *cmd, char *values, siz
 
 int main(int argc, char **argv)
 {
-    if (argc != 4) {
-        fprintf(stderr, "usage: fuzz3_worker UNZIPDIR MODELIDENTIFIER INSTANTIATIONTOKEN\n");
-        return 2;
-    }
-    program = "fuzz3_worker";
-    open_library(argv[1], "x86_64-linux", argv[2]);
+    start_worker(argc, argv, "fuzz3_worker", "x86_64-linux", "INSTANTIATIONTOKEN");
     snprintf(resources, sizeof resources, "%s/resources/", argv[1]);
     token = argv[3];
     read_categories(argv[1]);
     static char line[1 << 20], values[MAX_VALUES * 32];
-    while (fgets(line, sizeof line, stdin)) {
-        logged[0] = values[0] = 0;
-        char *cmd = strtok(line, " \n");
-        if (!cmd || !strcmp(cmd, "quit"))
-            break;
-        long i = whole();
-        if (i < 0 || i >= MAX_INSTANCES) {
-            reply(-1, "bad-instance");
-            continue;
-        }
+    char *cmd;
+    long i;
+    while ((cmd = next_request(line, sizeof line, values, &i))) {
         fmi3Instance c = inst[i];
         fmi3Status st = 0;
         if (!strcmp(cmd, "new")) {
@@ -199,12 +187,8 @@ int main(int argc, char **argv)
             snprintf(values, sizeof values, "%d %d %d %.17g", event, term, early, last);
         } else {
             st = state_call(c, cmd, values, sizeof values, &state_calls);
-            if (st == -1) {
-                reply(-1, "bad-request");
-                continue;
-            }
         }
-        reply(st, values);
+        reply(st, st == -1 ? "bad-request" : values);
     }
     return 0;
 }

@@ -43,25 +43,13 @@ static Callbacks callbacks = {logger, calloc, free, NULL, NULL};
 
 int main(int argc, char **argv)
 {
-    if (argc != 4) {
-        fprintf(stderr, "usage: fuzz_worker UNZIPDIR MODELIDENTIFIER GUID\n");
-        return 2;
-    }
-    program = "fuzz_worker";
-    open_library(argv[1], "linux64", argv[2]);
+    start_worker(argc, argv, "fuzz_worker", "linux64", "GUID");
     snprintf(resource_uri, sizeof resource_uri, "file://%s/resources", argv[1]);
     guid = argv[3];
     char line[65536], values[MAX_VALUES * 32];
-    while (fgets(line, sizeof line, stdin)) {
-        logged[0] = values[0] = 0;
-        char *cmd = strtok(line, " \n");
-        if (!cmd || !strcmp(cmd, "quit"))
-            break;
-        long i = whole();
-        if (i < 0 || i >= MAX_INSTANCES) {
-            reply(-1, "bad-instance");
-            continue;
-        }
+    char *cmd;
+    long i;
+    while ((cmd = next_request(line, sizeof line, values, &i))) {
         fmi2Component c = inst[i];
         fmi2Status st = 0;
         if (!strcmp(cmd, "new")) {
@@ -118,12 +106,8 @@ int main(int argc, char **argv)
             st = f(c, t, num(), 0);
         } else {
             st = state_call(c, cmd, values, sizeof values, &state_calls);
-            if (st == -1) {
-                reply(-1, "bad-request");
-                continue;
-            }
         }
-        reply(st, values);
+        reply(st, st == -1 ? "bad-request" : values);
     }
     return 0;
 }

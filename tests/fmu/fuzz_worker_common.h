@@ -29,9 +29,17 @@ static unsigned char *buf[MAX_SLOTS];
 static size_t buf_size[MAX_SLOTS];
 static char logged[4096]; /* what the FMU logged during the current call, comma-separated */
 
-/* the FMU's library UNZIPDIR/binaries/PLATFORM/ID.so; exits 2 where it cannot be loaded */
-static void open_library(const char *unzipdir, const char *platform, const char *id)
+/* `name UNZIPDIR MODELIDENTIFIER TOKEN`: the FMU's library UNZIPDIR/binaries/PLATFORM/ID.so
+ * loaded; exits 2 on a wrong command line or a library that cannot be loaded */
+static void start_worker(int argc, char **argv, const char *name, const char *platform,
+                         const char *token_name)
 {
+    program = name;
+    if (argc != 4) {
+        fprintf(stderr, "usage: %s UNZIPDIR MODELIDENTIFIER %s\n", name, token_name);
+        exit(2);
+    }
+    const char *unzipdir = argv[1], *id = argv[2];
     char path[PATH_MAX];
     snprintf(path, sizeof path, "%s/binaries/%s/%s.so", unzipdir, platform, id);
     lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
@@ -60,6 +68,23 @@ static void reply(Status status, const char *values)
 {
     printf("%d %s%s%s\n", status, logged[0] ? logged : "-", values[0] ? " " : "", values);
     fflush(stdout);
+}
+
+/* The next request into `line`: its command (NULL at the end of input or at "quit") and its
+ * instance *i, a bad one answered here; what the last call logged and read is cleared. */
+static char *next_request(char *line, int size, char *values, long *i)
+{
+    while (fgets(line, size, stdin)) {
+        logged[0] = values[0] = 0;
+        char *cmd = strtok(line, " \n");
+        if (!cmd || !strcmp(cmd, "quit"))
+            return NULL;
+        *i = whole();
+        if (*i >= 0 && *i < MAX_INSTANCES)
+            return cmd;
+        reply(-1, "bad-instance");
+    }
+    return NULL;
 }
 
 /* one more value, space-separated, at the end of `values` */
