@@ -28,18 +28,16 @@ import pytest
 from fmpy import extract, read_model_description
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
-from hypothesis.stateful import (RuleBasedStateMachine, initialize, precondition, rule,
-                                 run_state_machine_as_test)
+from hypothesis.stateful import initialize, precondition, rule, run_state_machine_as_test
 
 from fuzz3_oracle import (CATEGORIES, CONFIG, DISCARD, ERROR, FATAL, INIT, INSTANTIATED, OK,
                           STEP_COMPLETE, WARNING, Model3, allowed_message, finite,
                           warning_required)
 from fuzz_host import HERE, Worker, compile_c_worker
 from fuzz_oracle import DEFAULTS
+from fuzz_state_rules import INSTANCES, FMUStateRules
 from test_fmu_fuzz import VALUES
 
-INSTANCES = (0, 1)
-SLOTS = (0, 1, 2, 3)
 #: Float64 references that cannot be set: outputs, a calculated parameter, the independent
 #: variable, an array output, N (a UInt64) and a reference nobody has
 NOT_SETTABLE = ("KE_mid_max", "T_s", "time", "KE", "N", 99999)
@@ -65,7 +63,7 @@ class Worker3(Worker):
             self.cmd[1] = str(HERE / "fuzz3_worker.py")
 
 
-class FMI3Fuzzer(RuleBasedStateMachine):
+class FMI3Fuzzer(FMUStateRules):
     """Two instances, four state slots, four buffers; ``worker``, ``vr``, ``T_s``,
     ``defaults``, ``values``, ``outputs``, ``n`` are set on the class by the test."""
     worker = vr = T_s = defaults = values = outputs = n = None
@@ -369,78 +367,12 @@ class FMI3Fuzzer(RuleBasedStateMachine):
                           *(v for _, v in pairs))
             self.do_step(i, "now", h)
 
-    # -- FMU state -----------------------------------------------------------------------------
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS))
-    def get_state(self, i, s):
-        i = self.live(i)
-        if self.model[i].life == CONFIG:  # the FMU-state functions: FMU State Settable only
-            self.call(ERROR, "gets", i, s)
-            return
-        self.call(OK, "gets", i, s)
-        m = self.model[i]
-        outputs = self.snapshot(i) if m.life != CONFIG else None
-        self.slots[s] = (i, m.copy(), outputs)
+    # -- FMU state (fuzz_state_rules.FMUStateRules) ---------------------------------------
+    def states_refused(self, i):
+        return self.model[i].life == CONFIG  # FMU State Settable only (fuzz3_oracle)
 
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS), live_slot=st.booleans())
-    def set_state(self, i, s, live_slot):
-        i = self.live(i)
-        if live_slot and self.slots:
-            s = sorted(self.slots)[s % len(self.slots)]
-        if s not in self.slots or self.model[i].life == CONFIG:
-            self.call(ERROR, "sets", i, s)
-            self.check_values(i)
-            return
-        _, saved, outputs = self.slots[s]
-        self.call(OK, "sets", i, s)
-        self.model[i] = saved.copy()
-        self.check_values(i)
-        if outputs is not None:
-            got = self.snapshot(i)
-            changed = {k: (outputs[k], got[k]) for k in outputs if got[k] != outputs[k]}
-            assert not changed, f"a restored state gives other outputs (saved, got) {changed}"
-
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS))
-    def free_state(self, i, s):
-        i = self.live(i)
-        if self.model[i].life == CONFIG:  # not allowed there; a NULL state: the call may be
-            self.call(ERROR if s in self.slots else {OK, ERROR}, "frees", i, s)  # ignored
-            return
-        self.call(OK, "frees", i, s)
-        self.slots.pop(s, None)
-
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS), b=st.sampled_from(SLOTS),
-          live_slot=st.booleans())
-    def serialize_state(self, i, s, b, live_slot):
-        i = self.live(i)
-        if live_slot and self.slots:
-            s = sorted(self.slots)[s % len(self.slots)]
-        if s not in self.slots or self.model[i].life == CONFIG:
-            self.call(ERROR, "ser", i, s, b)
-            return
-        self.call(OK, "ser", i, s, b)
-        self.buffers[b] = self.slots[s][1:]
-
-    @rule(b=st.sampled_from(SLOTS))
-    def corrupt_buffer(self, b):
-        if b in self.buffers:
-            self.call(OK, "cut", 0, b)
-            self.buffers[b] = None
-
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES), b=st.sampled_from(SLOTS), s=st.sampled_from(SLOTS))
-    def deserialize_state(self, i, b, s):
-        i = self.live(i)
-        if b not in self.buffers:
-            return
-        if self.buffers[b] is None or self.model[i].life == CONFIG:
-            self.call(ERROR, "deser", i, b, s)
-            return
-        self.call(OK, "deser", i, b, s)
-        self.slots[s] = (i, *(x for x in self.buffers[b]))
+    def saved_outputs(self, i):
+        return self.snapshot(i)
 
     def teardown(self):
         if self.worker.starts == self.worker_start:

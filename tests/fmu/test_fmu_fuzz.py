@@ -22,14 +22,12 @@ import pytest
 from fmpy import extract, read_model_description
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
-from hypothesis.stateful import (RuleBasedStateMachine, initialize, precondition, rule,
-                                 run_state_machine_as_test)
+from hypothesis.stateful import initialize, precondition, rule, run_state_machine_as_test
 
 from fuzz_host import Worker, compile_c_worker
 from fuzz_oracle import DEFAULTS, ERROR, FATAL, OK, WARNING, Model
+from fuzz_state_rules import INSTANCES, FMUStateRules
 
-INSTANCES = (0, 1)
-SLOTS = (0, 1, 2, 3)
 #: what each fuzzed variable is set to: valid values, values only valid together, invalid ones
 VALUES = {
     "eta": [0.0, 0.164, -1.0, float("nan")],
@@ -53,7 +51,7 @@ OUTPUTS = ("KE_mid_max", "t_KE_mid_max", "y_impactor", "v_impactor", "contact_fo
            "energy_error", "E_kinetic", "F_drive", "dF_drive")
 
 
-class FMIFuzzer(RuleBasedStateMachine):
+class FMIFuzzer(FMUStateRules):
     """Two instances, four state slots, four buffers; ``worker``, ``vr``, ``T_s`` are set on
     the class by the test that runs it."""
     worker = vr = T_s = defaults = values = outputs = None
@@ -201,67 +199,9 @@ class FMIFuzzer(RuleBasedStateMachine):
         i = next(j for j, m in self.model.items() if m.life == "stepComplete")
         self.do_step(i, "now", h)
 
-    # -- FMU state -----------------------------------------------------------------------------
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS))
-    def get_state(self, i, s):
-        i = self.live(i)
-        self.call(OK, "gets", i, s)  # a live state in the slot is overwritten (freed)
-        self.slots[s] = (i, self.model[i].copy(), self.read(i, self.outputs))
-
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS), live_slot=st.booleans())
-    def set_state(self, i, s, live_slot):
-        i = self.live(i)
-        if live_slot and self.slots:
-            s = sorted(self.slots)[s % len(self.slots)]
-        if s not in self.slots:  # NULL (never taken, or freed): refused
-            self.call(ERROR, "sets", i, s)
-            self.check_values(i)
-            return
-        _, saved, outputs = self.slots[s]
-        self.call(OK, "sets", i, s)
-        self.model[i] = saved.copy()
-        self.check_values(i)
-        assert self.read(i, self.outputs) == outputs, "a restored state gives other outputs"
-
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS))
-    def free_state(self, i, s):
-        i = self.live(i)
-        self.call(OK, "frees", i, s)
-        self.slots.pop(s, None)  # a NULL slot: ignored (FMI 2.0); a live one: freed, NULL
-
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES), s=st.sampled_from(SLOTS), b=st.sampled_from(SLOTS),
-          live_slot=st.booleans())
-    def serialize_state(self, i, s, b, live_slot):
-        i = self.live(i)
-        if live_slot and self.slots:  # mostly a state there is
-            s = sorted(self.slots)[s % len(self.slots)]
-        if s not in self.slots:
-            self.call(ERROR, "ser", i, s, b)
-            return
-        self.call(OK, "ser", i, s, b)
-        self.buffers[b] = self.slots[s][1:]
-
-    @rule(b=st.sampled_from(SLOTS))
-    def corrupt_buffer(self, b):
-        if b in self.buffers:
-            self.call(OK, "cut", 0, b)
-            self.buffers[b] = None
-
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES), b=st.sampled_from(SLOTS), s=st.sampled_from(SLOTS))
-    def deserialize_state(self, i, b, s):
-        i = self.live(i)
-        if b not in self.buffers:
-            return
-        if self.buffers[b] is None:
-            self.call(ERROR, "deser", i, b, s)  # the slot keeps what it had
-            return
-        self.call(OK, "deser", i, b, s)
-        self.slots[s] = (i, *(x for x in self.buffers[b]))
+    # -- FMU state (fuzz_state_rules.FMUStateRules) ---------------------------------------
+    def saved_outputs(self, i):
+        return dict(zip(self.outputs, self.read(i, self.outputs)))
 
     def teardown(self):
         if self.worker.starts == self.worker_start:
