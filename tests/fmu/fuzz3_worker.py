@@ -33,7 +33,7 @@ from pathlib import Path
 
 from fmpy.fmi3 import FMU3Slave, fmi3IntermediateUpdateCallback, fmi3LogMessageCallback
 
-from fuzz_worker import STATE_COMMANDS, fmpy_caller, state_command  # beside this file (its folder: sys.path[0])
+from fuzz_worker import STATE_COMMANDS, fmpy_caller, serve, state_command  # beside this file (its folder: sys.path[0])
 
 #: FMI 3.0's names of the FMU-state calls (fuzz_worker.state_command)
 STATE_CALLS3 = {"get": "fmi3GetFMUState", "set": "fmi3SetFMUState", "free": "fmi3FreeFMUState",
@@ -69,12 +69,8 @@ def main(unzipdir, model_identifier, token):
              "getf": "fmi3GetFloat64", "geti": "fmi3GetInt32", "getu": "fmi3GetUInt64"}
 
     raw = fmpy_caller(fmu)
-    for line in sys.stdin:
-        words = line.split()
-        if not words or words[0] == "quit":
-            break
-        LOGGED.clear()
-        cmd, i, args = words[0], int(words[1]), words[2:]
+
+    def handle(cmd, i, args):
         c = instances.get(i)
         values = []
         if cmd == "new":
@@ -128,9 +124,9 @@ def main(unzipdir, model_identifier, token):
                                            buffers)
         else:
             status = -1
-        logged = ",".join(str(x) for x in LOGGED) or "-"
-        sys.stdout.write(" ".join([str(status), logged, *values]) + "\n")
-        sys.stdout.flush()
+        return status, values
+
+    serve(handle, LOGGED)
 
 
 if __name__ == "__main__":

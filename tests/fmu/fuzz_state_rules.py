@@ -32,6 +32,14 @@ class FMUStateRules(RuleBasedStateMachine):
         after it is restored."""
         raise NotImplementedError
 
+    def forget_states_of(self, i):
+        """Instance i was freed: its states went with it, and a host forgets them (FMI 2.0:
+        using them after is a use after free, their memory reused)."""
+        for s, (owner, _, _) in list(self.slots.items()):
+            if owner == i:
+                del self.slots[s]
+                self.call(OK, "forget", 0, s)
+
     def _state_slot(self, s, live_slot):
         """Slot s, or with ``live_slot`` mostly a slot that holds a state."""
         return sorted(self.slots)[s % len(self.slots)] if live_slot and self.slots else s

@@ -101,6 +101,20 @@ def state_command(cmd, args, c, raw, calls, byte, slots, buffers):
         return raw(calls["deserialize"], c, buf, len(data), byref(slots[s])), values
     return 0, values
 
+def serve(handle, logged):
+    """Answer the requests on stdin until ``quit``: ``handle(cmd, instance, args)`` makes the
+    call and returns (status, values); ``logged`` is the list the FMU's logger appends to."""
+    for line in sys.stdin:
+        words = line.split()
+        if not words or words[0] == "quit":
+            break
+        logged.clear()
+        status, values = handle(words[0], int(words[1]), words[2:])
+        sys.stdout.write(" ".join([str(status), ",".join(str(x) for x in logged) or "-",
+                                   *values]) + "\n")
+        sys.stdout.flush()
+
+
 def main(unzipdir, model_identifier, guid):
     logger = fmi2CallbackLoggerTYPE(_log)
     callbacks = fmi2CallbackFunctions()
@@ -118,12 +132,8 @@ def main(unzipdir, model_identifier, guid):
     buffers = {}
 
     raw = fmpy_caller(fmu)
-    for line in sys.stdin:
-        words = line.split()
-        if not words or words[0] == "quit":
-            break
-        LOGGED.clear()
-        cmd, i, args = words[0], int(words[1]), words[2:]
+
+    def handle(cmd, i, args):
         c = components.get(i)
         values = []
         if cmd == "new":
@@ -161,9 +171,9 @@ def main(unzipdir, model_identifier, guid):
                                            buffers)
         else:
             status = -1
-        logged = ",".join(str(x) for x in LOGGED) or "-"
-        sys.stdout.write(" ".join([str(status), logged, *values]) + "\n")
-        sys.stdout.flush()
+        return status, values
+
+    serve(handle, LOGGED)
 
 
 if __name__ == "__main__":

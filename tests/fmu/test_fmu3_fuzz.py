@@ -172,10 +172,7 @@ class FMI3Fuzzer(FMUStateRules):
         self.call(OK, "free", i)
         del self.model[i]
         del self.enabled[i]
-        for s, (owner, _, _) in list(self.slots.items()):
-            if owner == i:
-                del self.slots[s]
-                self.call(OK, "forget", 0, s)
+        self.forget_states_of(i)
 
     @precondition(lambda self: len(self.model) < len(INSTANCES))
     @rule(call=st.sampled_from(["exit", "term", "reset", "cfg", "xcfg", "step", "gets", "sets",

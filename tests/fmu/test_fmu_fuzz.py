@@ -111,10 +111,7 @@ class FMIFuzzer(FMUStateRules):
         i = self.live(i)
         self.call(OK, "free", i)
         del self.model[i]
-        for s, (owner, _, _) in list(self.slots.items()):
-            if owner == i:  # freed with its instance: a host forgets them (FMI 2.0: using
-                del self.slots[s]  # them after is a use after free, their memory reused)
-                self.call(OK, "forget", 0, s)
+        self.forget_states_of(i)
 
     @precondition(lambda self: len(self.model) < len(INSTANCES))
     @rule(call=st.sampled_from(["enter", "exit", "term", "reset", "step", "gets", "sets", "getr"]))

@@ -4,7 +4,6 @@ each failing before its fix.  Defects 1-4 run against the FMI 2.0 and the FMI 3.
 (tests/fmi_versions.py); the others are FMI 3.0's own (fmpy's FMU3Slave, directly).
 """
 import math
-import os
 
 import pytest
 from fmpy import extract, read_model_description
