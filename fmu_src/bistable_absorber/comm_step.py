@@ -66,9 +66,8 @@ L_KNOWN = 16
 L_OUT = L_KNOWN + N_GROUPS
 # where the last failed step got to, for its message (the instance itself is put back)
 (L_FAIL_T,       # the run time it reached [s]
- L_FAIL_T_OLD,   # the run time its last accepted step started from [s]
  L_FAIL_STEPS,   # the run's steps (accepted + rejected) counted when it failed
- ) = range(L_OUT + len(OUTPUTS), L_OUT + len(OUTPUTS) + 3)
+ ) = range(L_OUT + len(OUTPUTS), L_OUT + len(OUTPUTS) + 2)
 #: the live vector's length (room to spare: the C callbacks of fast_path.py take it as is)
 N_LIVE = 64
 assert L_FAIL_STEPS < N_LIVE
@@ -243,8 +242,7 @@ def step_or_keep(t_run, ig_fields, p, n, pk_fields, out_fields, drive_in, live, 
             t_run, ig_fields, p, n, pk_fields, scratch, dims):
         status = OUTPUTS_NOT_FINITE
     if status < 0:
-        live[L_FAIL_T], live[L_FAIL_T_OLD] = sv[SV_T], sv[SV_T_OLD]
-        live[L_FAIL_STEPS] = sv[SV_NACC] + sv[SV_NREJ]
+        live[L_FAIL_T], live[L_FAIL_STEPS] = sv[SV_T], sv[SV_NACC] + sv[SV_NREJ]
         if moves:
             _keep_all(ig_fields, p, pk_fields, out_fields, drive_in, live, keep, False)
     return status
@@ -433,11 +431,10 @@ class CommStep:
         return int(step_or_keep(float(t_target), ig, p, n, pk, out, drive_in, self.live,
                                 self.dims, self.scratch, self.keep))
 
-    def failure(self) -> tuple[float, float, float]:
-        """Where the last failed step got to: (run time, the start of its last accepted
-        step, the run's steps counted then), for its message."""
-        live = self.live
-        return float(live[L_FAIL_T]), float(live[L_FAIL_T_OLD]), float(live[L_FAIL_STEPS])
+    def failure(self) -> tuple[float, float]:
+        """Where the last failed step got to: (run time, the run's steps counted then), for
+        its message."""
+        return float(self.live[L_FAIL_T]), float(self.live[L_FAIL_STEPS])
 
     def at(self, t_now: float, fmi_time: float | None = None) -> None:
         """Outputs at run time t_now from now on (none known yet); the FMU's time with it."""

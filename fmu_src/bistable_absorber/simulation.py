@@ -326,20 +326,21 @@ class ChainSimulation:
 
     def integration_error(self, status: int, budget: float | None = None,
                           max_new_steps: int | None = None, t_target: float | None = None,
-                          reached: tuple[float, float, float] | None = None):
+                          reached: tuple[float, float] | None = None):
         """The IntegrationError of a failed advance (dop853's negative ``status``); with a
         call's step budget (``budget`` of the run's steps, ``max_new_steps`` of its own,
-        toward ``t_target``) that ran out, it says so.  ``reached``: where the failed advance
-        got to (time, its last step's start, steps counted) where the run was put back
-        since (comm_step.CommStep.failure); else the run as it is."""
-        t, t_old, steps = reached or (self.t, self.t_old,
-                                      self.sv[_dp.SV_NACC] + self.sv[_dp.SV_NREJ])
+        toward ``t_target``) that ran out, it says so.  ``reached``: (time, steps counted)
+        where the failed advance got to, the run put back since to where the call began
+        (comm_step.CommStep.failure); else the run as it is, where it failed."""
+        steps_now = self.sv[_dp.SV_NACC] + self.sv[_dp.SV_NREJ]
+        t, steps = reached or (self.t, steps_now)
+        began = self.t if reached else self.t_old
         message = (f"integration failed at t = {t:.9g} s ({self.material}, M = "
                    f"{self.mass:g} kg, V = {self.velocity:g} m/s, rtol = {self.rtol:g}): "
                    f"{_STATUS_TEXT[status]}")
         if budget is not None and budget < self.max_steps and steps >= budget:
             message += (f" (this call's budget of {max_new_steps} steps, from t = "
-                        f"{t_old:.9g} s toward {t_target:.9g} s)")
+                        f"{began:.9g} s toward {t_target:.9g} s)")
         return IntegrationError(message)
 
     def run(self) -> "ChainSimulation":

@@ -163,7 +163,9 @@ def test_a_discard_after_a_million_steps_puts_back_the_step_it_started_in(small)
     saved = small.get_state()  # nothing read at this communication point before the call
     small.messages.clear()
     assert small.do_step(t, 9500 * t_s) == Fmi2Status.Discard  # ~113 steps a T_s
-    assert any("budget of 1000000 steps" in m for _, m in small.messages), small.messages
+    message = next(m for _, m in small.messages if "budget of 1000000 steps" in m)
+    began = float(message.split("steps, from t = ")[1].split()[0])  # where the call began
+    assert t <= began < t + t_s, message  # (not where its last step began, ~8,900 T_s on)
     after = (small.get(*names), small.get_integers("solver_steps"))
     small.set_state(saved)
     assert (small.get(*names), small.get_integers("solver_steps")) == after
