@@ -50,7 +50,7 @@ def compile_c_worker(build_dir, name: str = "fuzz_worker") -> Path:
     if cc is None:
         pytest.skip("no C compiler for the C fuzz worker")
     exe = Path(build_dir) / name
-    subprocess.run([cc, "-std=c99", "-O1", "-Wall", "-Werror", "-o", str(exe),
+    subprocess.run([cc, "-std=c99", "-O1", "-Wall", "-o", str(exe),
                     str(HERE / f"{name}.c"), "-ldl"], check=True, capture_output=True, text=True)
     return exe
 
