@@ -27,20 +27,18 @@ One request a line: ``COMMAND INSTANCE ARGS...``; one reply a line: ``STATUS LOG
 """
 import sys
 import xml.etree.ElementTree as ET
-from ctypes import byref, c_bool, c_char_p, c_double, c_int32, c_uint8, c_uint32, c_uint64, \
-    c_void_p
+from ctypes import byref, c_bool, c_char_p, c_double, c_int32, c_uint8, c_uint32, c_uint64
 from pathlib import Path
 
 from fmpy.fmi3 import FMU3Slave, fmi3IntermediateUpdateCallback, fmi3LogMessageCallback
 
-from fuzz_worker import STATE_COMMANDS, fmpy_caller, serve, state_command  # beside this file (its folder: sys.path[0])
+from fuzz_worker import fmpy_caller, serve  # beside this file (its folder: sys.path[0])
 
 #: FMI 3.0's names of the FMU-state calls (fuzz_worker.state_command)
 STATE_CALLS3 = {"get": "fmi3GetFMUState", "set": "fmi3SetFMUState", "free": "fmi3FreeFMUState",
                 "size": "fmi3SerializedFMUStateSize", "serialize": "fmi3SerializeFMUState",
                 "deserialize": "fmi3DeserializeFMUState"}
 
-SLOTS = 4
 GUARD = 64
 LOGGED = []
 CATEGORIES = []
@@ -61,8 +59,6 @@ def main(unzipdir, model_identifier, token):
                     instanceName="fuzz")
     resources = (str(Path(unzipdir, "resources")) + "/").encode()
     instances = {}
-    slots = [c_void_p() for _ in range(SLOTS)]
-    buffers = {}
     kinds = {"f": (c_double, float, repr), "i": (c_int32, lambda s: int(float(s)), str),
              "u": (c_uint64, lambda s: int(float(s)) % 2**64, str)}
     names = {"setf": "fmi3SetFloat64", "seti": "fmi3SetInt32", "setu": "fmi3SetUInt64",
@@ -119,14 +115,11 @@ def main(unzipdir, model_identifier, token):
                          byref(term), byref(early), byref(last))
             values = [str(int(event.value)), str(int(term.value)), str(int(early.value)),
                       repr(last.value)]
-        elif cmd in STATE_COMMANDS:
-            status, values = state_command(cmd, args, c, raw, STATE_CALLS3, c_uint8, slots,
-                                           buffers)
         else:
             status = -1
         return status, values
 
-    serve(handle, LOGGED)
+    serve(handle, LOGGED, instances, raw, STATE_CALLS3, c_uint8)
 
 
 if __name__ == "__main__":

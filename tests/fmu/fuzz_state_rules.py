@@ -1,7 +1,8 @@
 """The FMU-state rules both stateful fuzzers share (test_fmu_fuzz.py for FMI 2.0,
 test_fmu3_fuzz.py for FMI 3.0): get, set, free, serialize, corrupt and deserialize FMU states
 on four slots and four byte buffers shared by the instances, each reply checked against what
-the slot or buffer holds (a restored state gives back its outputs bit for bit).
+the slot or buffer holds (a restored state gives back its outputs bit for bit), and freeing an
+instance, whose states go with it.
 
 A fuzzer that mixes this in has ``model`` (live instance -> its oracle), ``slots`` (slot ->
 (owner, a copy of the oracle, the outputs read when it was saved); absent: NULL), ``buffers``
@@ -32,12 +33,20 @@ class FMUStateRules(RuleBasedStateMachine):
         after it is restored."""
         raise NotImplementedError
 
-    def forget_states_of(self, i):
-        """Instance i was freed: its states went with it, and a host forgets them (FMI 2.0:
-        using them after is a use after free, their memory reused)."""
+    def forget_instance(self, i):
+        """Instance i was freed: what the fuzzer knows of it goes (a subclass that keeps more
+        of it extends this)."""
+        del self.model[i]
+
+    @precondition(lambda self: self.model)
+    @rule(i=st.sampled_from(INSTANCES))
+    def free(self, i):
+        i = self.live(i)
+        self.call(OK, "free", i)
+        self.forget_instance(i)
         for s, (owner, _, _) in list(self.slots.items()):
-            if owner == i:
-                del self.slots[s]
+            if owner == i:  # its states went with it, and a host forgets them (using them
+                del self.slots[s]  # after is a use after free, their memory reused)
                 self.call(OK, "forget", 0, s)
 
     def _state_slot(self, s, live_slot):

@@ -101,15 +101,25 @@ def state_command(cmd, args, c, raw, calls, byte, slots, buffers):
         return raw(calls["deserialize"], c, buf, len(data), byref(slots[s])), values
     return 0, values
 
-def serve(handle, logged):
-    """Answer the requests on stdin until ``quit``: ``handle(cmd, instance, args)`` makes the
-    call and returns (status, values); ``logged`` is the list the FMU's logger appends to."""
+def serve(handle, logged, instances, raw, calls, byte):
+    """Answer the requests on stdin until ``quit``: the STATE_COMMANDS here (state_command on
+    this worker's slots and buffers, ``calls`` and ``byte`` its version's), every other one by
+    ``handle(cmd, instance, args)``, which makes the call and returns (status, values);
+    ``instances`` maps an instance number to the FMU's, ``logged`` is the list the FMU's
+    logger appends to."""
+    slots = [c_void_p() for _ in range(SLOTS)]
+    buffers = {}
     for line in sys.stdin:
         words = line.split()
         if not words or words[0] == "quit":
             break
         logged.clear()
-        status, values = handle(words[0], int(words[1]), words[2:])
+        cmd, i, args = words[0], int(words[1]), words[2:]
+        if cmd in STATE_COMMANDS:
+            status, values = state_command(cmd, args, instances.get(i), raw, calls, byte, slots,
+                                           buffers)
+        else:
+            status, values = handle(cmd, i, args)
         sys.stdout.write(" ".join([str(status), ",".join(str(x) for x in logged) or "-",
                                    *values]) + "\n")
         sys.stdout.flush()
@@ -128,9 +138,6 @@ def main(unzipdir, model_identifier, guid):
     from pathlib import Path
     uri = Path(unzipdir, "resources").as_uri().encode()
     components = {}
-    slots = [c_void_p() for _ in range(SLOTS)]
-    buffers = {}
-
     raw = fmpy_caller(fmu)
 
     def handle(cmd, i, args):
@@ -166,14 +173,11 @@ def main(unzipdir, model_identifier, guid):
                 values = [repr(float(x)) if cmd[3] == "r" else str(int(x)) for x in v]
         elif cmd == "step":
             status = raw("fmi2DoStep", c, float(args[0]), float(args[1]), 0)
-        elif cmd in STATE_COMMANDS:
-            status, values = state_command(cmd, args, c, raw, STATE_CALLS2, c_char, slots,
-                                           buffers)
         else:
             status = -1
         return status, values
 
-    serve(handle, LOGGED)
+    serve(handle, LOGGED, components, raw, STATE_CALLS2, c_char)
 
 
 if __name__ == "__main__":

@@ -165,14 +165,9 @@ class FMI3Fuzzer(FMUStateRules):
         assert not bad, f"fmi3Instantiate(loggingOn = {logging}) logged {bad}"
         self.check_values(i)
 
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES))
-    def free(self, i):
-        i = self.live(i)
-        self.call(OK, "free", i)
-        del self.model[i]
+    def forget_instance(self, i):  # (the free rule: FMUStateRules)
+        super().forget_instance(i)
         del self.enabled[i]
-        self.forget_states_of(i)
 
     @precondition(lambda self: len(self.model) < len(INSTANCES))
     @rule(call=st.sampled_from(["exit", "term", "reset", "cfg", "xcfg", "step", "gets", "sets",

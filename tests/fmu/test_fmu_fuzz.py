@@ -105,14 +105,6 @@ class FMIFuzzer(FMUStateRules):
         self.model[i], self.logging[i] = Model(self.defaults), logging
         self.check_values(i)
 
-    @precondition(lambda self: self.model)
-    @rule(i=st.sampled_from(INSTANCES))
-    def free(self, i):
-        i = self.live(i)
-        self.call(OK, "free", i)
-        del self.model[i]
-        self.forget_states_of(i)
-
     @precondition(lambda self: len(self.model) < len(INSTANCES))
     @rule(call=st.sampled_from(["enter", "exit", "term", "reset", "step", "gets", "sets", "getr"]))
     def call_a_freed_instance(self, call):
