@@ -6,7 +6,8 @@ differs is written here once:
 
 * ``VERSIONS`` and ``fmu_path(request, name, version)``: the session fixture of a build
   (``small_fmu``, ``sweep_fmu``, ``default_fmu``) for that FMI version (conftest.py: the
-  ``*_fmu3`` fixtures);
+  ``*_fmu3`` fixtures); ``hosted(request, name, instance_name)``: that build hosted for a
+  fixture parametrised by VERSIONS, closed when the fixture ends;
 * ``words(text, version)``: a message the tests look for, in that version's words (the
   functions, lifecycle states and variable types of FMI 3.0: fmi3DoStep, 'stepMode',
   Float64, ...), written here independently of the FMU's own translation;
@@ -34,6 +35,15 @@ _FMI3_WORDS = (
 def fmu_path(request, name, version):
     """The session fixture ``name`` (e.g. "small_fmu") built for FMI ``version``."""
     return request.getfixturevalue(name if version == 2 else f"{name}3")
+
+
+def hosted(request, name, instance_name):
+    """An AbsorberFMU on the session build ``name`` for the fixture's version
+    (``request.param``), closed at the fixture's end."""
+    from harness.hosts.fmu_backend import AbsorberFMU
+    f = AbsorberFMU(fmu_path(request, name, request.param), instance_name=instance_name)
+    request.addfinalizer(f.close)
+    return f
 
 
 def words(text, version):

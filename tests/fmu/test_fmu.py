@@ -12,7 +12,7 @@ from fmpy.validation import validate_fmu
 
 from bistable_absorber import UNDAMPED
 from bistable_absorber.scene import run_scene
-from fmi_versions import IDS, VERSIONS, fmu_path, output_names, version_of
+from fmi_versions import IDS, VERSIONS, hosted, output_names, version_of
 from harness.hosts.fmu_backend import AbsorberFMU, FMUError
 
 M0, V0, T_S = UNDAMPED.M0_kg, UNDAMPED.V0_m_per_s, UNDAMPED.T_s_s
@@ -26,16 +26,12 @@ def fmu(default_fmu):
 @pytest.fixture(scope="module", params=VERSIONS, ids=IDS)
 def fmu_any(request):
     """The default build (N = 100), FMI 2.0 and FMI 3.0."""
-    f = AbsorberFMU(fmu_path(request, "default_fmu", request.param), instance_name="default")
-    yield f
-    f.close()
+    return hosted(request, "default_fmu", "default")
 
 
 @pytest.fixture(scope="module", params=VERSIONS, ids=IDS)
 def small(request):
-    f = AbsorberFMU(fmu_path(request, "small_fmu", request.param), instance_name="small")
-    yield f
-    f.close()
+    return hosted(request, "small_fmu", "small")
 
 
 def _init(f, M=M0, V=V0, material=0, rtol=1e-10, stop=T_S, eta=0.0, tolerance_parameter=None):

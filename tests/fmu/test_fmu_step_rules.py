@@ -10,8 +10,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave
 
-from fmi_versions import IDS, VERSIONS, fmu_path, version_of
-from harness.fmu import build as fmubuild
+from fmi_versions import IDS, VERSIONS, hosted, version_of
 from harness.hosts.fmpy_host import Fmi2Status
 from harness.hosts.fmu_backend import AbsorberFMU
 
@@ -19,27 +18,14 @@ OUTPUTS = ("contact_force", "E_kinetic", "E_spring", "E_contact", "KE_mid", "KE_
            "y_impactor", "v_impactor", "energy_error")
 
 
-@pytest.fixture(scope="module")
-def small_drive_fmu3(tmp_path_factory):
-    """The kinematic-port build (small_drive_fmu's options) for FMI 3.0."""
-    return fmubuild.build(tmp_path_factory.mktemp("fmu3_small_drive") / "BistableAbsorber.fmu",
-                          n_layers=10, outputs=("ke", "strain", "ke_max"), drive_input=True,
-                          warm=False, reference=False, fmi_version=3)
-
-
 @pytest.fixture(scope="module", params=VERSIONS, ids=IDS)
 def small(request):
-    f = AbsorberFMU(fmu_path(request, "small_fmu", request.param), instance_name="rules")
-    yield f
-    f.close()
+    return hosted(request, "small_fmu", "rules")
 
 
 @pytest.fixture(scope="module", params=VERSIONS, ids=IDS)
 def drive(request):
-    name = "small_drive_fmu" if request.param == 2 else "small_drive_fmu3"
-    f = AbsorberFMU(request.getfixturevalue(name), instance_name="rules_drive")
-    yield f
-    f.close()
+    return hosted(request, "small_drive_fmu", "rules_drive")
 
 
 def _t_s(f):
