@@ -223,18 +223,16 @@ static const StateNames STATES3 = {"fmi3FreeFMUState", "fmi3SerializeFMUState",
 EXPORT fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *s)
 {
     Instance *w = instance_of(c, "fmi3FreeFMUState");
-    if (w && w->configuring) {
+    if (w)
         NOT_CONFIGURING3("fmi3FreeFMUState");
-    }
     return w ? (fmi3Status)states_free(w, c, s, (StateGetFn)real_free_state, &STATES3) : fmi3Error;
 }
 
 EXPORT fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *s)
 {
     Instance *w = instance_of(c, "fmi3GetFMUState");
-    if (w && w->configuring) {
+    if (w)
         NOT_CONFIGURING3("fmi3GetFMUState");
-    }
     return w ? (fmi3Status)states_get(w, c, s, (StateGetFn)real_get_state,
                                       (StateGetFn)real_free_state, "fmi3GetFMUState", &STATES3)
              : fmi3Error;
@@ -244,9 +242,8 @@ EXPORT fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[], si
                                           fmi3FMUState *s)
 {
     Instance *w = instance_of(c, "fmi3DeserializeFMUState");
-    if (w && w->configuring) {
+    if (w)
         NOT_CONFIGURING3("fmi3DeserializeFMUState");
-    }
     return w ? (fmi3Status)states_deserialize(w, c, b, size, s,
                                               (StateDeserializeFn)real_deserialize,
                                               (StateGetFn)real_free_state, &STATES3)
@@ -256,9 +253,8 @@ EXPORT fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[], si
 EXPORT fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState s, fmi3Byte b[], size_t size)
 {
     Instance *w = instance_of(c, "fmi3SerializeFMUState");
-    if (w && w->configuring) {
+    if (w)
         NOT_CONFIGURING3("fmi3SerializeFMUState");
-    }
     return w ? (fmi3Status)states_serialize(w, c, s, b, size,
                                             (StateSizeFn)fmi3SerializedFMUStateSize,
                                             (StateSerializeFn)real_serialize, &STATES3)
